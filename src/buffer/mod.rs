@@ -1,0 +1,24 @@
+//! Experience storage: a uniform replay ring buffer (off-policy agents), an episode buffer with
+//! return/advantage helpers (on-policy agents), and a sequence buffer that cuts L-step windows
+//! and future observations out of stored episodes (window-encoder agents).
+
+mod episode;
+mod replay;
+mod sequence;
+
+pub use episode::{EpisodeBuffer, EpisodeStep, discounted_return, gae, reward_to_go};
+pub use replay::{ReplayBatch, ReplayBuffer, Transition};
+pub use sequence::{SequenceBatch, SequenceBuffer};
+
+use burn::tensor::{Device, Int, Tensor, TensorData};
+
+/// A `[rows, cols]` float tensor from a row-major host vector.
+pub fn tensor2(values: Vec<f32>, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
+    Tensor::from_data(TensorData::new(values, [rows, cols]), device)
+}
+
+/// A `[rows, 1]` integer tensor (e.g. discrete actions for `gather`).
+pub fn int_column(values: Vec<i64>, device: &Device) -> Tensor<2, Int> {
+    let rows = values.len();
+    Tensor::from_data(TensorData::new(values, [rows, 1]), device)
+}

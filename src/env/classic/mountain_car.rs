@@ -1,0 +1,197 @@
+//! MountainCarContinuous-v0, Gymnasium 1.4's `Continuous_MountainCarEnv`.
+//!
+//! Gymnasium stores the state as float32 after every step but starts from a float64 reset
+//! state, and mixes Python floats with NumPy float32 scalars (NumPy 2 promotion: a Python float
+//! takes the other operand's type). The step below tracks those types so the trajectory matches
+//! Gymnasium's bit for bit.
+
+use super::check_state_len;
+use crate::env::{Action, Env, EnvError, EnvRng, EnvSpec, Space, Step, f32r};
+
+const MIN_ACTION: f32 = -1.0;
+const MAX_ACTION: f32 = 1.0;
+const MIN_POSITION: f64 = -1.2;
+const MAX_POSITION: f64 = 0.6;
+const MAX_SPEED: f64 = 0.07;
+const GOAL_POSITION: f64 = 0.45;
+const POWER: f64 = 0.0015;
+
+/// A NumPy scalar: its value and whether its dtype is float32 (else float64 or a Python float).
+#[derive(Clone, Copy, Debug)]
+struct Scalar {
+    value: f64,
+    is_f32: bool,
+}
+
+impl Scalar {
+    fn f64(value: f64) -> Self {
+        Self {
+            value,
+            is_f32: false,
+        }
+    }
+    /// Rounds a Python-float operand to this scalar's dtype (NumPy 2's weak promotion).
+    fn coerce(self, python_float: f64) -> f64 {
+        if self.is_f32 {
+            f32r(python_float)
+        } else {
+            python_float
+        }
+    }
+    fn finish(self, value: f64) -> Self {
+        Self {
+            value: self.coerce(value),
+            is_f32: self.is_f32,
+        }
+    }
+}
+
+/// The continuous mountain car: state `[position, velocity]`.
+#[derive(Clone, Debug)]
+pub struct MountainCarContinuous {
+    position: Scalar,
+    velocity: Scalar,
+    started: bool,
+    terminated: bool,
+    goal_velocity: f64,
+    rng: EnvRng,
+    observation_space: Space,
+    action_space: Space,
+}
+
+impl MountainCarContinuous {
+    /// Gymnasium's default, `goal_velocity = 0`.
+    pub fn new() -> Self {
+        Self::with_goal_velocity(0.0)
+    }
+
+    /// Gymnasium's `goal_velocity` keyword.
+    pub fn with_goal_velocity(goal_velocity: f64) -> Self {
+        Self {
+            position: Scalar::f64(0.0),
+            velocity: Scalar::f64(0.0),
+            started: false,
+            terminated: false,
+            goal_velocity,
+            rng: EnvRng::default(),
+            observation_space: Space::bounded(
+                vec![MIN_POSITION as f32, -MAX_SPEED as f32],
+                vec![MAX_POSITION as f32, MAX_SPEED as f32],
+            ),
+            action_space: Space::bounded(vec![MIN_ACTION], vec![MAX_ACTION]),
+        }
+    }
+
+    fn observation(&self) -> Vec<f32> {
+        vec![self.position.value as f32, self.velocity.value as f32]
+    }
+
+    fn start(&mut self, position: f64, velocity: f64) -> Vec<f32> {
+        self.position = Scalar::f64(position);
+        self.velocity = Scalar::f64(velocity);
+        self.started = true;
+        self.terminated = false;
+        self.observation()
+    }
+}
+
+impl Default for MountainCarContinuous {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Env for MountainCarContinuous {
+    fn spec(&self) -> EnvSpec {
+        let mut spec = EnvSpec::new("MountainCarContinuous-v0");
+        if self.goal_velocity != 0.0 {
+            spec.kwargs.insert(
+                "goal_velocity".into(),
+                serde_json::json!(self.goal_velocity),
+            );
+        }
+        spec
+    }
+
+    fn observation_space(&self) -> &Space {
+        &self.observation_space
+    }
+
+    fn action_space(&self) -> &Space {
+        &self.action_space
+    }
+
+    fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
+        self.rng.reseed(seed);
+        let position = self.rng.uniform(-0.6, -0.4);
+        self.start(position, 0.0)
+    }
+
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        self.action_space.validate(action)?;
+        if !self.started || self.terminated {
+            return Err(EnvError::NeedsReset);
+        }
+        let Action::Continuous(a) = action else {
+            unreachable!("validated as continuous")
+        };
+        let a = a[0];
+        let (position, mut velocity) = (self.position, self.velocity);
+
+        // force = min(max(a, -1.0), 1.0): a Python float when clipped, float32 otherwise.
+        let force = if a < MIN_ACTION {
+            Scalar::f64(MIN_ACTION as f64)
+        } else if a > MAX_ACTION {
+            Scalar::f64(MAX_ACTION as f64)
+        } else {
+            Scalar {
+                value: a as f64,
+                is_f32: true,
+            }
+        };
+        let hill = 0.0025 * position.finish(3.0 * position.value).value.cos();
+        let push = force.finish(force.value * force.coerce(POWER));
+        let delta = push.finish(push.value - push.coerce(hill));
+        velocity = velocity.finish(velocity.value + velocity.coerce(delta.value));
+        if velocity.value > velocity.coerce(MAX_SPEED) {
+            velocity = Scalar::f64(MAX_SPEED);
+        }
+        if velocity.value < velocity.coerce(-MAX_SPEED) {
+            velocity = Scalar::f64(-MAX_SPEED);
+        }
+        let mut position = position.finish(position.value + position.coerce(velocity.value));
+        if position.value > position.coerce(MAX_POSITION) {
+            position = Scalar::f64(MAX_POSITION);
+        }
+        if position.value < position.coerce(MIN_POSITION) {
+            position = Scalar::f64(MIN_POSITION);
+        }
+        if position.value == position.coerce(MIN_POSITION) && velocity.value < 0.0 {
+            velocity = Scalar::f64(0.0);
+        }
+        let terminated = position.value >= position.coerce(GOAL_POSITION)
+            && velocity.value >= velocity.coerce(self.goal_velocity);
+        let mut reward = if terminated { 100.0 } else { 0.0 };
+        reward -= (a as f64).powi(2) * 0.1;
+
+        // self.state = np.array([position, velocity], dtype=np.float32)
+        let as_f32 = |s: Scalar| Scalar {
+            value: f32r(s.value),
+            is_f32: true,
+        };
+        self.position = as_f32(position);
+        self.velocity = as_f32(velocity);
+        self.terminated = terminated;
+        Ok(Step {
+            observation: self.observation(),
+            reward,
+            terminated,
+            truncated: false,
+        })
+    }
+
+    fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError> {
+        check_state_len("MountainCarContinuous-v0", state, 2)?;
+        Ok(self.start(state[0], state[1]))
+    }
+}

@@ -1,0 +1,235 @@
+//! Environments with Gymnasium's interface in Rust's types.
+//!
+//! Every environment implements [`Env`]: spaces, `reset(seed)`, and `step(action)` returning a
+//! [`Step`] that keeps `terminated` (a true end of the task: do not bootstrap) apart from
+//! `truncated` (a time limit: bootstrap). The built-in environments reproduce Gymnasium 1.4's
+//! dynamics to float32 precision; [`make`] builds one by id with its time limit, as
+//! `gymnasium.make` does.
+
+pub mod burn_adapter;
+pub mod classic;
+pub mod golden;
+mod registry;
+mod space;
+pub mod toy;
+pub mod wrappers;
+
+use std::collections::BTreeMap;
+
+use rand::SeedableRng;
+use rand::rngs::Xoshiro256PlusPlus;
+use serde::{Deserialize, Serialize};
+
+pub use registry::{EnvInfo, env_ids, make, make_from_spec, make_tabular, make_with, registered};
+pub use space::{Action, Space, standard_normal};
+
+/// What one call to [`Env::step`] returns.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Step {
+    /// The observation after the action.
+    pub observation: Vec<f32>,
+    /// The reward for the transition (f64, as Gymnasium's Python float).
+    pub reward: f64,
+    /// The episode reached a terminal state of the task: the value of what follows is zero.
+    pub terminated: bool,
+    /// The episode was cut short (time limit): the next state still has value.
+    pub truncated: bool,
+}
+
+impl Step {
+    /// Whether the episode is over for either reason.
+    pub fn done(&self) -> bool {
+        self.terminated || self.truncated
+    }
+}
+
+/// Errors from environments and the registry.
+#[derive(thiserror::Error, Debug, Clone, PartialEq)]
+pub enum EnvError {
+    /// A continuous action of the wrong length.
+    #[error("action has {got} components but the action space needs {expected}")]
+    ActionShape {
+        /// Length the space needs.
+        expected: usize,
+        /// Length given.
+        got: usize,
+    },
+    /// A continuous action with a NaN or infinite component.
+    #[error("action component {index} is not finite ({value})")]
+    NonFiniteAction {
+        /// Index of the first bad component.
+        index: usize,
+        /// Its value.
+        value: f32,
+    },
+    /// A discrete action outside `0..n`.
+    #[error("discrete action {action} is out of range for Discrete({n})")]
+    ActionOutOfRange {
+        /// The action given.
+        action: usize,
+        /// Number of actions.
+        n: usize,
+    },
+    /// A value meant as a discrete action that is negative or not an integer.
+    #[error("{value} is not a valid index for Discrete({n})")]
+    NotAnIndex {
+        /// The value given.
+        value: f32,
+        /// Number of actions.
+        n: usize,
+    },
+    /// A discrete action for a continuous space or the reverse.
+    #[error("a {got} action was given but the action space is {space}")]
+    ActionKind {
+        /// The env's action space.
+        space: String,
+        /// Kind of action given.
+        got: &'static str,
+    },
+    /// `step` before the first `reset`, or after the episode ended.
+    #[error("step() called before reset() or after the episode ended: call reset() first")]
+    NeedsReset,
+    /// No environment registered under this id.
+    #[error("unknown environment id `{id}`; known ids: {known}")]
+    UnknownEnv {
+        /// The id asked for.
+        id: String,
+        /// The ids that exist, comma-separated.
+        known: String,
+    },
+    /// A bad keyword argument or parameter.
+    #[error("invalid argument for {env}: {message}")]
+    InvalidArgument {
+        /// The env id.
+        env: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// An internal state of the wrong length given to [`Env::set_state`].
+    #[error("{env} has a state of {expected} values, {got} were given")]
+    StateShape {
+        /// The env id.
+        env: String,
+        /// Values needed.
+        expected: usize,
+        /// Values given.
+        got: usize,
+    },
+    /// The operation is not supported by this environment.
+    #[error("{env} does not support {what}")]
+    Unsupported {
+        /// The env id.
+        env: String,
+        /// The operation.
+        what: &'static str,
+    },
+}
+
+/// How an environment was made: enough to make it again with [`make_from_spec`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EnvSpec {
+    /// Registry id, e.g. `"CartPole-v1"`.
+    pub id: String,
+    /// Keyword arguments given beyond the registered defaults (Gymnasium's `kwargs`).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub kwargs: BTreeMap<String, serde_json::Value>,
+    /// The time limit, if the env is wrapped in one.
+    #[serde(default)]
+    pub max_episode_steps: Option<usize>,
+}
+
+impl EnvSpec {
+    /// A spec with no kwargs and no time limit.
+    pub fn new(id: impl Into<String>) -> Self {
+        Self {
+            id: id.into(),
+            kwargs: BTreeMap::new(),
+            max_episode_steps: None,
+        }
+    }
+}
+
+/// The interface every environment implements (Gymnasium's `Env`).
+pub trait Env: Send {
+    /// How this env was made (id, kwargs, time limit).
+    fn spec(&self) -> EnvSpec;
+    /// The space observations live in.
+    fn observation_space(&self) -> &Space;
+    /// The space actions must come from.
+    fn action_space(&self) -> &Space;
+    /// Starts a new episode. `Some(seed)` reseeds the env's random stream (as Gymnasium's
+    /// `reset(seed=...)`); `None` continues it.
+    fn reset(&mut self, seed: Option<u64>) -> Vec<f32>;
+    /// Applies one action. Invalid actions (wrong kind or length, non-finite, out of range)
+    /// are errors, as is stepping an episode that has ended.
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError>;
+    /// Overwrites the internal physical state (Gymnasium's `env.unwrapped.state`) and returns
+    /// the matching observation; used to replay reference traces. Call after `reset`.
+    fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError> {
+        let _ = state;
+        Err(EnvError::Unsupported {
+            env: self.spec().id,
+            what: "set_state",
+        })
+    }
+}
+
+impl<E: Env + ?Sized> Env for Box<E> {
+    fn spec(&self) -> EnvSpec {
+        (**self).spec()
+    }
+    fn observation_space(&self) -> &Space {
+        (**self).observation_space()
+    }
+    fn action_space(&self) -> &Space {
+        (**self).action_space()
+    }
+    fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
+        (**self).reset(seed)
+    }
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        (**self).step(action)
+    }
+    fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError> {
+        (**self).set_state(state)
+    }
+}
+
+/// An environment's random stream, reseeded by `reset(Some(seed))` as Gymnasium's `np_random`.
+/// Unseeded, it starts from OS entropy, as Gymnasium does.
+#[derive(Clone, Debug)]
+pub struct EnvRng(Xoshiro256PlusPlus);
+
+impl Default for EnvRng {
+    fn default() -> Self {
+        Self(Xoshiro256PlusPlus::seed_from_u64(rand::random()))
+    }
+}
+
+impl EnvRng {
+    /// Reseeds if a seed is given.
+    pub fn reseed(&mut self, seed: Option<u64>) {
+        if let Some(seed) = seed {
+            self.0 = Xoshiro256PlusPlus::seed_from_u64(seed);
+        }
+    }
+
+    /// A uniform draw in `[low, high)`.
+    pub fn uniform(&mut self, low: f64, high: f64) -> f64 {
+        use rand::RngExt;
+        low + (high - low) * self.0.random::<f64>()
+    }
+
+    /// A uniform draw in `[0, 1)`.
+    pub fn unit(&mut self) -> f64 {
+        use rand::RngExt;
+        self.0.random::<f64>()
+    }
+}
+
+/// Rounds to the nearest `f32`, returned as `f64`: used where Gymnasium's NumPy arithmetic runs
+/// in float32.
+#[inline]
+pub(crate) fn f32r(x: f64) -> f64 {
+    x as f32 as f64
+}

@@ -1,0 +1,158 @@
+//! Small discrete tasks defined by a full transition table: FrozenLake, Taxi and the robotics
+//! lecture's grid world. All are one [`TabularEnv`], so tabular methods (value iteration,
+//! Q-learning) can read the model directly through [`TabularEnv::transitions`].
+
+mod frozen_lake;
+mod lecture_grid;
+mod taxi;
+
+pub use frozen_lake::{FrozenLakeConfig, frozen_lake};
+pub use lecture_grid::{LectureCell, lecture_grid};
+pub use taxi::{TaxiConfig, decode as taxi_decode, taxi};
+
+use super::{Action, Env, EnvError, EnvRng, EnvSpec, Space, Step};
+
+/// One possible outcome of taking an action in a state (an entry of Gymnasium's `env.P`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Transition {
+    /// Probability of this outcome.
+    pub probability: f64,
+    /// The next state.
+    pub next_state: usize,
+    /// The reward received.
+    pub reward: f64,
+    /// Whether the episode ends there.
+    pub terminated: bool,
+}
+
+/// A finite MDP given by its transition table: `table[s][a]` lists the outcomes in Gymnasium's
+/// order, and sampling follows Gymnasium's `categorical_sample` (cumulative sum > u).
+#[derive(Clone, Debug)]
+pub struct TabularEnv {
+    spec: EnvSpec,
+    table: Vec<Vec<Vec<Transition>>>,
+    initial: Vec<f64>,
+    state: Option<usize>,
+    ended: bool,
+    rng: EnvRng,
+    observation_space: Space,
+    action_space: Space,
+}
+
+impl TabularEnv {
+    /// Builds an env from its table and initial-state distribution (which must sum to 1).
+    pub fn new(spec: EnvSpec, table: Vec<Vec<Vec<Transition>>>, initial: Vec<f64>) -> Self {
+        let n_states = table.len();
+        let n_actions = table.first().map_or(0, Vec::len);
+        assert_eq!(initial.len(), n_states, "one initial probability per state");
+        Self {
+            spec,
+            table,
+            initial,
+            state: None,
+            ended: false,
+            rng: EnvRng::default(),
+            observation_space: Space::Discrete(n_states),
+            action_space: Space::Discrete(n_actions),
+        }
+    }
+
+    /// Number of states.
+    pub fn n_states(&self) -> usize {
+        self.table.len()
+    }
+
+    /// Number of actions.
+    pub fn n_actions(&self) -> usize {
+        self.table.first().map_or(0, Vec::len)
+    }
+
+    /// The outcomes of `action` in `state`.
+    pub fn transitions(&self, state: usize, action: usize) -> &[Transition] {
+        &self.table[state][action]
+    }
+
+    /// The initial-state distribution.
+    pub fn initial_distribution(&self) -> &[f64] {
+        &self.initial
+    }
+
+    /// The current state, if an episode is running.
+    pub fn state(&self) -> Option<usize> {
+        self.state
+    }
+
+    fn sample(probabilities: impl Iterator<Item = f64>, u: f64) -> Option<usize> {
+        let mut cumulative = 0.0;
+        for (i, p) in probabilities.enumerate() {
+            cumulative += p;
+            if cumulative > u {
+                return Some(i);
+            }
+        }
+        None
+    }
+}
+
+impl Env for TabularEnv {
+    fn spec(&self) -> EnvSpec {
+        self.spec.clone()
+    }
+
+    fn observation_space(&self) -> &Space {
+        &self.observation_space
+    }
+
+    fn action_space(&self) -> &Space {
+        &self.action_space
+    }
+
+    fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
+        self.rng.reseed(seed);
+        let u = self.rng.unit();
+        // Floating-point sums can fall a hair short of 1: the last state with mass is the fallback.
+        let fallback = self.initial.iter().rposition(|&p| p > 0.0).unwrap_or(0);
+        let s = Self::sample(self.initial.iter().copied(), u).unwrap_or(fallback);
+        self.state = Some(s);
+        self.ended = false;
+        vec![s as f32]
+    }
+
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        self.action_space.validate(action)?;
+        let s = match self.state {
+            Some(s) if !self.ended => s,
+            _ => return Err(EnvError::NeedsReset),
+        };
+        let Action::Discrete(a) = action else {
+            unreachable!("validated as discrete")
+        };
+        let outcomes = &self.table[s][*a];
+        let u = self.rng.unit();
+        let i =
+            Self::sample(outcomes.iter().map(|t| t.probability), u).unwrap_or(outcomes.len() - 1);
+        let t = &outcomes[i];
+        self.state = Some(t.next_state);
+        self.ended = t.terminated;
+        Ok(Step {
+            observation: vec![t.next_state as f32],
+            reward: t.reward,
+            terminated: t.terminated,
+            truncated: false,
+        })
+    }
+
+    fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError> {
+        super::classic::check_state_len(&self.spec.id, state, 1)?;
+        let s = state[0];
+        if s < 0.0 || s.fract() != 0.0 || s as usize >= self.n_states() {
+            return Err(EnvError::InvalidArgument {
+                env: self.spec.id.clone(),
+                message: format!("state {s} is not in 0..{}", self.n_states()),
+            });
+        }
+        self.state = Some(s as usize);
+        self.ended = false;
+        Ok(vec![s as f32])
+    }
+}

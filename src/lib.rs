@@ -1,0 +1,3 @@
+//! cinder: deep reinforcement learning on Burn.
+pub mod buffer;
+pub mod env;
