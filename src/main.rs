@@ -1,1 +1,423 @@
-fn main() {}
+//! The `cinder` command line: train, evaluate, inspect and export agents; list and check
+//! environments; plot learning curves; run benchmarks.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use serde_json::json;
+
+use cinder::agent::{self, ALGORITHMS};
+use cinder::config::{Backend, Preset};
+use cinder::env::{self, golden, make_from_spec};
+use cinder::plot::{self, CurveKind, PlotOptions};
+use cinder::train::{TrainConfig, Trainer, evaluate};
+use cinder::{Error, checkpoint};
+
+#[derive(Parser)]
+#[command(
+    name = "cinder",
+    version,
+    about = "Deep reinforcement learning on Burn, CPU-first"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train an agent (default: DQN on CartPole-v1 with its preset) and write metrics.csv and
+    /// model.safetensors to the run directory.
+    Train {
+        /// Algorithm id.
+        #[arg(long, default_value = "dqn")]
+        algo: String,
+        /// Environment id.
+        #[arg(long, default_value = "CartPole-v1")]
+        env: String,
+        /// A preset TOML file (default: the embedded preset for algo and env, if any).
+        #[arg(long)]
+        preset: Option<PathBuf>,
+        /// Env steps to train (overrides the preset).
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Seed (overrides the preset's agent seed).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Run directory (default: runs/<algo>-<env>-s<seed>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// CPU backend.
+        #[arg(long, default_value = "flex")]
+        backend: String,
+        /// Evaluate every N steps (overrides the preset; 0 = only at the end).
+        #[arg(long)]
+        eval_freq: Option<u64>,
+        /// Hide the progress bar.
+        #[arg(long)]
+        no_progress: bool,
+    },
+    /// Evaluate a checkpoint on its env; prints one JSON line.
+    Eval {
+        /// The checkpoint.
+        checkpoint: PathBuf,
+        /// Episodes to run.
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+        /// Seed of the first episode (episode i uses seed + i).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Sample actions instead of taking the deterministic one.
+        #[arg(long)]
+        stochastic: bool,
+        /// CPU backend.
+        #[arg(long, default_value = "flex")]
+        backend: String,
+    },
+    /// The deterministic action of a checkpoint for one observation; prints one JSON line.
+    Act {
+        /// The checkpoint.
+        checkpoint: PathBuf,
+        /// The observation, comma-separated.
+        #[arg(long, allow_hyphen_values = true)]
+        obs: String,
+        /// CPU backend.
+        #[arg(long, default_value = "flex")]
+        backend: String,
+    },
+    /// Rewrite a checkpoint (e.g. in PyTorch's layout for torch.nn.Linear).
+    Export {
+        /// The checkpoint.
+        checkpoint: PathBuf,
+        /// Transpose Linear weights to PyTorch's [out, in].
+        #[arg(long)]
+        torch_layout: bool,
+        /// Output file.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+    /// List the registered environments with their spaces.
+    Envs {
+        /// One JSON object per line.
+        #[arg(long)]
+        json: bool,
+    },
+    /// List the algorithm ids.
+    Algos,
+    /// Replay Gymnasium reference traces against our envs; one JSON line per file, exit 1 on
+    /// any mismatch.
+    CheckEnv {
+        /// Trace files (trajectory or transition-table format).
+        #[arg(required = true)]
+        traces: Vec<PathBuf>,
+    },
+    /// Plot learning curves (return vs env steps) of one or more runs' metrics.csv.
+    Plot {
+        /// metrics.csv files.
+        #[arg(required = true)]
+        metrics: Vec<PathBuf>,
+        /// Output image (.svg or .png).
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Chart title.
+        #[arg(long, default_value = "learning curve")]
+        title: String,
+        /// Which rows to draw.
+        #[arg(long, value_enum, default_value_t = Kind::Auto)]
+        kind: Kind,
+        /// Trailing-mean window for training returns, in episodes.
+        #[arg(long, default_value_t = 10)]
+        smooth: usize,
+        /// Legend labels, one per file (default: the run directory's name).
+        #[arg(long)]
+        label: Vec<String>,
+        /// Draw a dashed reference line at this return.
+        #[arg(long, allow_hyphen_values = true)]
+        reference: Option<f64>,
+        /// Legend label of the reference line.
+        #[arg(long, default_value = "target")]
+        reference_label: String,
+    },
+    /// Benchmarks that print figures.
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Env steps per second with random actions, for every registered env.
+    Envs {
+        /// Steps per env.
+        #[arg(long, default_value_t = 1_000_000)]
+        steps: u64,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Kind {
+    Auto,
+    Eval,
+    Train,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli.command) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn backend(name: &str) -> Result<Backend, Error> {
+    Ok(name.parse::<Backend>()?)
+}
+
+fn run(command: Command) -> Result<ExitCode, Error> {
+    match command {
+        Command::Train {
+            algo,
+            env,
+            preset,
+            steps,
+            seed,
+            out,
+            backend: backend_name,
+            eval_freq,
+            no_progress,
+        } => {
+            let device = backend(&backend_name)?.device();
+            let preset = match preset {
+                Some(path) => Preset::from_file(&path)?,
+                None => match Preset::embedded(&algo, &env) {
+                    Ok(p) => p,
+                    Err(_) => {
+                        eprintln!("note: no preset for {algo} on {env}; using the defaults");
+                        Preset {
+                            algo: algo.clone(),
+                            env: env.clone(),
+                            train: TrainConfig::default(),
+                            agent: toml::Table::new(),
+                        }
+                    }
+                },
+            };
+            let mut train = preset.train.clone();
+            if let Some(s) = steps {
+                train.total_steps = s;
+            }
+            if let Some(f) = eval_freq {
+                train.eval_freq = f;
+            }
+            train.progress = !no_progress;
+            let mut environment = env::make(&preset.env)?;
+            let mut agent = agent::build(
+                &preset.algo,
+                &preset.agent,
+                seed,
+                environment.as_ref(),
+                &device,
+            )?;
+            let seed = agent.seed();
+            let out = out.unwrap_or_else(|| {
+                PathBuf::from("runs").join(format!("{}-{}-s{seed}", preset.algo, preset.env))
+            });
+            let report = Trainer::new(train)
+                .run_dir(&out)
+                .run(agent.as_mut(), environment.as_mut())?;
+            let eval = report.final_eval.as_ref();
+            println!(
+                "{}",
+                json!({
+                    "algo": preset.algo,
+                    "env": preset.env,
+                    "seed": seed,
+                    "backend": backend_name,
+                    "steps": report.steps,
+                    "episodes": report.episodes,
+                    "wall_time_s": report.wall_time_s,
+                    "steps_per_s": report.steps_per_s,
+                    "eval_mean": eval.map(|e| e.mean),
+                    "eval_std": eval.map(|e| e.std),
+                    "checkpoint": out.join("model.safetensors"),
+                    "metrics": out.join("metrics.csv"),
+                })
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Eval {
+            checkpoint,
+            episodes,
+            seed,
+            stochastic,
+            backend: backend_name,
+        } => {
+            let device = backend(&backend_name)?.device();
+            let mut agent = agent::load(&checkpoint, &device)?;
+            let spec = checkpoint::Checkpoint::read(&checkpoint)?
+                .metadata
+                .get_json::<env::EnvSpec>(checkpoint::keys::ENV)?;
+            let mut environment = make_from_spec(&spec)?;
+            let result = evaluate(
+                agent.as_mut(),
+                environment.as_mut(),
+                episodes,
+                seed,
+                !stochastic,
+            )?;
+            println!(
+                "{}",
+                json!({
+                    "env": spec.id,
+                    "algo": agent.algorithm(),
+                    "episodes": episodes,
+                    "mean": result.mean,
+                    "std": result.std,
+                    "mean_length": result.mean_length(),
+                    "deterministic": !stochastic,
+                    "seed": seed,
+                })
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Act {
+            checkpoint,
+            obs,
+            backend: backend_name,
+        } => {
+            let device = backend(&backend_name)?.device();
+            let mut agent = agent::load(&checkpoint, &device)?;
+            let observation = parse_floats(&obs)?;
+            let info = agent.inspect(&observation)?;
+            println!("{}", serde_json::to_string(&info).expect("serialisable"));
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Export {
+            checkpoint,
+            torch_layout,
+            output,
+        } => {
+            let agent = agent::load(&checkpoint, &Backend::default().device())?;
+            if torch_layout {
+                agent.save_torch_layout(&output)?;
+            } else {
+                agent.save(&output)?;
+            }
+            println!(
+                "{}",
+                json!({ "written": output, "torch_layout": torch_layout })
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Envs { json } => {
+            for info in env::registered() {
+                if json {
+                    println!("{}", serde_json::to_string(&info).expect("serialisable"));
+                } else {
+                    println!(
+                        "{:<28} obs {:<40} act {:<24} limit {:>4}{}",
+                        info.id,
+                        info.observation_space.to_string(),
+                        info.action_space.to_string(),
+                        info.max_episode_steps,
+                        info.reward_threshold
+                            .map(|t| format!("  solved at {t}"))
+                            .unwrap_or_default()
+                    );
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Algos => {
+            for a in ALGORITHMS {
+                println!("{a}");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::CheckEnv { traces } => {
+            let mut ok = true;
+            for path in &traces {
+                match golden::check_file(path) {
+                    Ok(report) => {
+                        ok &= report.passed();
+                        println!("{}", serde_json::to_string(&report).expect("serialisable"));
+                    }
+                    Err(e) => {
+                        ok = false;
+                        println!("{}", json!({ "file": path, "error": e.to_string() }));
+                    }
+                }
+            }
+            Ok(if ok {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::from(1)
+            })
+        }
+        Command::Plot {
+            metrics,
+            output,
+            title,
+            kind,
+            smooth,
+            label,
+            reference,
+            reference_label,
+        } => {
+            let kind = match kind {
+                Kind::Auto => CurveKind::Auto,
+                Kind::Eval => CurveKind::Eval,
+                Kind::Train => CurveKind::Train,
+            };
+            let series = metrics
+                .iter()
+                .enumerate()
+                .map(|(i, path)| {
+                    let name = label.get(i).cloned().unwrap_or_else(|| run_name(path));
+                    plot::series_from_metrics(path, &name, kind, smooth)
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            let options = PlotOptions {
+                title,
+                reference: reference.map(|y| (y, reference_label)),
+                ..PlotOptions::default()
+            };
+            plot::plot(&series, &output, &options)?;
+            println!("{}", json!({ "written": output, "series": series.len() }));
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench { what } => match what {
+            BenchCommand::Envs { steps } => {
+                for result in cinder::bench::bench_all_envs(steps, 0)? {
+                    println!("{}", serde_json::to_string(&result).expect("serialisable"));
+                }
+                Ok(ExitCode::SUCCESS)
+            }
+        },
+    }
+}
+
+fn run_name(path: &Path) -> String {
+    path.parent()
+        .and_then(|p| p.file_name())
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| path.display().to_string())
+}
+
+fn parse_floats(text: &str) -> Result<Vec<f32>, Error> {
+    text.split(',')
+        .map(|s| {
+            s.trim().parse::<f32>().map_err(|_| {
+                Error::Config(cinder::config::ConfigError::Invalid {
+                    field: "obs".into(),
+                    message: format!("`{s}` is not a number"),
+                })
+            })
+        })
+        .collect()
+}

@@ -1,0 +1,103 @@
+//! Agents: one file per algorithm, all behind the object-safe [`Agent`] trait so the CLI (and
+//! any program) can drive an agent chosen by id at run time.
+
+mod random;
+mod registry;
+
+use std::path::Path;
+
+pub use random::{RandomAgent, RandomConfig};
+pub use registry::{ALGORITHMS, build, load};
+
+use crate::env::{Action, Env, Space};
+use crate::error::Result;
+use crate::train::{TrainConfig, TrainReport, Trainer};
+
+/// One transition, as the training loop hands it to [`Agent::observe`].
+#[derive(Clone, Copy, Debug)]
+pub struct Experience<'a> {
+    /// Observation the action was chosen in.
+    pub observation: &'a [f32],
+    /// The action taken.
+    pub action: &'a Action,
+    /// Reward received.
+    pub reward: f64,
+    /// Observation after the action (before any reset).
+    pub next_observation: &'a [f32],
+    /// The episode reached a terminal state.
+    pub terminated: bool,
+    /// The episode was cut by a time limit.
+    pub truncated: bool,
+}
+
+/// What [`Agent::inspect`] reports about the deterministic action.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
+pub struct ActInfo {
+    /// The deterministic action, flat (`[index]` for discrete).
+    pub action: Vec<f32>,
+    /// Q-values of each discrete action, for value-based agents.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub q_values: Option<Vec<f32>>,
+    /// The policy's mean action (before clipping), for Gaussian and deterministic policies.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean: Option<Vec<f32>>,
+}
+
+/// A loss value reported by an update: `(name, value)`.
+pub type Loss = (&'static str, f64);
+
+/// The interface every agent implements.
+///
+/// Acting: [`act`](Agent::act). Training: the shared loop ([`Trainer`], or
+/// [`learn`](Agent::learn)) calls [`explore`](Agent::explore) for each step and
+/// [`observe`](Agent::observe) with the outcome; the agent decides when to update.
+pub trait Agent: Send {
+    /// The algorithm id (`"dqn"`, `"random"`, …).
+    fn algorithm(&self) -> &'static str;
+    /// The observation space the agent was built for.
+    fn observation_space(&self) -> &Space;
+    /// The action space the agent acts in.
+    fn action_space(&self) -> &Space;
+    /// The seed the agent was built with (the training loop seeds the env with it).
+    fn seed(&self) -> u64;
+    /// Env steps trained so far.
+    fn steps_trained(&self) -> u64;
+
+    /// An action for `observation`: the policy's mode if `deterministic`, else a sample.
+    /// Observations of the wrong length or with NaN are errors.
+    fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action>;
+
+    /// The deterministic action with what the agent knows about it (Q-values, mean).
+    fn inspect(&mut self, observation: &[f32]) -> Result<ActInfo> {
+        let action = self.act(observation, true)?;
+        Ok(ActInfo {
+            action: action.to_vec(),
+            ..ActInfo::default()
+        })
+    }
+
+    /// The action to take while training (with exploration).
+    fn explore(&mut self, observation: &[f32]) -> Result<Action> {
+        self.act(observation, false)
+    }
+
+    /// Records one transition and updates if due; returns the losses of any update run.
+    fn observe(&mut self, experience: &Experience<'_>) -> Result<Vec<Loss>>;
+
+    /// Names of the losses [`observe`](Agent::observe) reports (the metrics columns).
+    fn loss_names(&self) -> Vec<&'static str> {
+        Vec::new()
+    }
+
+    /// Writes the agent as a checkpoint that rebuilds it on its own.
+    fn save(&self, path: &Path) -> Result<()>;
+
+    /// Writes the networks in PyTorch's layout (Linear weights `[out, in]`) for Python users.
+    fn save_torch_layout(&self, path: &Path) -> Result<()>;
+
+    /// Trains for `steps` env steps with the default loop settings (no files written);
+    /// use [`Trainer`] for evaluation, metrics and checkpoints.
+    fn learn(&mut self, env: &mut dyn Env, steps: u64) -> Result<TrainReport> {
+        Trainer::new(TrainConfig::steps(steps)).run(self, env)
+    }
+}

@@ -1,0 +1,55 @@
+//! Algorithm ids → constructors and loaders, for the CLI and other run-time choosers.
+
+use std::path::Path;
+
+use burn::tensor::Device;
+
+use super::{Agent, RandomAgent, RandomConfig};
+use crate::checkpoint::Checkpoint;
+use crate::config::{ConfigError, parse_table};
+use crate::env::Env;
+use crate::error::Result;
+
+/// The algorithm ids `build` and `load` know.
+pub const ALGORITHMS: &[&str] = &[RandomAgent::ID];
+
+fn unknown(algo: &str) -> ConfigError {
+    ConfigError::UnknownAlgorithm {
+        algo: algo.to_string(),
+        known: ALGORITHMS.join(", "),
+    }
+}
+
+/// Builds a fresh agent of `algo` for `env` from its `[agent]` config table (defaults for
+/// missing keys), with `seed` overriding the table's seed when given.
+pub fn build(
+    algo: &str,
+    config: &toml::Table,
+    seed: Option<u64>,
+    env: &dyn Env,
+    device: &Device,
+) -> Result<Box<dyn Agent>> {
+    let _ = device;
+    let source = format!("[agent] config of {algo}");
+    let mut table = config.clone();
+    if let Some(seed) = seed {
+        table.insert("seed".into(), toml::Value::Integer(seed as i64));
+    }
+    match algo {
+        RandomAgent::ID => {
+            let config: RandomConfig = parse_table(&table, &source)?;
+            Ok(Box::new(RandomAgent::new(config, env)))
+        }
+        other => Err(unknown(other).into()),
+    }
+}
+
+/// Rebuilds the agent saved at `path`, whatever its algorithm.
+pub fn load(path: &Path, device: &Device) -> Result<Box<dyn Agent>> {
+    let _ = device;
+    let ckpt = Checkpoint::read(path)?;
+    match ckpt.metadata.algorithm()? {
+        RandomAgent::ID => Ok(Box::new(RandomAgent::load(path)?)),
+        other => Err(unknown(other).into()),
+    }
+}

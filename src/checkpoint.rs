@@ -1,0 +1,349 @@
+//! Checkpoints: an agent's networks in one `.safetensors` file whose header metadata holds
+//! everything needed to rebuild the agent (algorithm, env spec, spaces, config, step, version).
+//!
+//! Tensor names are Burn's field paths (`q.layers.0.weight`, …), so Python's
+//! `safetensors.numpy.load_file` opens the file directly; [`export_torch_layout`] rewrites it
+//! in PyTorch's layout (Linear weights `[out, in]`). Writes are atomic: the file is written to a
+//! temporary sibling, synced, and renamed over the target, so a crash never leaves a torn
+//! checkpoint and an existing one survives a failed save.
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use burn::store::{BurnToPyTorchAdapter, ModuleSnapshot, SafetensorsStore};
+use safetensors::SafeTensors;
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+/// Format tag written to every checkpoint.
+pub const FORMAT: &str = "cinder-checkpoint/1";
+
+/// Metadata keys.
+pub mod keys {
+    /// Format tag ([`super::FORMAT`]).
+    pub const FORMAT: &str = "cinder.format";
+    /// The crate version that wrote the file.
+    pub const VERSION: &str = "cinder.version";
+    /// Algorithm id (`dqn`, `ddpg`, …).
+    pub const ALGORITHM: &str = "cinder.algorithm";
+    /// The env's [`EnvSpec`](crate::env::EnvSpec) as JSON.
+    pub const ENV: &str = "cinder.env";
+    /// Observation space as JSON.
+    pub const OBSERVATION_SPACE: &str = "cinder.observation_space";
+    /// Action space as JSON.
+    pub const ACTION_SPACE: &str = "cinder.action_space";
+    /// The agent's full config (network sizes and hyperparameters) as JSON.
+    pub const CONFIG: &str = "cinder.config";
+    /// Environment steps trained.
+    pub const STEP: &str = "cinder.step";
+    /// The training seed.
+    pub const SEED: &str = "cinder.seed";
+    /// Layout of the tensors: `burn` (Linear `[in, out]`) or `pytorch` (`[out, in]`).
+    pub const LAYOUT: &str = "cinder.layout";
+}
+
+/// Errors reading or writing checkpoints.
+#[derive(thiserror::Error, Debug)]
+pub enum CheckpointError {
+    /// The file could not be read or written.
+    #[error("checkpoint I/O on {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The file is not a valid safetensors file (truncated, corrupt, or another format).
+    #[error("{path} is not a valid safetensors file: {message}")]
+    Corrupt {
+        /// The file.
+        path: PathBuf,
+        /// What the parser said.
+        message: String,
+    },
+    /// A safetensors file that was not written by cinder, or lacks a needed key.
+    #[error("{path} has no `{key}` metadata: not a cinder checkpoint or an incomplete one")]
+    MissingMetadata {
+        /// The file.
+        path: PathBuf,
+        /// The missing key.
+        key: String,
+    },
+    /// A metadata value that does not parse.
+    #[error("{path}: metadata `{key}` is invalid: {message}")]
+    BadMetadata {
+        /// The file.
+        path: PathBuf,
+        /// The key.
+        key: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A checkpoint of another algorithm than the one asked for.
+    #[error("{path} holds a `{found}` agent, not `{expected}`")]
+    WrongAlgorithm {
+        /// The file.
+        path: PathBuf,
+        /// Algorithm asked for.
+        expected: String,
+        /// Algorithm in the file.
+        found: String,
+    },
+    /// The tensors do not fit the network described by the metadata.
+    #[error("{path}: tensors do not match the agent's architecture: {message}")]
+    Architecture {
+        /// The file.
+        path: PathBuf,
+        /// Missing, unexpected or mis-shaped tensors.
+        message: String,
+    },
+    /// Serialising the networks failed.
+    #[error("could not serialise the networks: {0}")]
+    Serialize(String),
+}
+
+/// A checkpoint's metadata: string keys to string values (the safetensors header's
+/// `__metadata__`).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Metadata {
+    entries: BTreeMap<String, String>,
+    path: PathBuf,
+}
+
+impl Metadata {
+    /// Fresh metadata for an agent of `algorithm`, with the format tag and crate version.
+    pub fn new(algorithm: &str) -> Self {
+        let mut m = Self::default();
+        m.insert(keys::FORMAT, FORMAT);
+        m.insert(keys::VERSION, env!("CARGO_PKG_VERSION"));
+        m.insert(keys::ALGORITHM, algorithm);
+        m.insert(keys::LAYOUT, "burn");
+        m
+    }
+
+    /// Sets a string value.
+    pub fn insert(&mut self, key: &str, value: impl Into<String>) {
+        self.entries.insert(key.to_string(), value.into());
+    }
+
+    /// Sets a value serialised as JSON.
+    pub fn insert_json<T: Serialize>(&mut self, key: &str, value: &T) {
+        let json = serde_json::to_string(value).expect("metadata values serialise");
+        self.insert(key, json);
+    }
+
+    /// A string value.
+    pub fn get(&self, key: &str) -> Result<&str, CheckpointError> {
+        self.entries
+            .get(key)
+            .map(String::as_str)
+            .ok_or_else(|| CheckpointError::MissingMetadata {
+                path: self.path.clone(),
+                key: key.to_string(),
+            })
+    }
+
+    /// A value parsed from JSON.
+    pub fn get_json<T: DeserializeOwned>(&self, key: &str) -> Result<T, CheckpointError> {
+        serde_json::from_str(self.get(key)?).map_err(|e| CheckpointError::BadMetadata {
+            path: self.path.clone(),
+            key: key.to_string(),
+            message: e.to_string(),
+        })
+    }
+
+    /// The algorithm id.
+    pub fn algorithm(&self) -> Result<&str, CheckpointError> {
+        self.get(keys::ALGORITHM)
+    }
+
+    /// Fails unless the file holds an agent of `expected`.
+    pub fn expect_algorithm(&self, expected: &str) -> Result<(), CheckpointError> {
+        let found = self.algorithm()?;
+        if found == expected {
+            Ok(())
+        } else {
+            Err(CheckpointError::WrongAlgorithm {
+                path: self.path.clone(),
+                expected: expected.to_string(),
+                found: found.to_string(),
+            })
+        }
+    }
+
+    /// All entries.
+    pub fn entries(&self) -> &BTreeMap<String, String> {
+        &self.entries
+    }
+
+    /// The file this metadata was read from (empty for fresh metadata).
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+/// A checkpoint read into memory: its metadata and its validated bytes.
+#[derive(Clone, Debug)]
+pub struct Checkpoint {
+    /// The header metadata.
+    pub metadata: Metadata,
+    bytes: Vec<u8>,
+}
+
+impl Checkpoint {
+    /// Reads and validates `path`: the whole safetensors structure is checked (so truncated
+    /// and foreign files are reported here) and the cinder format tag must be present.
+    pub fn read(path: &Path) -> Result<Self, CheckpointError> {
+        let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let corrupt = |e: safetensors::SafeTensorError| CheckpointError::Corrupt {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        };
+        SafeTensors::deserialize(&bytes).map_err(corrupt)?;
+        let (_, header) = SafeTensors::read_metadata(&bytes).map_err(corrupt)?;
+        let entries: BTreeMap<String, String> = header
+            .metadata()
+            .clone()
+            .unwrap_or_default()
+            .into_iter()
+            .collect();
+        let metadata = Metadata {
+            entries,
+            path: path.to_path_buf(),
+        };
+        if metadata.get(keys::FORMAT)? != FORMAT {
+            return Err(CheckpointError::BadMetadata {
+                path: path.to_path_buf(),
+                key: keys::FORMAT.into(),
+                message: format!("expected `{FORMAT}`"),
+            });
+        }
+        if metadata.get(keys::LAYOUT).unwrap_or("burn") != "burn" {
+            return Err(CheckpointError::BadMetadata {
+                path: path.to_path_buf(),
+                key: keys::LAYOUT.into(),
+                message: "a PyTorch-layout export is for Python; load the original checkpoint"
+                    .into(),
+            });
+        }
+        Ok(Self { metadata, bytes })
+    }
+
+    /// Loads the tensors into `module`, which must have exactly the file's tensors (names,
+    /// shapes); anything missing, extra or mis-shaped is an [`CheckpointError::Architecture`].
+    pub fn load_into<M: Module>(&self, module: M) -> Result<M, CheckpointError> {
+        let path = self.metadata.path.clone();
+        let mut module = module;
+        let mut store = SafetensorsStore::from_bytes(Some(self.bytes.clone()));
+        let arch = |message: String| CheckpointError::Architecture {
+            path: path.clone(),
+            message,
+        };
+        let result = module
+            .load_from(&mut store)
+            .map_err(|e| arch(e.to_string()))?;
+        if !result.errors.is_empty() {
+            let list: Vec<String> = result.errors.iter().map(|e| format!("{e:?}")).collect();
+            return Err(arch(list.join("; ")));
+        }
+        if !result.missing.is_empty() {
+            let list: Vec<&str> = result.missing.iter().map(|(p, _)| p.as_str()).collect();
+            return Err(arch(format!("missing tensors: {}", list.join(", "))));
+        }
+        if !result.unused.is_empty() {
+            return Err(arch(format!(
+                "unexpected tensors: {}",
+                result.unused.join(", ")
+            )));
+        }
+        Ok(module)
+    }
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
+    move |source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Writes `bytes` to `path` atomically: a temporary sibling, fsync, rename.
+pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    let file_name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "checkpoint".into());
+    let tmp = dir.join(format!(".{file_name}.{}.tmp", std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.map_err(io_err(path))
+}
+
+fn serialize_module<M: Module>(
+    module: &M,
+    metadata: &Metadata,
+    torch_layout: bool,
+) -> Result<Vec<u8>, CheckpointError> {
+    let mut store = SafetensorsStore::from_bytes(None);
+    for (k, v) in &metadata.entries {
+        store = store.metadata(k.clone(), v.clone());
+    }
+    if torch_layout {
+        store = store
+            .with_to_adapter(BurnToPyTorchAdapter)
+            .metadata(keys::LAYOUT, "pytorch");
+    }
+    module
+        .save_into(&mut store)
+        .map_err(|e| CheckpointError::Serialize(e.to_string()))?;
+    store
+        .get_bytes()
+        .map_err(|e| CheckpointError::Serialize(e.to_string()))
+}
+
+/// Saves `module`'s parameters with `metadata` to `path`, atomically.
+pub fn save<M: Module>(
+    module: &M,
+    metadata: &Metadata,
+    path: &Path,
+) -> Result<(), CheckpointError> {
+    let bytes = serialize_module(module, metadata, false)?;
+    atomic_write(path, &bytes)
+}
+
+/// Saves a checkpoint that has metadata and no tensors (agents without networks).
+pub fn save_metadata_only(metadata: &Metadata, path: &Path) -> Result<(), CheckpointError> {
+    let info: HashMap<String, String> = metadata.entries.clone().into_iter().collect();
+    let empty: Vec<(String, safetensors::tensor::TensorView<'_>)> = Vec::new();
+    let bytes = safetensors::serialize(empty, Some(info))
+        .map_err(|e| CheckpointError::Serialize(e.to_string()))?;
+    atomic_write(path, &bytes)
+}
+
+/// Writes `module` to `path` in PyTorch's layout (Linear weights `[out, in]`, as
+/// `torch.nn.Linear.weight`), with the same metadata plus `cinder.layout = pytorch`.
+pub fn save_torch_layout<M: Module>(
+    module: &M,
+    metadata: &Metadata,
+    path: &Path,
+) -> Result<(), CheckpointError> {
+    let bytes = serialize_module(module, metadata, true)?;
+    atomic_write(path, &bytes)
+}

@@ -1,0 +1,222 @@
+//! Presets (TOML files under `models/presets/`, embedded in the binary) and run-time backend
+//! choice.
+//!
+//! A preset names an algorithm and an env and holds two tables: `[train]` for the training
+//! loop ([`TrainConfig`](crate::train::TrainConfig)) and `[agent]` for the algorithm's own
+//! config (network sizes, hyperparameters, seed):
+//!
+//! ```toml
+//! algo = "dqn"
+//! env = "CartPole-v1"
+//! [train]
+//! total_steps = 50000
+//! [agent]
+//! learning_rate = 2.3e-3
+//! ```
+
+use std::fmt;
+use std::path::Path;
+use std::str::FromStr;
+
+use burn::tensor::Device;
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+use crate::train::TrainConfig;
+
+/// Errors in configs and presets.
+#[derive(thiserror::Error, Debug, Clone, PartialEq)]
+pub enum ConfigError {
+    /// TOML that does not parse or does not fit the config's fields.
+    #[error("invalid config{}: {message}", source_name.as_ref().map(|s| format!(" in {s}")).unwrap_or_default())]
+    Parse {
+        /// File or preset name, if known.
+        source_name: Option<String>,
+        /// The parser's message.
+        message: String,
+    },
+    /// A value out of its valid range.
+    #[error("invalid value for `{field}`: {message}")]
+    Invalid {
+        /// The field.
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// No algorithm with this id.
+    #[error("unknown algorithm `{algo}`; known algorithms: {known}")]
+    UnknownAlgorithm {
+        /// The id given.
+        algo: String,
+        /// Valid ids, comma-separated.
+        known: String,
+    },
+    /// No embedded preset for this pair.
+    #[error("no preset for {algo} on {env}; presets: {known}")]
+    NoPreset {
+        /// Algorithm id.
+        algo: String,
+        /// Env id.
+        env: String,
+        /// The embedded presets.
+        known: String,
+    },
+    /// An unknown backend name.
+    #[error("unknown backend `{0}`; choose flex or ndarray")]
+    UnknownBackend(String),
+    /// A preset file that cannot be read.
+    #[error("cannot read {path}: {message}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        message: String,
+    },
+}
+
+/// A CPU backend for Burn, chosen at run time.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    /// burn-flex: pure-Rust gemm and SIMD; the faster one here (docs/performance.md).
+    #[default]
+    Flex,
+    /// burn-ndarray.
+    Ndarray,
+}
+
+impl Backend {
+    /// The backend's (non-autodiff) device; agents derive their autodiff device from it.
+    pub fn device(self) -> Device {
+        match self {
+            Backend::Flex => Device::flex(),
+            // Deprecated upstream in favour of flex, but part of the user's stack: kept, tested.
+            #[allow(deprecated)]
+            Backend::Ndarray => Device::ndarray(),
+        }
+    }
+}
+
+impl FromStr for Backend {
+    type Err = ConfigError;
+    fn from_str(s: &str) -> Result<Self, ConfigError> {
+        match s.to_ascii_lowercase().as_str() {
+            "flex" => Ok(Backend::Flex),
+            "ndarray" => Ok(Backend::Ndarray),
+            _ => Err(ConfigError::UnknownBackend(s.to_string())),
+        }
+    }
+}
+
+impl fmt::Display for Backend {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Backend::Flex => "flex",
+            Backend::Ndarray => "ndarray",
+        })
+    }
+}
+
+/// A parsed preset.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Preset {
+    /// Algorithm id.
+    pub algo: String,
+    /// Env id.
+    pub env: String,
+    /// Training-loop settings.
+    #[serde(default)]
+    pub train: TrainConfig,
+    /// The algorithm's config table (parsed by the algorithm).
+    #[serde(default)]
+    pub agent: toml::Table,
+}
+
+/// The presets shipped in `models/presets/`, embedded at build time: (file stem, TOML).
+pub const PRESETS: &[(&str, &str)] = &[(
+    "random-CartPole-v1",
+    include_str!("../models/presets/random-CartPole-v1.toml"),
+)];
+
+impl Preset {
+    /// Parses preset TOML; `source_name` names it in errors.
+    pub fn parse(text: &str, source_name: &str) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Parse {
+            source_name: Some(source_name.to_string()),
+            message: e.to_string(),
+        })
+    }
+
+    /// Reads a preset file.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// The embedded preset `<algo>-<env>`.
+    pub fn embedded(algo: &str, env: &str) -> Result<Self, ConfigError> {
+        let name = format!("{algo}-{env}");
+        match PRESETS.iter().find(|(n, _)| *n == name) {
+            Some((n, text)) => Self::parse(text, &format!("preset {n}")),
+            None => Err(ConfigError::NoPreset {
+                algo: algo.to_string(),
+                env: env.to_string(),
+                known: PRESETS
+                    .iter()
+                    .map(|(n, _)| *n)
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            }),
+        }
+    }
+
+    /// The `[agent]` table as an algorithm's config type (unknown keys are errors when the
+    /// type denies them).
+    pub fn agent_config<T: DeserializeOwned>(&self) -> Result<T, ConfigError> {
+        parse_table(
+            &self.agent,
+            &format!("[agent] of {}-{}", self.algo, self.env),
+        )
+    }
+}
+
+/// Parses a TOML table into a config type.
+pub fn parse_table<T: DeserializeOwned>(
+    table: &toml::Table,
+    source_name: &str,
+) -> Result<T, ConfigError> {
+    toml::Value::Table(table.clone())
+        .try_into()
+        .map_err(|e: toml::de::Error| ConfigError::Parse {
+            source_name: Some(source_name.to_string()),
+            message: e.to_string(),
+        })
+}
+
+/// Checks `value > 0`.
+pub fn positive(field: &str, value: f64) -> Result<(), ConfigError> {
+    if value > 0.0 && value.is_finite() {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid {
+            field: field.into(),
+            message: format!("must be positive, got {value}"),
+        })
+    }
+}
+
+/// Checks `low ≤ value ≤ high`.
+pub fn in_range(field: &str, value: f64, low: f64, high: f64) -> Result<(), ConfigError> {
+    if (low..=high).contains(&value) {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid {
+            field: field.into(),
+            message: format!("must be in [{low}, {high}], got {value}"),
+        })
+    }
+}

@@ -1,0 +1,84 @@
+//! The crate-wide error type.
+
+use crate::checkpoint::CheckpointError;
+use crate::config::ConfigError;
+use crate::env::EnvError;
+
+/// Anything that can go wrong building, training, running or saving an agent.
+#[derive(thiserror::Error, Debug)]
+pub enum Error {
+    /// From an environment (bad action, unknown id, …).
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// From reading or writing a checkpoint.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    /// From a config or preset.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// An observation of the wrong length for the agent.
+    #[error("observation has {got} values but the agent expects {expected}")]
+    ObservationShape {
+        /// Length the agent was built for.
+        expected: usize,
+        /// Length given.
+        got: usize,
+    },
+    /// An observation with NaN or infinite values.
+    #[error("observation component {index} is not finite ({value})")]
+    NonFiniteObservation {
+        /// First bad component.
+        index: usize,
+        /// Its value.
+        value: f32,
+    },
+    /// A loss became NaN or infinite: training stopped.
+    #[error("loss `{name}` became {value} at step {step}: training stopped")]
+    NonFiniteLoss {
+        /// Which loss.
+        name: String,
+        /// Its value.
+        value: f64,
+        /// The env step.
+        step: u64,
+    },
+    /// The agent cannot work with the env's spaces.
+    #[error("{algorithm} cannot handle {what}")]
+    UnsupportedSpace {
+        /// Algorithm id.
+        algorithm: String,
+        /// The space problem.
+        what: String,
+    },
+    /// File I/O outside checkpoints (metrics, plots, configs).
+    #[error("I/O on {path}: {source}")]
+    Io {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// A plot could not be drawn.
+    #[error("plot: {0}")]
+    Plot(String),
+}
+
+/// `Result` with the crate's [`Error`].
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Checks an observation against the expected length and for finiteness.
+pub fn check_observation(observation: &[f32], expected: usize) -> Result<()> {
+    if observation.len() != expected {
+        return Err(Error::ObservationShape {
+            expected,
+            got: observation.len(),
+        });
+    }
+    match observation.iter().position(|v| !v.is_finite()) {
+        Some(index) => Err(Error::NonFiniteObservation {
+            index,
+            value: observation[index],
+        }),
+        None => Ok(()),
+    }
+}

@@ -1,0 +1,133 @@
+use burn::module::{Module, Param};
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation;
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::{Rng, RngExt};
+use serde::{Deserialize, Serialize};
+
+/// A hidden-layer nonlinearity.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Activation {
+    /// `max(0, x)`, SB3's default for off-policy agents.
+    #[default]
+    Relu,
+    /// `tanh(x)`, SB3's default for on-policy agents.
+    Tanh,
+    /// `x` for `x > 0`, `eˣ − 1` otherwise.
+    Elu,
+    /// Gaussian error linear unit.
+    Gelu,
+    /// No nonlinearity.
+    Identity,
+}
+
+impl Activation {
+    /// Applies the nonlinearity.
+    pub fn apply<const D: usize>(self, x: Tensor<D>) -> Tensor<D> {
+        match self {
+            Activation::Relu => activation::relu(x),
+            Activation::Tanh => activation::tanh(x),
+            Activation::Elu => activation::elu(x, 1.0),
+            Activation::Gelu => activation::gelu(x),
+            Activation::Identity => x,
+        }
+    }
+}
+
+/// A linear layer `y = x W + b` (Burn stores `W` as `[in, out]`) initialised as PyTorch's
+/// `nn.Linear`: `W, b ~ U(−1/√in, 1/√in)`, drawn from `rng` so a seed fixes the network on
+/// every backend.
+pub fn linear(d_in: usize, d_out: usize, rng: &mut impl Rng, device: &Device) -> Linear {
+    let bound = 1.0 / (d_in as f32).sqrt();
+    let mut uniform = |n: usize| -> Vec<f32> {
+        (0..n)
+            .map(|_| bound * (2.0 * rng.random::<f32>() - 1.0))
+            .collect()
+    };
+    let weight = Tensor::<2>::from_data(
+        TensorData::new(uniform(d_in * d_out), [d_in, d_out]),
+        device,
+    );
+    let bias = Tensor::<1>::from_data(TensorData::new(uniform(d_out), [d_out]), device);
+    let mut layer = LinearConfig::new(d_in, d_out).init(device);
+    layer.weight = Param::from_tensor(weight);
+    layer.bias = Some(Param::from_tensor(bias));
+    layer
+}
+
+/// Sizes and nonlinearities of an [`Mlp`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MlpConfig {
+    /// Input width.
+    pub input: usize,
+    /// Hidden widths, e.g. `[256, 256]`.
+    pub hidden: Vec<usize>,
+    /// Output width.
+    pub output: usize,
+    /// Nonlinearity after each hidden layer.
+    #[serde(default)]
+    pub activation: Activation,
+}
+
+impl MlpConfig {
+    /// A config.
+    pub fn new(input: usize, hidden: &[usize], output: usize, activation: Activation) -> Self {
+        Self {
+            input,
+            hidden: hidden.to_vec(),
+            output,
+            activation,
+        }
+    }
+
+    /// Builds the network with weights drawn from `rng`.
+    pub fn init(&self, rng: &mut impl Rng, device: &Device) -> Mlp {
+        let mut widths = vec![self.input];
+        widths.extend(&self.hidden);
+        widths.push(self.output);
+        let layers = widths
+            .windows(2)
+            .map(|w| linear(w[0], w[1], rng, device))
+            .collect();
+        Mlp {
+            layers,
+            activation: self.activation,
+        }
+    }
+}
+
+/// A multilayer perceptron: linear layers with a nonlinearity between them (none after the
+/// last). Parameters are named `layers.{i}.weight` / `layers.{i}.bias` in checkpoints.
+#[derive(Module, Debug)]
+pub struct Mlp {
+    /// The linear layers, input first.
+    pub layers: Vec<Linear>,
+    /// The hidden nonlinearity.
+    #[module(skip)]
+    pub activation: Activation,
+}
+
+impl Mlp {
+    /// `[batch, input] → [batch, output]` (any leading dimensions work).
+    pub fn forward<const D: usize>(&self, mut x: Tensor<D>) -> Tensor<D> {
+        let last = self.layers.len() - 1;
+        for (i, layer) in self.layers.iter().enumerate() {
+            x = layer.forward(x);
+            if i < last {
+                x = self.activation.apply(x);
+            }
+        }
+        x
+    }
+
+    /// Input width.
+    pub fn input_dim(&self) -> usize {
+        self.layers[0].weight.dims()[0]
+    }
+
+    /// Output width.
+    pub fn output_dim(&self) -> usize {
+        self.layers[self.layers.len() - 1].weight.dims()[1]
+    }
+}

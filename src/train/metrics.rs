@@ -1,0 +1,144 @@
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use crate::error::{Error, Result};
+
+/// The fixed leading columns of `metrics.csv`; loss columns follow, one per loss name.
+pub const COLUMNS: [&str; 8] = [
+    "kind",
+    "step",
+    "episode",
+    "return",
+    "length",
+    "eval_std",
+    "time_s",
+    "steps_per_s",
+];
+
+/// One row of `metrics.csv`: a finished training episode (`kind = train`) or a
+/// deterministic evaluation (`kind = eval`, `return` = mean over its episodes).
+#[derive(Clone, Debug, PartialEq)]
+pub struct MetricsRow {
+    /// `"train"` or `"eval"`.
+    pub kind: &'static str,
+    /// Env steps so far.
+    pub step: u64,
+    /// Training episodes finished so far.
+    pub episode: u64,
+    /// Episode return, or the evaluation mean.
+    pub episode_return: f64,
+    /// Episode length, or the evaluation's mean length.
+    pub length: f64,
+    /// Evaluation standard deviation (empty for train rows).
+    pub eval_std: Option<f64>,
+    /// Wall time since training started.
+    pub time_s: f64,
+    /// Env steps per second since training started.
+    pub steps_per_s: f64,
+    /// Mean of each loss since the previous train row (empty when no update ran).
+    pub losses: Vec<Option<f64>>,
+}
+
+/// Writes `metrics.csv` rows as training goes, flushing each so a stopped run keeps them.
+pub struct MetricsWriter {
+    out: BufWriter<File>,
+    path: PathBuf,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
+    move |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+impl MetricsWriter {
+    /// Creates `path` with the header for these loss names.
+    pub fn create(path: &Path, loss_names: &[&str]) -> Result<Self> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(io(dir))?;
+        }
+        let file = File::create(path).map_err(io(path))?;
+        let mut out = BufWriter::new(file);
+        let mut header: Vec<String> = COLUMNS.iter().map(|c| c.to_string()).collect();
+        header.extend(loss_names.iter().map(|n| format!("loss_{n}")));
+        writeln!(out, "{}", header.join(",")).map_err(io(path))?;
+        Ok(Self {
+            out,
+            path: path.to_path_buf(),
+        })
+    }
+
+    /// Appends a row.
+    pub fn write(&mut self, row: &MetricsRow) -> Result<()> {
+        let opt = |v: Option<f64>| v.map(|x| format!("{x}")).unwrap_or_default();
+        let mut fields = vec![
+            row.kind.to_string(),
+            row.step.to_string(),
+            row.episode.to_string(),
+            format!("{}", row.episode_return),
+            format!("{}", row.length),
+            opt(row.eval_std),
+            format!("{:.3}", row.time_s),
+            format!("{:.1}", row.steps_per_s),
+        ];
+        fields.extend(row.losses.iter().map(|l| opt(*l)));
+        writeln!(self.out, "{}", fields.join(",")).map_err(io(&self.path))?;
+        self.out.flush().map_err(io(&self.path))
+    }
+}
+
+/// A `metrics.csv` read back: its rows as (kind, step, return) plus the loss columns' names.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct MetricsTable {
+    /// `(kind, step, return)` per row.
+    pub rows: Vec<(String, u64, f64)>,
+}
+
+impl MetricsTable {
+    /// Reads a `metrics.csv` written by [`MetricsWriter`].
+    pub fn read(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(io(path))?;
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+        let col = |name: &str| header.iter().position(|h| *h == name);
+        let (Some(kind), Some(step), Some(ret)) = (col("kind"), col("step"), col("return")) else {
+            return Err(Error::Plot(format!(
+                "{} is not a cinder metrics.csv (no kind/step/return columns)",
+                path.display()
+            )));
+        };
+        let mut rows = Vec::new();
+        for (n, line) in lines.enumerate() {
+            let f: Vec<&str> = line.split(',').collect();
+            let parsed = (|| {
+                Some((
+                    f.get(kind)?.to_string(),
+                    f.get(step)?.parse().ok()?,
+                    f.get(ret)?.parse().ok()?,
+                ))
+            })();
+            match parsed {
+                Some(row) => rows.push(row),
+                None => {
+                    return Err(Error::Plot(format!(
+                        "{}: line {} is malformed",
+                        path.display(),
+                        n + 2
+                    )));
+                }
+            }
+        }
+        Ok(Self { rows })
+    }
+
+    /// `(step, value)` points of one kind of row.
+    pub fn series(&self, kind: &str) -> Vec<(u64, f64)> {
+        self.rows
+            .iter()
+            .filter(|(k, _, _)| k == kind)
+            .map(|(_, s, r)| (*s, *r))
+            .collect()
+    }
+}
