@@ -133,11 +133,9 @@ pub struct Preset {
     pub agent: toml::Table,
 }
 
-/// The presets shipped in `models/presets/`, embedded at build time: (file stem, TOML).
-pub const PRESETS: &[(&str, &str)] = &[(
-    "random-CartPole-v1",
-    include_str!("../models/presets/random-CartPole-v1.toml"),
-)];
+/// The presets shipped in `models/presets/`, embedded at build time by build.rs:
+/// (file stem, TOML), sorted by name.
+pub const PRESETS: &[(&str, &str)] = include!(concat!(env!("OUT_DIR"), "/presets.rs"));
 
 impl Preset {
     /// Parses preset TOML; `source_name` names it in errors.

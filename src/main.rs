@@ -196,7 +196,7 @@ fn run(command: Command) -> Result<ExitCode, Error> {
                 Some(path) => Preset::from_file(&path)?,
                 None => match Preset::embedded(&algo, &env) {
                     Ok(p) => p,
-                    Err(_) => {
+                    Err(cinder::config::ConfigError::NoPreset { .. }) => {
                         eprintln!("note: no preset for {algo} on {env}; using the defaults");
                         Preset {
                             algo: algo.clone(),
@@ -205,6 +205,7 @@ fn run(command: Command) -> Result<ExitCode, Error> {
                             agent: toml::Table::new(),
                         }
                     }
+                    Err(e) => return Err(e.into()),
                 },
             };
             let mut train = preset.train.clone();

@@ -1,16 +1,18 @@
 //! Agents: one file per algorithm, all behind the object-safe [`Agent`] trait so the CLI (and
 //! any program) can drive an agent chosen by id at run time.
 
+pub mod dqn;
 mod random;
 mod registry;
 
 use std::path::Path;
 
+pub use dqn::{Dqn, DqnConfig};
 pub use random::{RandomAgent, RandomConfig};
 pub use registry::{ALGORITHMS, build, load};
 
 use crate::env::{Action, Env, Space};
-use crate::error::Result;
+use crate::error::{Error, Result, check_observation};
 use crate::train::{TrainConfig, TrainReport, Trainer};
 
 /// One transition, as the training loop hands it to [`Agent::observe`].
@@ -63,6 +65,12 @@ pub trait Agent: Send {
     /// Env steps trained so far.
     fn steps_trained(&self) -> u64;
 
+    /// Called by the training loop before it runs `total_steps` more steps (schedules such
+    /// as DQN's ε are fractions of the run).
+    fn begin_training(&mut self, total_steps: u64) {
+        let _ = total_steps;
+    }
+
     /// An action for `observation`: the policy's mode if `deterministic`, else a sample.
     /// Observations of the wrong length or with NaN are errors.
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action>;
@@ -99,5 +107,54 @@ pub trait Agent: Send {
     /// use [`Trainer`] for evaluation, metrics and checkpoints.
     fn learn(&mut self, env: &mut dyn Env, steps: u64) -> Result<TrainReport> {
         Trainer::new(TrainConfig::steps(steps)).run(self, env)
+    }
+}
+
+/// Turns env observations into network inputs: Box observations pass through (checked for
+/// length and finiteness); a `Discrete(n)` observation (one index) becomes a one-hot vector.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ObservationEncoder {
+    space: Space,
+}
+
+impl ObservationEncoder {
+    /// An encoder for observations of `space`.
+    pub fn new(space: &Space) -> Self {
+        Self {
+            space: space.clone(),
+        }
+    }
+
+    /// Width of the encoded input.
+    pub fn dim(&self) -> usize {
+        match self.space {
+            Space::Discrete(n) => n,
+            Space::Box { .. } => self.space.flat_dim(),
+        }
+    }
+
+    /// Checks an observation without encoding it.
+    pub fn check(&self, observation: &[f32]) -> Result<()> {
+        check_observation(observation, self.space.flat_dim())?;
+        if let Space::Discrete(n) = self.space {
+            let v = observation[0];
+            if v < 0.0 || v.fract() != 0.0 || v as usize >= n {
+                return Err(Error::Env(crate::env::EnvError::NotAnIndex { value: v, n }));
+            }
+        }
+        Ok(())
+    }
+
+    /// The network input for one observation.
+    pub fn encode_one(&self, observation: &[f32]) -> Result<Vec<f32>> {
+        self.check(observation)?;
+        Ok(match self.space {
+            Space::Discrete(n) => {
+                let mut one_hot = vec![0.0; n];
+                one_hot[observation[0] as usize] = 1.0;
+                one_hot
+            }
+            Space::Box { .. } => observation.to_vec(),
+        })
     }
 }

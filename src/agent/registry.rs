@@ -4,14 +4,14 @@ use std::path::Path;
 
 use burn::tensor::Device;
 
-use super::{Agent, RandomAgent, RandomConfig};
+use super::{Agent, Dqn, DqnConfig, RandomAgent, RandomConfig};
 use crate::checkpoint::Checkpoint;
 use crate::config::{ConfigError, parse_table};
 use crate::env::Env;
 use crate::error::Result;
 
 /// The algorithm ids `build` and `load` know.
-pub const ALGORITHMS: &[&str] = &[RandomAgent::ID];
+pub const ALGORITHMS: &[&str] = &[Dqn::ID, RandomAgent::ID];
 
 fn unknown(algo: &str) -> ConfigError {
     ConfigError::UnknownAlgorithm {
@@ -29,13 +29,16 @@ pub fn build(
     env: &dyn Env,
     device: &Device,
 ) -> Result<Box<dyn Agent>> {
-    let _ = device;
     let source = format!("[agent] config of {algo}");
     let mut table = config.clone();
     if let Some(seed) = seed {
         table.insert("seed".into(), toml::Value::Integer(seed as i64));
     }
     match algo {
+        Dqn::ID => {
+            let config: DqnConfig = parse_table(&table, &source)?;
+            Ok(Box::new(Dqn::new(config, env, device)?))
+        }
         RandomAgent::ID => {
             let config: RandomConfig = parse_table(&table, &source)?;
             Ok(Box::new(RandomAgent::new(config, env)))
@@ -46,9 +49,9 @@ pub fn build(
 
 /// Rebuilds the agent saved at `path`, whatever its algorithm.
 pub fn load(path: &Path, device: &Device) -> Result<Box<dyn Agent>> {
-    let _ = device;
     let ckpt = Checkpoint::read(path)?;
     match ckpt.metadata.algorithm()? {
+        Dqn::ID => Ok(Box::new(Dqn::load(path, device)?)),
         RandomAgent::ID => Ok(Box::new(RandomAgent::load(path)?)),
         other => Err(unknown(other).into()),
     }

@@ -9,3 +9,13 @@ mod target;
 pub use clip::clip_grad_norm;
 pub use mlp::{Activation, Mlp, MlpConfig, linear};
 pub use target::{hard_update, polyak_update};
+
+use burn::tensor::Tensor;
+
+/// Reads a float tensor back to the host as a flat row-major vector.
+pub fn to_vec<const D: usize>(tensor: Tensor<D>) -> Vec<f32> {
+    tensor
+        .into_data()
+        .try_into_vec::<f32>()
+        .expect("float tensors read back as f32")
+}

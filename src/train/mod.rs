@@ -204,6 +204,7 @@ impl<'a> Trainer<'a> {
         };
 
         let seed = agent.seed();
+        agent.begin_training(config.total_steps);
         let start = Instant::now();
         let mut obs = env.reset(Some(seed));
         let (mut episode_return, mut episode_len) = (0.0f64, 0u64);

@@ -1,0 +1,560 @@
+//! Deep Q-Network (Mnih et al. 2015), as the robotics lecture states it: approximate
+//! Q-learning with a replay buffer (decorrelated samples) and a second, target Q-network
+//! (suppresses oscillation).
+//!
+//! Each gradient step samples a minibatch `(x, u, r, x', d)` uniformly from the replay buffer
+//! and minimises `L(θ) = mean ℓ(Q_θ(x, u) − y)` with the target
+//!
+//! ```text
+//!   y = r + γ (1 − d) max_u' Q_θ⁻(x', u')                    (DQN)
+//!   y = r + γ (1 − d) Q_θ⁻(x', argmax_u' Q_θ(x', u'))        (Double DQN, van Hasselt 2016)
+//! ```
+//!
+//! where `d` is 1 only for *terminated* transitions: a time-limit truncation still bootstraps.
+//! `ℓ` is the Huber loss (SB3's default) or the square; gradients are clipped to a global norm.
+//! The target network `θ⁻` is refreshed every `target_update_interval` env steps, by a hard copy
+//! (`tau = 1`) or Polyak averaging `θ⁻ ← (1 − τ)θ⁻ + τθ`. Exploration is ε-greedy with ε moved
+//! linearly from `exploration_initial_eps` to `exploration_final_eps` over the first
+//! `exploration_fraction` of training; the first `learning_starts` steps act uniformly.
+
+use std::path::Path;
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{RngExt, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use super::{ActInfo, Agent, Experience, Loss, ObservationEncoder};
+use crate::buffer::{ReplayBatch, ReplayBuffer, Transition};
+use crate::checkpoint::{self, Checkpoint, Metadata, keys};
+use crate::config::{ConfigError, Preset, in_range, positive};
+use crate::env::{Action, Env, EnvSpec, Space};
+use crate::error::{Error, Result};
+use crate::nn::{Activation, Mlp, MlpConfig, clip_grad_norm, hard_update, polyak_update, to_vec};
+use crate::train::LinearSchedule;
+
+/// The TD loss `ℓ`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TdLoss {
+    /// Huber loss with δ = 1 (PyTorch's `smooth_l1_loss`, SB3's default).
+    #[default]
+    Huber,
+    /// Squared error.
+    Mse,
+}
+
+/// DQN hyperparameters. Defaults are Stable-Baselines3's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DqnConfig {
+    /// Seed of the network initialisation, exploration and replay sampling.
+    pub seed: u64,
+    /// Adam step size.
+    pub learning_rate: f64,
+    /// Adam's ε (PyTorch's default 1e-8; Burn's own default is 1e-5).
+    pub adam_epsilon: f64,
+    /// Replay capacity in transitions.
+    pub buffer_size: usize,
+    /// Env steps of uniform-random acting before learning starts.
+    pub learning_starts: u64,
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Target update coefficient: 1 for a hard copy, < 1 for Polyak averaging.
+    pub tau: f64,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Train every this many env steps.
+    pub train_freq: u64,
+    /// Gradient steps per training round.
+    pub gradient_steps: usize,
+    /// Update the target network every this many env steps.
+    pub target_update_interval: u64,
+    /// Fraction of training over which ε decays.
+    pub exploration_fraction: f64,
+    /// ε at the start.
+    pub exploration_initial_eps: f64,
+    /// ε after the decay.
+    pub exploration_final_eps: f64,
+    /// Global gradient-norm clip (0 disables it).
+    pub max_grad_norm: f64,
+    /// Double DQN targets.
+    pub double_dqn: bool,
+    /// TD loss.
+    pub loss: TdLoss,
+    /// Hidden layer widths of the Q-network.
+    pub net_arch: Vec<usize>,
+    /// Hidden nonlinearity.
+    pub activation: Activation,
+}
+
+impl Default for DqnConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            learning_rate: 1e-4,
+            adam_epsilon: 1e-8,
+            buffer_size: 1_000_000,
+            learning_starts: 100,
+            batch_size: 32,
+            tau: 1.0,
+            gamma: 0.99,
+            train_freq: 4,
+            gradient_steps: 1,
+            target_update_interval: 10_000,
+            exploration_fraction: 0.1,
+            exploration_initial_eps: 1.0,
+            exploration_final_eps: 0.05,
+            max_grad_norm: 10.0,
+            double_dqn: false,
+            loss: TdLoss::Huber,
+            net_arch: vec![64, 64],
+            activation: Activation::Relu,
+        }
+    }
+}
+
+impl DqnConfig {
+    /// The `[agent]` table of the embedded preset `dqn-<env>`.
+    pub fn from_preset(env: &str) -> Result<Self> {
+        Ok(Preset::embedded(Dqn::ID, env)?.agent_config()?)
+    }
+
+    /// Checks value ranges.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        positive("learning_rate", self.learning_rate)?;
+        positive("adam_epsilon", self.adam_epsilon)?;
+        positive("buffer_size", self.buffer_size as f64)?;
+        positive("batch_size", self.batch_size as f64)?;
+        positive("train_freq", self.train_freq as f64)?;
+        positive("target_update_interval", self.target_update_interval as f64)?;
+        in_range("tau", self.tau, f64::MIN_POSITIVE, 1.0)?;
+        in_range("gamma", self.gamma, 0.0, 1.0)?;
+        in_range("exploration_fraction", self.exploration_fraction, 0.0, 1.0)?;
+        in_range(
+            "exploration_initial_eps",
+            self.exploration_initial_eps,
+            0.0,
+            1.0,
+        )?;
+        in_range(
+            "exploration_final_eps",
+            self.exploration_final_eps,
+            0.0,
+            1.0,
+        )?;
+        in_range("max_grad_norm", self.max_grad_norm, 0.0, f64::INFINITY)?;
+        if self.net_arch.contains(&0) {
+            return Err(ConfigError::Invalid {
+                field: "net_arch".into(),
+                message: "layer widths must be positive".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The networks a DQN checkpoint holds (tensor names `q_net.layers.{i}.{weight,bias}`).
+#[derive(Module, Debug)]
+pub struct QNetworks {
+    /// The online Q-network `x ↦ Q_θ(x, ·)`.
+    pub q_net: Mlp,
+}
+
+/// The TD target of a batch, computed off the autodiff graph (see the module docs).
+///
+/// `next_q_target` and `next_q_online` are `[batch, actions]` Q-values of the next
+/// observations under the target and the online network; `rewards` and `terminated` are
+/// `[batch, 1]`. Without Double DQN `next_q_online` is ignored.
+pub fn td_target(
+    rewards: Tensor<2>,
+    terminated: Tensor<2>,
+    next_q_target: Tensor<2>,
+    next_q_online: Option<Tensor<2>>,
+    gamma: f64,
+) -> Tensor<2> {
+    let next_value = match next_q_online {
+        Some(online) => next_q_target.gather(1, online.argmax(1)),
+        None => next_q_target.max_dim(1),
+    };
+    let not_done = terminated.neg().add_scalar(1.0);
+    rewards + next_value * not_done.mul_scalar(gamma)
+}
+
+/// The elementwise TD loss `ℓ(x)`; Huber written as `½q² + δ(|x| − q)`, `q = min(|x|, δ)`,
+/// which equals `½x²` for `|x| ≤ δ` and `δ(|x| − ½δ)` beyond, with the same gradient.
+pub fn td_loss(error: Tensor<2>, loss: TdLoss) -> Tensor<1> {
+    match loss {
+        TdLoss::Mse => error.powi_scalar(2).mean(),
+        TdLoss::Huber => {
+            let abs = error.abs();
+            let quad = abs.clone().clamp_max(1.0);
+            (quad.clone().powi_scalar(2).mul_scalar(0.5) + (abs - quad)).mean()
+        }
+    }
+}
+
+/// A DQN agent for a `Discrete` action space.
+pub struct Dqn {
+    config: DqnConfig,
+    env: EnvSpec,
+    observation_space: Space,
+    action_space: Space,
+    encoder: ObservationEncoder,
+    n_actions: usize,
+    device: Device,
+    autodiff: Device,
+    q_net: Mlp,
+    target: Mlp,
+    acting: Mlp,
+    optimizer: ModuleOptimizer,
+    replay: ReplayBuffer,
+    rng: Xoshiro256PlusPlus,
+    schedule: LinearSchedule,
+    total_steps: u64,
+    steps: u64,
+    epsilon: f64,
+}
+
+impl Dqn {
+    /// Algorithm id.
+    pub const ID: &'static str = "dqn";
+    /// Loss names reported to the metrics.
+    pub const LOSSES: [&'static str; 1] = ["td"];
+
+    /// A fresh agent for `env` (which must have a `Discrete` action space). `device` is a
+    /// plain (non-autodiff) device, e.g. `Backend::Flex.device()`.
+    pub fn new(config: DqnConfig, env: &dyn Env, device: &Device) -> Result<Self> {
+        Self::build(
+            config,
+            env.spec(),
+            env.observation_space().clone(),
+            env.action_space().clone(),
+            device,
+            None,
+        )
+    }
+
+    fn build(
+        config: DqnConfig,
+        env: EnvSpec,
+        observation_space: Space,
+        action_space: Space,
+        device: &Device,
+        q_net: Option<Mlp>,
+    ) -> Result<Self> {
+        config.validate()?;
+        let n_actions = action_space.n().ok_or_else(|| Error::UnsupportedSpace {
+            algorithm: Self::ID.into(),
+            what: format!("the continuous action space {action_space}"),
+        })?;
+        let encoder = ObservationEncoder::new(&observation_space);
+        let device = device.clone().inner();
+        let autodiff = device.clone().autodiff();
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
+        let q_net = match q_net {
+            Some(net) => net,
+            None => {
+                Self::network_config(&config, encoder.dim(), n_actions).init(&mut rng, &autodiff)
+            }
+        };
+        let target = hard_update(&q_net);
+        let acting = q_net.valid();
+        let optimizer = AdamConfig::new()
+            .with_epsilon(config.adam_epsilon as f32)
+            .init();
+        let replay = ReplayBuffer::new(
+            config.buffer_size,
+            encoder.dim(),
+            1,
+            config.seed.wrapping_add(1),
+        );
+        let schedule = LinearSchedule::new(
+            config.exploration_initial_eps,
+            config.exploration_final_eps,
+            config.exploration_fraction,
+        );
+        Ok(Self {
+            epsilon: config.exploration_initial_eps,
+            config,
+            env,
+            observation_space,
+            action_space,
+            encoder,
+            n_actions,
+            device,
+            autodiff,
+            q_net,
+            target,
+            acting,
+            optimizer,
+            replay,
+            rng,
+            schedule,
+            total_steps: 0,
+            steps: 0,
+        })
+    }
+
+    fn network_config(config: &DqnConfig, input: usize, n_actions: usize) -> MlpConfig {
+        MlpConfig::new(input, &config.net_arch, n_actions, config.activation)
+    }
+
+    /// The config.
+    pub fn config(&self) -> &DqnConfig {
+        &self.config
+    }
+
+    /// The current ε.
+    pub fn epsilon(&self) -> f64 {
+        self.epsilon
+    }
+
+    /// The online Q-network.
+    pub fn q_network(&self) -> &Mlp {
+        &self.q_net
+    }
+
+    /// The replay buffer.
+    pub fn replay(&self) -> &ReplayBuffer {
+        &self.replay
+    }
+
+    /// Q-values of one observation under the online network.
+    pub fn q_values(&self, observation: &[f32]) -> Result<Vec<f32>> {
+        let x = self.encoder.encode_one(observation)?;
+        let input =
+            Tensor::<2>::from_data(TensorData::new(x, [1, self.encoder.dim()]), &self.device);
+        Ok(to_vec(self.acting.forward(input)))
+    }
+
+    fn greedy(&self, observation: &[f32]) -> Result<(usize, Vec<f32>)> {
+        let q = self.q_values(observation)?;
+        let best = q
+            .iter()
+            .enumerate()
+            .fold((0, f32::NEG_INFINITY), |best, (i, &v)| {
+                if v > best.1 { (i, v) } else { best }
+            })
+            .0;
+        Ok((best, q))
+    }
+
+    /// One gradient step on a sampled batch; returns the TD loss.
+    pub fn gradient_step(&mut self, batch: &ReplayBatch) -> f64 {
+        let b = batch.size;
+        let d = self.encoder.dim();
+        let obs = Tensor::<2>::from_data(
+            TensorData::new(batch.observations.clone(), [b, d]),
+            &self.autodiff,
+        );
+        let next_obs = Tensor::<2>::from_data(
+            TensorData::new(batch.next_observations.clone(), [b, d]),
+            &self.device,
+        );
+        let actions: Vec<i64> = batch.actions.iter().map(|&a| a as i64).collect();
+        let actions = Tensor::<2, Int>::from_data(TensorData::new(actions, [b, 1]), &self.autodiff);
+        let rewards =
+            Tensor::<2>::from_data(TensorData::new(batch.rewards.clone(), [b, 1]), &self.device);
+        let terminated = Tensor::<2>::from_data(
+            TensorData::new(batch.terminated.clone(), [b, 1]),
+            &self.device,
+        );
+
+        let next_q_target = self.target.forward(next_obs.clone());
+        let next_q_online = self
+            .config
+            .double_dqn
+            .then(|| self.q_net.valid().forward(next_obs));
+        let target = td_target(
+            rewards,
+            terminated,
+            next_q_target,
+            next_q_online,
+            self.config.gamma,
+        );
+
+        let q = self.q_net.forward(obs).gather(1, actions);
+        let loss = td_loss(q - target.autodiff(), self.config.loss);
+        let value = loss.clone().into_scalar::<f32>() as f64;
+        let mut grads = GradientsParams::from_grads(loss.backward(), &self.q_net);
+        if self.config.max_grad_norm > 0.0 {
+            grads = clip_grad_norm(&self.q_net, grads, self.config.max_grad_norm);
+        }
+        let q_net = std::mem::replace(&mut self.q_net, self.target.clone());
+        self.q_net = self.optimizer.step(self.config.learning_rate, q_net, grads);
+        value
+    }
+
+    fn metadata(&self) -> Metadata {
+        let mut m = Metadata::new(Self::ID);
+        m.insert_json(keys::CONFIG, &self.config);
+        m.insert_json(keys::ENV, &self.env);
+        m.insert_json(keys::OBSERVATION_SPACE, &self.observation_space);
+        m.insert_json(keys::ACTION_SPACE, &self.action_space);
+        m.insert_json(keys::STEP, &self.steps);
+        m.insert_json(keys::SEED, &self.config.seed);
+        m
+    }
+
+    fn networks(&self) -> QNetworks {
+        QNetworks {
+            q_net: self.q_net.clone(),
+        }
+    }
+
+    /// Rebuilds a saved agent (ready to act; training continues with a fresh replay buffer
+    /// and optimizer state).
+    pub fn load(path: &Path, device: &Device) -> Result<Self> {
+        let ckpt = Checkpoint::read(path)?;
+        let meta = &ckpt.metadata;
+        meta.expect_algorithm(Self::ID)?;
+        let config: DqnConfig = meta.get_json(keys::CONFIG)?;
+        let observation_space: Space = meta.get_json(keys::OBSERVATION_SPACE)?;
+        let action_space: Space = meta.get_json(keys::ACTION_SPACE)?;
+        let env: EnvSpec = meta.get_json(keys::ENV)?;
+        let steps: u64 = meta.get_json(keys::STEP)?;
+        config.validate()?;
+        let n_actions =
+            action_space
+                .n()
+                .ok_or_else(|| checkpoint::CheckpointError::BadMetadata {
+                    path: path.to_path_buf(),
+                    key: keys::ACTION_SPACE.into(),
+                    message: "DQN needs a Discrete action space".into(),
+                })?;
+        let autodiff = device.clone().inner().autodiff();
+        let encoder = ObservationEncoder::new(&observation_space);
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
+        let skeleton = QNetworks {
+            q_net: Self::network_config(&config, encoder.dim(), n_actions)
+                .init(&mut rng, &autodiff),
+        };
+        let nets = ckpt.load_into(skeleton)?;
+        let mut agent = Self::build(
+            config,
+            env,
+            observation_space,
+            action_space,
+            device,
+            Some(nets.q_net),
+        )?;
+        agent.steps = steps;
+        Ok(agent)
+    }
+}
+
+impl Agent for Dqn {
+    fn algorithm(&self) -> &'static str {
+        Self::ID
+    }
+
+    fn observation_space(&self) -> &Space {
+        &self.observation_space
+    }
+
+    fn action_space(&self) -> &Space {
+        &self.action_space
+    }
+
+    fn seed(&self) -> u64 {
+        self.config.seed
+    }
+
+    fn steps_trained(&self) -> u64 {
+        self.steps
+    }
+
+    fn begin_training(&mut self, total_steps: u64) {
+        self.total_steps = self.steps + total_steps;
+    }
+
+    fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
+        if !deterministic && self.rng.random::<f64>() < self.epsilon {
+            self.encoder.check(observation)?;
+            return Ok(Action::Discrete(self.rng.random_range(0..self.n_actions)));
+        }
+        Ok(Action::Discrete(self.greedy(observation)?.0))
+    }
+
+    fn inspect(&mut self, observation: &[f32]) -> Result<ActInfo> {
+        let (best, q) = self.greedy(observation)?;
+        Ok(ActInfo {
+            action: vec![best as f32],
+            q_values: Some(q),
+            mean: None,
+        })
+    }
+
+    fn explore(&mut self, observation: &[f32]) -> Result<Action> {
+        if self.steps < self.config.learning_starts {
+            self.encoder.check(observation)?;
+            return Ok(Action::Discrete(self.rng.random_range(0..self.n_actions)));
+        }
+        self.act(observation, false)
+    }
+
+    fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
+        let Action::Discrete(a) = e.action else {
+            return Err(Error::UnsupportedSpace {
+                algorithm: Self::ID.into(),
+                what: "a continuous action".into(),
+            });
+        };
+        let observation = self.encoder.encode_one(e.observation)?;
+        let next_observation = self.encoder.encode_one(e.next_observation)?;
+        self.replay.push(Transition {
+            observation: &observation,
+            action: &[*a as f32],
+            reward: e.reward as f32,
+            next_observation: &next_observation,
+            terminated: e.terminated,
+            truncated: e.truncated,
+        });
+        self.steps += 1;
+        let total = self.total_steps.max(self.steps);
+        self.epsilon = self.schedule.value(self.steps, total);
+        if self.steps % self.config.target_update_interval == 0 {
+            self.target = if self.config.tau >= 1.0 {
+                hard_update(&self.q_net)
+            } else {
+                polyak_update(
+                    std::mem::replace(&mut self.target, self.acting.clone()),
+                    &self.q_net,
+                    self.config.tau,
+                )
+            };
+        }
+        let mut losses = Vec::new();
+        if self.steps % self.config.train_freq == 0 && self.steps > self.config.learning_starts {
+            let mut sum = 0.0;
+            for _ in 0..self.config.gradient_steps {
+                let batch = self.replay.sample(self.config.batch_size);
+                sum += self.gradient_step(&batch);
+            }
+            self.acting = self.q_net.valid();
+            if self.config.gradient_steps > 0 {
+                losses.push(("td", sum / self.config.gradient_steps as f64));
+            }
+        }
+        Ok(losses)
+    }
+
+    fn loss_names(&self) -> Vec<&'static str> {
+        Self::LOSSES.to_vec()
+    }
+
+    fn save(&self, path: &Path) -> Result<()> {
+        Ok(checkpoint::save(&self.networks(), &self.metadata(), path)?)
+    }
+
+    fn save_torch_layout(&self, path: &Path) -> Result<()> {
+        Ok(checkpoint::save_torch_layout(
+            &self.networks(),
+            &self.metadata(),
+            path,
+        )?)
+    }
+}

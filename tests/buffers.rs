@@ -1,0 +1,216 @@
+//! Replay, episode and sequence buffers against hand-computed expectations.
+
+use cinder::buffer::{
+    EpisodeBuffer, EpisodeStep, ReplayBuffer, SequenceBuffer, Transition, discounted_return, gae,
+    reward_to_go,
+};
+use cinder::env::{Action, Space};
+
+fn push(buffer: &mut ReplayBuffer, i: usize, terminated: bool) {
+    let obs = [i as f32, -(i as f32)];
+    let next = [i as f32 + 0.5, 0.0];
+    buffer.push(Transition {
+        observation: &obs,
+        action: &[(i % 3) as f32],
+        reward: i as f32 * 10.0,
+        next_observation: &next,
+        terminated,
+        truncated: !terminated && i % 5 == 4,
+    });
+}
+
+#[test]
+fn replay_ring_overwrites_the_oldest() {
+    let mut buffer = ReplayBuffer::new(4, 2, 1, 0);
+    for i in 0..6 {
+        push(&mut buffer, i, i == 2);
+    }
+    assert_eq!(buffer.len(), 4);
+    // Slots 0 and 1 now hold transitions 4 and 5; slots 2 and 3 still 2 and 3.
+    let stored: Vec<f32> = (0..4).map(|s| buffer.get(s).observation[0]).collect();
+    assert_eq!(stored, vec![4.0, 5.0, 2.0, 3.0]);
+    assert!(buffer.get(2).terminated);
+    assert!(buffer.get(0).truncated && !buffer.get(0).terminated);
+}
+
+#[test]
+fn replay_batches_gather_whole_rows() {
+    let mut buffer = ReplayBuffer::new(10, 2, 1, 0);
+    for i in 0..10 {
+        push(&mut buffer, i, i % 4 == 1);
+    }
+    let batch = buffer.gather(&[3, 1, 3]);
+    assert_eq!(batch.size, 3);
+    assert_eq!(batch.observations, vec![3.0, -3.0, 1.0, -1.0, 3.0, -3.0]);
+    assert_eq!(batch.next_observations, vec![3.5, 0.0, 1.5, 0.0, 3.5, 0.0]);
+    assert_eq!(batch.actions, vec![0.0, 1.0, 0.0]);
+    assert_eq!(batch.rewards, vec![30.0, 10.0, 30.0]);
+    assert_eq!(batch.terminated, vec![0.0, 1.0, 0.0]);
+}
+
+#[test]
+fn replay_sampling_is_seeded_and_uniform() {
+    let fill = |seed| {
+        let mut b = ReplayBuffer::new(100, 2, 1, seed);
+        for i in 0..50 {
+            push(&mut b, i, false);
+        }
+        b
+    };
+    let (mut a, mut b, mut c) = (fill(1), fill(1), fill(2));
+    let ia = a.sample_indices(64);
+    assert_eq!(ia, b.sample_indices(64));
+    assert_ne!(ia, c.sample_indices(64));
+    assert!(ia.iter().all(|&i| i < 50), "only filled slots are sampled");
+    let mut counts = [0usize; 50];
+    for i in a.sample_indices(50_000) {
+        counts[i] += 1;
+    }
+    // Each slot expects 1000 draws; 5 sigma is about 160.
+    assert!(
+        counts.iter().all(|&c| (840..=1160).contains(&c)),
+        "{counts:?}"
+    );
+}
+
+#[test]
+fn discounted_return_and_reward_to_go() {
+    let r = [1.0, 2.0, 3.0];
+    assert!((discounted_return(&r, 0.5) - (1.0 + 0.5 * 2.0 + 0.25 * 3.0)).abs() < 1e-12);
+    // Terminated: nothing after the last step.
+    let g = reward_to_go(&r, 0.5, 0.0);
+    assert_eq!(g, vec![2.75, 3.5, 3.0]);
+    // Truncated: the final state's value 4 is bootstrapped, discounted by γ^(T−k).
+    let g = reward_to_go(&r, 0.5, 4.0);
+    assert_eq!(
+        g,
+        vec![2.75 + 0.125 * 4.0, 3.5 + 0.25 * 4.0, 3.0 + 0.5 * 4.0]
+    );
+}
+
+#[test]
+fn gae_matches_hand_computation() {
+    let (r, v) = ([1.0, 0.0, 2.0], [0.5, 1.0, 1.5]);
+    let (gamma, lambda) = (0.9, 0.8);
+    // Truncated with V(s_T) = 2: δ_2 = 2 + 0.9·2 − 1.5 = 2.3, δ_1 = 0 + 0.9·1.5 − 1 = 0.35,
+    // δ_0 = 1 + 0.9·1 − 0.5 = 1.4; A_2 = 2.3, A_1 = 0.35 + 0.72·2.3, A_0 = 1.4 + 0.72·A_1.
+    let a = gae(&r, &v, 2.0, gamma, lambda);
+    let a1 = 0.35 + 0.72 * 2.3;
+    let expected = [1.4 + 0.72 * a1, a1, 2.3];
+    for (x, y) in a.iter().zip(expected) {
+        assert!((x - y).abs() < 1e-12, "{a:?}");
+    }
+    // Terminated: V(s_T) = 0 changes only δ_2 = 2 − 1.5 = 0.5.
+    let a = gae(&r, &v, 0.0, gamma, lambda);
+    assert!((a[2] - 0.5).abs() < 1e-12);
+    // λ = 1 is reward-to-go minus the baseline.
+    let a = gae(&r, &v, 2.0, gamma, 1.0);
+    let g = reward_to_go(&r, gamma, 2.0);
+    for k in 0..3 {
+        assert!((a[k] - (g[k] - v[k])).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn episode_buffer_keeps_episodes_apart() {
+    let mut buffer = EpisodeBuffer::new();
+    let step = |r: f64| EpisodeStep {
+        observation: vec![0.0],
+        action: vec![0.0],
+        reward: r,
+    };
+    buffer.push(step(1.0));
+    buffer.push(step(2.0));
+    buffer.end_episode(true, vec![9.0]);
+    buffer.push(step(5.0));
+    buffer.end_episode(false, vec![7.0]);
+    buffer.push(step(100.0)); // running, not yet finished
+    assert_eq!(buffer.total_steps(), 3);
+    let episodes = buffer.drain();
+    assert_eq!(episodes.len(), 2);
+    assert_eq!(episodes[0].rewards(), vec![1.0, 2.0]);
+    assert!(episodes[0].terminated && !episodes[1].terminated);
+    assert_eq!(episodes[1].final_observation, vec![7.0]);
+    assert_eq!(episodes[1].total_reward(), 5.0);
+    assert!(buffer.episodes().is_empty());
+}
+
+/// Two episodes of scalar observations t·10 + k (episode t, step k), discrete actions.
+fn sequence_buffer(capacity: usize) -> SequenceBuffer {
+    let obs_space = Space::symmetric(&[1000.0]);
+    let mut buffer = SequenceBuffer::new(capacity, 3, &obs_space, &Space::Discrete(2), 0);
+    for (episode, len) in [(1, 4), (2, 3)] {
+        for k in 0..len {
+            let o = (episode * 10 + k) as f32;
+            let last = k == len - 1;
+            buffer.push(
+                &[o],
+                &Action::Discrete(k % 2),
+                o,
+                &[o + 1.0],
+                last && episode == 1,
+                last && episode == 2,
+            );
+        }
+    }
+    buffer
+}
+
+#[test]
+fn sequence_windows_never_cross_episode_boundaries() {
+    let buffer = sequence_buffer(100);
+    // Logical steps: 0..4 = episode 1 (obs 10..13), 4..7 = episode 2 (obs 20..22).
+    let batch = buffer.gather(&[4, 6, 2], 2);
+    let layout = batch.layout;
+    assert_eq!(layout.token_dim(), 4); // obs, one-hot(2), valid
+    let w = layout.flat_dim();
+    // First step of episode 2: only the last token is valid; no previous action.
+    let first = &batch.windows[..w];
+    assert_eq!(layout.valid(first), vec![false, false, true]);
+    assert_eq!(layout.token(first, 2), &[20.0, 0.0, 0.0, 1.0]);
+    assert!(first[..8].iter().all(|&v| v == 0.0));
+    // Third step of episode 2: a full window 20, 21, 22 with previous actions 0 (one-hot) and 1.
+    let third = &batch.windows[w..2 * w];
+    assert_eq!(
+        third,
+        &[
+            20.0, 0.0, 0.0, 1.0, 21.0, 1.0, 0.0, 1.0, 22.0, 0.0, 1.0, 1.0
+        ]
+    );
+    // Its next window shifts in (o_{t+1} = 23, a_t = 0 one-hot).
+    let next = &batch.next_windows[w..2 * w];
+    assert_eq!(&next[..8], &third[4..]);
+    assert_eq!(&next[8..], &[23.0, 1.0, 0.0, 1.0]);
+    // Future observations: step 6 is the last of its (truncated) episode: one of two exists.
+    assert_eq!(&batch.future[2..4], &[23.0, 0.0]);
+    assert_eq!(&batch.future_mask[2..4], &[1.0, 0.0]);
+    // Step 2 of episode 1 sees o_3 = 13 and o_4 = 14, both inside the episode.
+    assert_eq!(&batch.future[4..6], &[13.0, 14.0]);
+    assert_eq!(&batch.future_mask[4..6], &[1.0, 1.0]);
+    assert_eq!(batch.actions, vec![0.0, 0.0, 0.0]);
+    assert_eq!(batch.rewards, vec![20.0, 22.0, 12.0]);
+    // Episode 1 terminated at its last step; episode 2 was truncated.
+    assert_eq!(buffer.gather(&[3, 6], 1).terminated, vec![1.0, 0.0]);
+}
+
+#[test]
+fn sequence_windows_treat_overwritten_steps_as_padding() {
+    // Capacity 5 keeps logical steps 2..=6 of the 7 pushed: step 3's window (1, 2, 3) has lost
+    // step 1, step 2's has lost 0 and 1; episode 2's step 6 is whole.
+    let buffer = sequence_buffer(5);
+    assert_eq!(buffer.len(), 5);
+    let valid = |n: u64| {
+        let batch = buffer.gather(&[n], 1);
+        batch.layout.valid(&batch.windows)
+    };
+    assert_eq!(valid(3), vec![false, true, true]);
+    assert_eq!(valid(2), vec![false, false, true]);
+    assert_eq!(valid(6), vec![true, true, true]);
+}
+
+#[test]
+fn sequence_sampling_is_seeded() {
+    let mut a = sequence_buffer(100);
+    let mut b = sequence_buffer(100);
+    assert_eq!(a.sample(16, 2), b.sample(16, 2));
+}
