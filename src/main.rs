@@ -245,7 +245,9 @@ fn run(command: Command) -> Result<ExitCode, Error> {
                     "steps_per_s": report.steps_per_s,
                     "eval_mean": eval.map(|e| e.mean),
                     "eval_std": eval.map(|e| e.std),
-                    "checkpoint": out.join("model.safetensors"),
+                    "best_eval_mean": report.best_eval.as_ref().map(|e| e.mean),
+                    "checkpoint": out.join(cinder::train::FINAL_CHECKPOINT),
+                    "best_checkpoint": out.join(cinder::train::BEST_CHECKPOINT),
                     "metrics": out.join("metrics.csv"),
                 })
             );

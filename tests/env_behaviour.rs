@@ -368,3 +368,20 @@ fn burn_adapter_steps_a_registered_env() {
         "MAX_STEPS must match the limit"
     );
 }
+
+#[test]
+fn spaces_round_trip_through_json_with_infinite_bounds() {
+    for info in cinder::env::registered() {
+        for space in [&info.observation_space, &info.action_space] {
+            let json = serde_json::to_string(space).unwrap();
+            let back: Space = serde_json::from_str(&json).unwrap();
+            assert_eq!(&back, space, "{json}");
+        }
+    }
+    let cartpole = make("CartPole-v1").unwrap();
+    let json = serde_json::to_string(cartpole.observation_space()).unwrap();
+    assert!(
+        json.contains(r#""-inf""#) && json.contains(r#""inf""#),
+        "{json}"
+    );
+}

@@ -163,24 +163,53 @@ pub struct QNetworks {
     pub q_net: Mlp,
 }
 
-/// The TD target of a batch, computed off the autodiff graph (see the module docs).
-///
-/// `next_q_target` and `next_q_online` are `[batch, actions]` Q-values of the next
-/// observations under the target and the online network; `rewards` and `terminated` are
-/// `[batch, 1]`. Without Double DQN `next_q_online` is ignored.
+/// The value of the next state, `[batch, 1]`, from Q-values of the next observations under
+/// the target network (`[batch, actions]`): `max_u' Q_θ⁻(x', u')`, or with Double DQN
+/// `Q_θ⁻(x', argmax_u' Q_θ(x', u'))` given the online network's Q-values.
+pub fn next_state_value(next_q_target: Tensor<2>, next_q_online: Option<Tensor<2>>) -> Tensor<2> {
+    match next_q_online {
+        Some(online) => next_q_target.gather(1, online.argmax(1)),
+        None => next_q_target.max_dim(1),
+    }
+}
+
+/// The TD target `y = r + γ (1 − d) V(x')`, all `[batch, 1]`; `d` is 1 only for terminated
+/// transitions.
 pub fn td_target(
     rewards: Tensor<2>,
     terminated: Tensor<2>,
-    next_q_target: Tensor<2>,
-    next_q_online: Option<Tensor<2>>,
+    next_value: Tensor<2>,
     gamma: f64,
 ) -> Tensor<2> {
-    let next_value = match next_q_online {
-        Some(online) => next_q_target.gather(1, online.argmax(1)),
-        None => next_q_target.max_dim(1),
-    };
     let not_done = terminated.neg().add_scalar(1.0);
     rewards + next_value * not_done.mul_scalar(gamma)
+}
+
+/// Batches whose target-network values one worker message carries: large enough for
+/// efficient GEMMs, small enough that the first gradient step starts early.
+const TARGET_CHUNK: usize = 8;
+
+/// `max_u' Q_θ⁻(x', u')` for each of `batches`, in one forward pass per chunk.
+fn target_values(
+    target: &Mlp,
+    batches: &[ReplayBatch],
+    obs_dim: usize,
+    device: &Device,
+) -> Vec<Vec<f32>> {
+    let rows: usize = batches.iter().map(|b| b.size).sum();
+    let mut next_obs = Vec::with_capacity(rows * obs_dim);
+    for b in batches {
+        next_obs.extend_from_slice(&b.next_observations);
+    }
+    let x = Tensor::<2>::from_data(TensorData::new(next_obs, [rows, obs_dim]), device);
+    let values = to_vec(next_state_value(target.forward(x), None));
+    let mut out = Vec::with_capacity(batches.len());
+    let mut start = 0;
+    for b in batches {
+        out.push(values[start..start + b.size].to_vec());
+        start += b.size;
+    }
+    out
 }
 
 /// The elementwise TD loss `ℓ(x)`; Huber written as `½q² + δ(|x| − q)`, `q = min(|x|, δ)`,
@@ -330,6 +359,13 @@ impl Dqn {
         Ok(to_vec(self.acting.forward(input)))
     }
 
+    /// Q-values of one observation under the target network.
+    pub fn target_q_values(&self, observation: &[f32]) -> Result<Vec<f32>> {
+        let x = self.encoder.encode_one(observation)?;
+        let input = self.tensor(&x, self.encoder.dim(), false);
+        Ok(to_vec(self.target.forward(input)))
+    }
+
     fn greedy(&self, observation: &[f32]) -> Result<(usize, Vec<f32>)> {
         let q = self.q_values(observation)?;
         let best = q
@@ -342,39 +378,79 @@ impl Dqn {
         Ok((best, q))
     }
 
-    /// One gradient step on a sampled batch; returns the TD loss.
-    pub fn gradient_step(&mut self, batch: &ReplayBatch) -> f64 {
+    /// One training round: `gradient_steps` minibatches sampled up front, one gradient step
+    /// each; returns the mean TD loss.
+    ///
+    /// The target network does not change within a round (it is updated between env steps),
+    /// so without Double DQN a worker thread computes the next-state values of later batches
+    /// while this thread runs the gradient steps of earlier ones. The result is the same as
+    /// computing them in turn.
+    pub fn train_round(&mut self) -> f64 {
+        let n = self.config.gradient_steps;
+        let batches: Vec<ReplayBatch> = (0..n)
+            .map(|_| self.replay.sample(self.config.batch_size))
+            .collect();
+        let mut total = 0.0;
+        if self.config.double_dqn {
+            for batch in &batches {
+                let next_obs = self.tensor(&batch.next_observations, self.encoder.dim(), false);
+                let online = self.q_net.valid().forward(next_obs.clone());
+                let next_value = next_state_value(self.target.forward(next_obs), Some(online));
+                total += self.gradient_step(batch, next_value);
+            }
+        } else {
+            let target = self.target.clone();
+            let (device, dim) = (self.device.clone(), self.encoder.dim());
+            let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<Vec<f32>>>(2);
+            std::thread::scope(|scope| {
+                let batches = &batches;
+                scope.spawn(move || {
+                    for chunk in batches.chunks(TARGET_CHUNK) {
+                        if tx
+                            .send(target_values(&target, chunk, dim, &device))
+                            .is_err()
+                        {
+                            break;
+                        }
+                    }
+                });
+                let mut values = rx.iter().flatten();
+                for batch in batches {
+                    let v = values
+                        .next()
+                        .expect("the worker sends one value row per batch");
+                    let next_value = self.tensor(&v, 1, false);
+                    total += self.gradient_step(batch, next_value);
+                }
+            });
+        }
+        self.acting = self.q_net.valid();
+        total / n.max(1) as f64
+    }
+
+    /// A `[rows, cols]` tensor on the plain device, or the autodiff one.
+    fn tensor(&self, values: &[f32], cols: usize, autodiff: bool) -> Tensor<2> {
+        let device = if autodiff {
+            &self.autodiff
+        } else {
+            &self.device
+        };
+        Tensor::from_data(
+            TensorData::new(values.to_vec(), [values.len() / cols, cols]),
+            device,
+        )
+    }
+
+    /// One gradient step on `batch` given the next-state values `V(x')` (`[batch, 1]`);
+    /// returns the TD loss.
+    pub fn gradient_step(&mut self, batch: &ReplayBatch, next_value: Tensor<2>) -> f64 {
         let b = batch.size;
-        let d = self.encoder.dim();
-        let obs = Tensor::<2>::from_data(
-            TensorData::new(batch.observations.clone(), [b, d]),
-            &self.autodiff,
-        );
-        let next_obs = Tensor::<2>::from_data(
-            TensorData::new(batch.next_observations.clone(), [b, d]),
-            &self.device,
-        );
+        let obs = self.tensor(&batch.observations, self.encoder.dim(), true);
         let actions: Vec<i64> = batch.actions.iter().map(|&a| a as i64).collect();
         let actions = Tensor::<2, Int>::from_data(TensorData::new(actions, [b, 1]), &self.autodiff);
-        let rewards =
-            Tensor::<2>::from_data(TensorData::new(batch.rewards.clone(), [b, 1]), &self.device);
-        let terminated = Tensor::<2>::from_data(
-            TensorData::new(batch.terminated.clone(), [b, 1]),
-            &self.device,
-        );
-
-        let next_q_target = self.target.forward(next_obs.clone());
-        let next_q_online = self
-            .config
-            .double_dqn
-            .then(|| self.q_net.valid().forward(next_obs));
-        let target = td_target(
-            rewards,
-            terminated,
-            next_q_target,
-            next_q_online,
-            self.config.gamma,
-        );
+        let rewards = self.tensor(&batch.rewards, 1, false);
+        let terminated = self.tensor(&batch.terminated, 1, false);
+        let target = td_target(rewards, terminated, next_value, self.config.gamma);
 
         let q = self.q_net.forward(obs).gather(1, actions);
         let loss = td_loss(q - target.autodiff(), self.config.loss);
@@ -516,7 +592,7 @@ impl Agent for Dqn {
         self.steps += 1;
         let total = self.total_steps.max(self.steps);
         self.epsilon = self.schedule.value(self.steps, total);
-        if self.steps % self.config.target_update_interval == 0 {
+        if self.steps.is_multiple_of(self.config.target_update_interval) {
             self.target = if self.config.tau >= 1.0 {
                 hard_update(&self.q_net)
             } else {
@@ -528,16 +604,11 @@ impl Agent for Dqn {
             };
         }
         let mut losses = Vec::new();
-        if self.steps % self.config.train_freq == 0 && self.steps > self.config.learning_starts {
-            let mut sum = 0.0;
-            for _ in 0..self.config.gradient_steps {
-                let batch = self.replay.sample(self.config.batch_size);
-                sum += self.gradient_step(&batch);
-            }
-            self.acting = self.q_net.valid();
-            if self.config.gradient_steps > 0 {
-                losses.push(("td", sum / self.config.gradient_steps as f64));
-            }
+        if self.steps.is_multiple_of(self.config.train_freq)
+            && self.steps > self.config.learning_starts
+            && self.config.gradient_steps > 0
+        {
+            losses.push(("td", self.train_round()));
         }
         Ok(losses)
     }

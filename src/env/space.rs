@@ -18,8 +18,10 @@ pub enum Space {
     /// A box of real vectors with per-component bounds (which may be infinite).
     Box {
         /// Lower bound of each component.
+        #[serde(with = "bounds")]
         low: Vec<f32>,
         /// Upper bound of each component.
+        #[serde(with = "bounds")]
         high: Vec<f32>,
         /// Shape of the box (`[dim]` for every built-in environment).
         shape: Vec<usize>,
@@ -216,5 +218,43 @@ impl Action {
         };
         space.validate(&action)?;
         Ok(action)
+    }
+}
+
+/// Box bounds in JSON, which has no infinities: non-finite bounds are written as the strings
+/// `"inf"` and `"-inf"` (as NumPy prints them), finite ones as numbers.
+mod bounds {
+    use serde::de::Error;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    #[derive(Serialize, Deserialize)]
+    #[serde(untagged)]
+    enum Bound {
+        Number(f32),
+        Text(String),
+    }
+
+    pub fn serialize<S: Serializer>(values: &[f32], serializer: S) -> Result<S::Ok, S::Error> {
+        values
+            .iter()
+            .map(|&v| match v {
+                f32::INFINITY => Bound::Text("inf".into()),
+                f32::NEG_INFINITY => Bound::Text("-inf".into()),
+                v => Bound::Number(v),
+            })
+            .collect::<Vec<_>>()
+            .serialize(serializer)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(deserializer: D) -> Result<Vec<f32>, D::Error> {
+        Vec::<Bound>::deserialize(deserializer)?
+            .into_iter()
+            .map(|b| match b {
+                Bound::Number(v) => Ok(v),
+                Bound::Text(t) if t == "inf" => Ok(f32::INFINITY),
+                Bound::Text(t) if t == "-inf" => Ok(f32::NEG_INFINITY),
+                Bound::Text(t) => Err(D::Error::custom(format!("`{t}` is not a bound"))),
+            })
+            .collect()
     }
 }

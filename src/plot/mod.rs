@@ -9,9 +9,23 @@ use plotters::prelude::*;
 use crate::error::{Error, Result};
 use crate::train::MetricsTable;
 
-/// DejaVu Sans cut down to the glyphs plots need; registered with plotters for PNG text
-/// (SVG text is left to the viewer's fonts).
+/// DejaVu Sans cut down to the glyphs plots need, registered with plotters for text layout
+/// and PNG rendering (SVG viewers draw the text with their own fonts).
 const FONT: &[u8] = include_bytes!("DejaVuSans-subset.ttf");
+
+/// Matplotlib's "tab10" colours: distinct and readable on white.
+const COLORS: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
 
 fn register_font() {
     static ONCE: Once = Once::new();
@@ -117,20 +131,19 @@ pub fn plot(series: &[Series], out: &Path, options: &PlotOptions) -> Result<()> 
             source,
         })?;
     }
+    // Text layout needs font metrics for both formats.
+    register_font();
     match out.extension().and_then(|e| e.to_str()) {
         Some("svg") => draw(
             SVGBackend::new(out, options.size).into_drawing_area(),
             series,
             options,
         ),
-        Some("png") => {
-            register_font();
-            draw(
-                BitMapBackend::new(out, options.size).into_drawing_area(),
-                series,
-                options,
-            )
-        }
+        Some("png") => draw(
+            BitMapBackend::new(out, options.size).into_drawing_area(),
+            series,
+            options,
+        ),
         _ => Err(Error::Plot(format!(
             "{}: the output must end in .svg or .png",
             out.display()
@@ -174,12 +187,20 @@ where
     chart
         .configure_mesh()
         .x_desc("env steps")
+        .x_label_formatter(&|x| {
+            if x_max >= 10_000.0 {
+                format!("{}k", x / 1000.0)
+            } else {
+                format!("{x:.0}")
+            }
+        })
+        .y_label_formatter(&|y| format!("{y}"))
         .y_desc(&options.y_label)
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(err)?;
     for (i, s) in series.iter().enumerate() {
-        let color = Palette99::pick(i).to_rgba();
+        let color = COLORS[i % COLORS.len()].to_rgba();
         chart
             .draw_series(LineSeries::new(
                 s.points.iter().map(|&(x, y)| (x as f64, y)),

@@ -133,9 +133,16 @@ pub struct TrainReport {
     pub steps_per_s: f64,
     /// The last evaluation.
     pub final_eval: Option<EvalResult>,
+    /// The best evaluation (its policy is saved as [`BEST_CHECKPOINT`] in the run directory).
+    pub best_eval: Option<EvalResult>,
     /// Mean return of the last 100 training episodes.
     pub last_returns_mean: Option<f64>,
 }
+
+/// File name of the final checkpoint in a run directory.
+pub const FINAL_CHECKPOINT: &str = "model.safetensors";
+/// File name of the best-evaluated checkpoint in a run directory.
+pub const BEST_CHECKPOINT: &str = "best.safetensors";
 
 /// Seed offset of the evaluation env, so evaluation starts never coincide with training ones.
 pub const EVAL_SEED_OFFSET: u64 = 1_000_000;
@@ -144,7 +151,8 @@ pub const EVAL_SEED_OFFSET: u64 = 1_000_000;
 pub struct Trainer<'a> {
     /// Loop settings.
     pub config: TrainConfig,
-    /// Where to write `metrics.csv` and `model.safetensors` (nothing is written if `None`).
+    /// Where to write `metrics.csv`, the final checkpoint `model.safetensors` and the
+    /// best-evaluated one `best.safetensors` (nothing is written if `None`).
     pub run_dir: Option<PathBuf>,
     /// The evaluation env; if `None`, a fresh instance of the training env's registered id is
     /// made (evaluation is skipped for unregistered envs).
@@ -213,6 +221,7 @@ impl<'a> Trainer<'a> {
         let mut loss_sums = vec![0.0f64; loss_names.len()];
         let mut loss_counts = vec![0u64; loss_names.len()];
         let mut last_eval: Option<EvalResult> = None;
+        let mut best_eval: Option<EvalResult> = None;
         let mut eval_message = String::new();
 
         for step in 1..=config.total_steps {
@@ -278,7 +287,7 @@ impl<'a> Trainer<'a> {
                 obs = outcome.observation;
             }
 
-            let eval_due = (config.eval_freq > 0 && step % config.eval_freq == 0)
+            let eval_due = (config.eval_freq > 0 && step.is_multiple_of(config.eval_freq))
                 || step == config.total_steps;
             if eval_due
                 && config.eval_episodes > 0
@@ -306,10 +315,21 @@ impl<'a> Trainer<'a> {
                     })?;
                 }
                 eval_message = format!(", eval {:.1} ± {:.1}", result.mean, result.std);
+                // Keep the best evaluated policy, as SB3's EvalCallback does (ties go to the
+                // later, more trained one).
+                if best_eval
+                    .as_ref()
+                    .is_none_or(|b: &EvalResult| result.mean >= b.mean)
+                {
+                    if let Some(dir) = &run_dir {
+                        agent.save(&dir.join(BEST_CHECKPOINT))?;
+                    }
+                    best_eval = Some(result.clone());
+                }
                 last_eval = Some(result);
             }
             if let Some(bar) = &progress
-                && (step % 256 == 0 || step == config.total_steps)
+                && (step.is_multiple_of(256) || step == config.total_steps)
             {
                 bar.set_position(step);
             }
@@ -319,7 +339,7 @@ impl<'a> Trainer<'a> {
         }
         let wall = start.elapsed().as_secs_f64();
         if let Some(dir) = &run_dir {
-            agent.save(&dir.join("model.safetensors"))?;
+            agent.save(&dir.join(FINAL_CHECKPOINT))?;
         }
         Ok(TrainReport {
             steps: config.total_steps,
@@ -327,6 +347,7 @@ impl<'a> Trainer<'a> {
             wall_time_s: wall,
             steps_per_s: config.total_steps as f64 / wall.max(1e-9),
             final_eval: last_eval,
+            best_eval,
             last_returns_mean: (!recent.is_empty())
                 .then(|| recent.iter().sum::<f64>() / recent.len() as f64),
         })

@@ -1,0 +1,311 @@
+//! The `cinder` binary end to end.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn cinder(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cinder"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn json_line(o: &Output) -> serde_json::Value {
+    let text = stdout(o);
+    let line = text.lines().last().unwrap_or_default();
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("{e}: {text:?}"))
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("cinder-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn golden() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/golden")
+}
+
+#[test]
+fn check_env_passes_every_golden_trace() {
+    let files: Vec<PathBuf> = std::fs::read_dir(golden())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "json"))
+        .collect();
+    assert_eq!(files.len(), 7);
+    let args: Vec<&str> = files.iter().map(|p| p.to_str().unwrap()).collect();
+    let mut full = vec!["check-env"];
+    full.extend(args);
+    let out = cinder(&full);
+    assert!(out.status.success(), "{}", stdout(&out));
+    let lines: Vec<serde_json::Value> = stdout(&out)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 7);
+    for l in &lines {
+        for key in [
+            "env",
+            "trajectories",
+            "steps",
+            "max_obs_abs_err",
+            "reward_mismatches",
+            "flag_mismatches",
+        ] {
+            assert!(l.get(key).is_some(), "{key} missing in {l}");
+        }
+        assert_eq!(l["reward_mismatches"], 0);
+        assert_eq!(l["flag_mismatches"], 0);
+    }
+}
+
+#[test]
+fn check_env_fails_on_a_tampered_trace() {
+    let d = tmp("tamper");
+    let text = std::fs::read_to_string(golden().join("CartPole-v1.json")).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["trajectories"][0]["steps"][3]["obs"][1] = serde_json::json!(5.0);
+    v["trajectories"][1]["steps"][0]["reward"] = serde_json::json!(0.0);
+    let path = d.join("bad.json");
+    std::fs::write(&path, v.to_string()).unwrap();
+    let out = cinder(&["check-env", path.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1));
+    let report = json_line(&out);
+    assert_eq!(report["reward_mismatches"], 1);
+    assert!(report["max_obs_abs_err"].as_f64().unwrap() > 4.0);
+    assert_eq!(report["obs_mismatches"], 1);
+    std::fs::write(&path, "{}").unwrap();
+    assert_eq!(
+        cinder(&["check-env", path.to_str().unwrap()]).status.code(),
+        Some(1)
+    );
+}
+
+#[test]
+fn random_agent_trains_evaluates_and_acts_end_to_end() {
+    let d = tmp("random");
+    let out = cinder(&[
+        "train",
+        "--algo",
+        "random",
+        "--env",
+        "Pendulum-v1",
+        "--steps",
+        "2000",
+        "--out",
+        d.to_str().unwrap(),
+        "--no-progress",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary = json_line(&out);
+    assert_eq!(summary["steps"], 2000);
+    let metrics = std::fs::read_to_string(d.join("metrics.csv")).unwrap();
+    assert!(metrics.starts_with("kind,step,episode,return"));
+    assert_eq!(
+        metrics.lines().filter(|l| l.starts_with("train,")).count(),
+        10
+    );
+    let ckpt = d.join("model.safetensors");
+    let out = cinder(&["eval", ckpt.to_str().unwrap(), "--episodes", "3"]);
+    assert!(out.status.success());
+    let eval = json_line(&out);
+    assert_eq!(eval["env"], "Pendulum-v1");
+    assert_eq!(eval["episodes"], 3);
+    assert!(
+        eval["mean"].as_f64().unwrap() < -300.0,
+        "random Pendulum is poor: {eval}"
+    );
+    let out = cinder(&["act", ckpt.to_str().unwrap(), "--obs", "1,0,-0.5"]);
+    assert!(out.status.success());
+    let act = json_line(&out);
+    let a = act["action"][0].as_f64().unwrap();
+    assert!((-2.0..=2.0).contains(&a));
+    let out = cinder(&["act", ckpt.to_str().unwrap(), "--obs", "1,0"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("expects 3"));
+}
+
+#[test]
+fn dqn_act_reports_q_values_and_export_writes_torch_layout() {
+    let d = tmp("dqnact");
+    let out = cinder(&[
+        "train",
+        "--algo",
+        "dqn",
+        "--env",
+        "CartPole-v1",
+        "--steps",
+        "300",
+        "--out",
+        d.to_str().unwrap(),
+        "--no-progress",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let ckpt = d.join("model.safetensors");
+    let act = json_line(&cinder(&[
+        "act",
+        ckpt.to_str().unwrap(),
+        "--obs",
+        "0,0,0.05,0",
+    ]));
+    let q: Vec<f64> = act["q_values"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(q.len(), 2);
+    let best = if q[1] > q[0] { 1.0 } else { 0.0 };
+    assert_eq!(act["action"][0].as_f64().unwrap(), best);
+    let exported = d.join("torch.safetensors");
+    let out = cinder(&[
+        "export",
+        ckpt.to_str().unwrap(),
+        "--torch-layout",
+        "-o",
+        exported.to_str().unwrap(),
+    ]);
+    assert!(out.status.success());
+    let bytes = std::fs::read(exported).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    assert_eq!(
+        st.tensor("q_net.layers.0.weight").unwrap().shape(),
+        &[256, 4]
+    );
+}
+
+#[test]
+fn unknown_ids_list_the_valid_ones() {
+    let out = cinder(&[
+        "train",
+        "--algo",
+        "ppo",
+        "--env",
+        "CartPole-v1",
+        "--steps",
+        "10",
+        "--no-progress",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("unknown algorithm `ppo`") && err.contains("dqn") && err.contains("random"),
+        "{err}"
+    );
+    let out = cinder(&[
+        "train",
+        "--algo",
+        "random",
+        "--env",
+        "Hopper-v5",
+        "--steps",
+        "10",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("Hopper-v5") && err.contains("CartPole-v1"),
+        "{err}"
+    );
+    let out = cinder(&["train", "--backend", "cuda", "--steps", "10"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("flex or ndarray"));
+    let out = cinder(&["eval", "/nonexistent.safetensors"]);
+    assert_eq!(out.status.code(), Some(2));
+}
+
+#[test]
+fn envs_lists_every_id_with_spaces() {
+    let out = cinder(&["envs", "--json"]);
+    assert!(out.status.success());
+    let ids: Vec<String> = stdout(&out)
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["id"]
+                .as_str()
+                .unwrap()
+                .to_string()
+        })
+        .collect();
+    for id in [
+        "CartPole-v1",
+        "Pendulum-v1",
+        "PendulumNoVel-v1",
+        "Taxi-v4",
+        "LectureGrid-v0",
+    ] {
+        assert!(ids.iter().any(|i| i == id), "{id}");
+    }
+}
+
+#[test]
+fn plot_draws_svg_and_png() {
+    let d = tmp("plot");
+    for s in ["1", "2"] {
+        let run = d.join(format!("run{s}"));
+        let out = cinder(&[
+            "train",
+            "--algo",
+            "random",
+            "--env",
+            "CartPole-v1",
+            "--steps",
+            "2000",
+            "--seed",
+            s,
+            "--eval-freq",
+            "500",
+            "--out",
+            run.to_str().unwrap(),
+            "--no-progress",
+        ]);
+        assert!(out.status.success());
+    }
+    let m1 = d.join("run1/metrics.csv");
+    let m2 = d.join("run2/metrics.csv");
+    for ext in ["svg", "png"] {
+        let img = d.join(format!("curve.{ext}"));
+        let out = cinder(&[
+            "plot",
+            m1.to_str().unwrap(),
+            m2.to_str().unwrap(),
+            "-o",
+            img.to_str().unwrap(),
+            "--reference",
+            "475",
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let bytes = std::fs::read(&img).unwrap();
+        assert!(bytes.len() > 1000);
+        if ext == "png" {
+            assert_eq!(&bytes[1..4], b"PNG");
+        } else {
+            let text = String::from_utf8(bytes).unwrap();
+            assert!(text.contains("<svg") && text.contains("run1") && text.contains("run2"));
+        }
+    }
+    let out = cinder(&[
+        "plot",
+        m1.to_str().unwrap(),
+        "-o",
+        d.join("x.gif").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+}

@@ -1,0 +1,211 @@
+//! DQN: the TD target and loss against hand computation, update isolation, learning,
+//! determinism, both backends, and the shipped model.
+
+use burn::tensor::{Device, Tensor, TensorData};
+use cinder::Error;
+use cinder::agent::dqn::{TdLoss, next_state_value, td_loss, td_target};
+use cinder::agent::{Agent, Dqn, DqnConfig};
+use cinder::config::Backend;
+use cinder::env::make;
+use cinder::nn::to_vec;
+use cinder::train::{TrainConfig, Trainer, evaluate};
+
+fn t2(values: &[f32], cols: usize, device: &Device) -> Tensor<2> {
+    Tensor::from_data(
+        TensorData::new(values.to_vec(), [values.len() / cols, cols]),
+        device,
+    )
+}
+
+#[test]
+fn td_target_bootstraps_through_truncation_not_termination() {
+    let d = Backend::Flex.device();
+    let rewards = t2(&[1.0, 2.0, 3.0], 1, &d);
+    // Row 2 terminated; row 3 was truncated (stored as not terminated) and bootstraps.
+    let terminated = t2(&[0.0, 1.0, 0.0], 1, &d);
+    let next_q_target = t2(&[1.0, 5.0, 2.0, 3.0, 4.0, 0.0], 2, &d);
+    let next_q_online = t2(&[0.0, 1.0, 1.0, 0.0, 0.0, 1.0], 2, &d);
+
+    let dqn = next_state_value(next_q_target.clone(), None);
+    assert_eq!(to_vec(dqn.clone()), vec![5.0, 3.0, 4.0]);
+    let y = td_target(rewards.clone(), terminated.clone(), dqn, 0.9);
+    let expected = [1.0 + 0.9 * 5.0, 2.0, 3.0 + 0.9 * 4.0];
+    for (a, b) in to_vec(y).iter().zip(expected) {
+        assert!((a - b).abs() < 1e-6);
+    }
+    // Double DQN: the online net picks u' = (1, 0, 1), the target net evaluates it.
+    let double = next_state_value(next_q_target, Some(next_q_online));
+    assert_eq!(to_vec(double.clone()), vec![5.0, 2.0, 0.0]);
+    let y = td_target(rewards, terminated, double, 0.9);
+    for (a, b) in to_vec(y).iter().zip([5.5, 2.0, 3.0]) {
+        assert!((a - b).abs() < 1e-6);
+    }
+}
+
+#[test]
+fn td_losses_equal_their_closed_forms() {
+    let d = Backend::Flex.device();
+    let e = t2(&[0.5, -2.0, 3.0], 1, &d);
+    let huber: f32 = td_loss(e.clone(), TdLoss::Huber).into_scalar();
+    assert!((huber - (0.125 + 1.5 + 2.5) / 3.0).abs() < 1e-6);
+    let mse: f32 = td_loss(e, TdLoss::Mse).into_scalar();
+    assert!((mse - (0.25 + 4.0 + 9.0) / 3.0).abs() < 1e-6);
+    // The Huber gradient is the error clipped to [-1, 1].
+    let ad = d.autodiff();
+    let e = t2(&[0.5, -2.0, 3.0], 1, &ad).require_grad();
+    let grads = td_loss(e.clone(), TdLoss::Huber).backward();
+    let g = to_vec(e.grad(&grads).unwrap());
+    for (a, b) in g.iter().zip([0.5 / 3.0, -1.0 / 3.0, 1.0 / 3.0]) {
+        assert!((a - b).abs() < 1e-6, "{g:?}");
+    }
+}
+
+/// A small, quick config that learns CartPole within a few thousand steps.
+fn quick(seed: u64) -> DqnConfig {
+    DqnConfig {
+        seed,
+        learning_rate: 2.3e-3,
+        batch_size: 64,
+        buffer_size: 20_000,
+        learning_starts: 500,
+        target_update_interval: 10,
+        train_freq: 64,
+        gradient_steps: 32,
+        exploration_fraction: 0.2,
+        exploration_final_eps: 0.04,
+        net_arch: vec![64, 64],
+        ..DqnConfig::default()
+    }
+}
+
+fn train(config: DqnConfig, steps: u64, device: &Device) -> Dqn {
+    let mut env = make("CartPole-v1").unwrap();
+    let mut agent = Dqn::new(config, env.as_ref(), device).unwrap();
+    agent.learn(env.as_mut(), steps).unwrap();
+    agent
+}
+
+#[test]
+fn a_short_run_clearly_beats_random() {
+    let device = Backend::Flex.device();
+    let mut agent = train(quick(0), 12_000, &device);
+    let mut env = make("CartPole-v1").unwrap();
+    let trained = evaluate(&mut agent, env.as_mut(), 10, 100, true).unwrap();
+    let mut random = cinder::agent::RandomAgent::new(Default::default(), env.as_ref());
+    let baseline = evaluate(&mut random, env.as_mut(), 10, 100, true).unwrap();
+    assert!(baseline.mean < 40.0, "random policy: {}", baseline.mean);
+    // Seeds 0-4 reach 110-500 here; 80 is five times the random policy.
+    assert!(
+        trained.mean > 80.0,
+        "trained: {} vs random {}",
+        trained.mean,
+        baseline.mean
+    );
+}
+
+#[test]
+fn the_same_seed_gives_the_same_agent() {
+    let device = Backend::Flex.device();
+    let obs = [0.01, -0.2, 0.03, 0.1];
+    let q = |seed| train(quick(seed), 2_000, &device).q_values(&obs).unwrap();
+    let a = q(3);
+    assert_eq!(a, q(3));
+    assert_ne!(a, q(4));
+}
+
+#[test]
+fn double_dqn_and_polyak_targets_train_on_both_backends() {
+    for backend in [Backend::Flex, Backend::Ndarray] {
+        let device = backend.device();
+        let config = DqnConfig {
+            double_dqn: true,
+            tau: 0.1,
+            target_update_interval: 4,
+            loss: TdLoss::Mse,
+            ..quick(1)
+        };
+        let mut env = make("CartPole-v1").unwrap();
+        let mut agent = Dqn::new(config, env.as_ref(), &device).unwrap();
+        let before = agent.q_values(&[0.0; 4]).unwrap();
+        let report = Trainer::new(TrainConfig::steps(1_500))
+            .run(&mut agent, env.as_mut())
+            .unwrap();
+        assert_eq!(report.steps, 1_500);
+        let after = agent.q_values(&[0.0; 4]).unwrap();
+        assert_ne!(before, after, "{backend}: training changed the network");
+        assert!(after.iter().all(|v| v.is_finite()));
+    }
+}
+
+#[test]
+fn a_gradient_step_leaves_the_target_network_alone() {
+    let device = Backend::Flex.device();
+    let mut agent = train(
+        DqnConfig {
+            target_update_interval: 1_000_000,
+            ..quick(2)
+        },
+        600,
+        &device,
+    );
+    let replay_len = agent.replay().len();
+    assert_eq!(replay_len, 600);
+    let obs = [0.05, 0.1, -0.02, 0.3];
+    let target_before = agent.target_q_values(&obs).unwrap();
+    let online_before = agent.q_values(&obs).unwrap();
+    agent.train_round();
+    assert_eq!(agent.target_q_values(&obs).unwrap(), target_before);
+    assert_ne!(agent.q_values(&obs).unwrap(), online_before);
+}
+
+#[test]
+fn bad_inputs_are_typed_errors() {
+    let device = Backend::Flex.device();
+    let env = make("Pendulum-v1").unwrap();
+    assert!(matches!(
+        Dqn::new(DqnConfig::default(), env.as_ref(), &device),
+        Err(Error::UnsupportedSpace { .. })
+    ));
+    let env = make("CartPole-v1").unwrap();
+    let mut agent = Dqn::new(DqnConfig::default(), env.as_ref(), &device).unwrap();
+    assert!(matches!(
+        agent.act(&[0.0; 3], true),
+        Err(Error::ObservationShape {
+            expected: 4,
+            got: 3
+        })
+    ));
+    assert!(matches!(
+        agent.act(&[0.0, f32::NAN, 0.0, 0.0], false),
+        Err(Error::NonFiniteObservation { index: 1, .. })
+    ));
+    let bad = DqnConfig {
+        gamma: 1.5,
+        ..DqnConfig::default()
+    };
+    assert!(matches!(
+        Dqn::new(bad, env.as_ref(), &device),
+        Err(Error::Config(_))
+    ));
+}
+
+#[test]
+fn discrete_observations_are_one_hot() {
+    let device = Backend::Flex.device();
+    let mut env = make("FrozenLakeDeterministic-v1").unwrap();
+    let mut agent = Dqn::new(quick(0), env.as_ref(), &device).unwrap();
+    assert_eq!(agent.q_network().input_dim(), 16);
+    agent.learn(env.as_mut(), 700).unwrap();
+    assert!(agent.act(&[15.0], true).is_ok());
+    assert!(agent.act(&[16.0], true).is_err());
+}
+
+#[test]
+fn the_shipped_model_balances_the_pole() {
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/dqn-CartPole-v1.safetensors");
+    let mut agent = Dqn::load(&path, &Backend::Flex.device()).unwrap();
+    let mut env = make("CartPole-v1").unwrap();
+    let result = evaluate(&mut agent, env.as_mut(), 10, 0, true).unwrap();
+    assert!(result.mean >= 475.0, "shipped model scores {}", result.mean);
+}

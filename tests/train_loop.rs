@@ -1,0 +1,113 @@
+//! The shared training loop: metrics, evaluation rows, checkpoints, and stopping on a
+//! non-finite loss.
+
+use cinder::Error;
+use cinder::agent::{Agent, RandomAgent, RandomConfig};
+use cinder::config::Backend;
+use cinder::env::{Action, Env, EnvError, EnvSpec, Space, Step, make};
+use cinder::train::{MetricsTable, TrainConfig, Trainer, evaluate};
+
+/// A one-step env whose reward is NaN: any value-based learner's loss becomes NaN.
+struct NanReward {
+    obs_space: Space,
+    act_space: Space,
+}
+
+impl Env for NanReward {
+    fn spec(&self) -> EnvSpec {
+        EnvSpec::new("NanReward-v0")
+    }
+    fn observation_space(&self) -> &Space {
+        &self.obs_space
+    }
+    fn action_space(&self) -> &Space {
+        &self.act_space
+    }
+    fn reset(&mut self, _seed: Option<u64>) -> Vec<f32> {
+        vec![0.0, 0.0]
+    }
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        self.act_space.validate(action)?;
+        Ok(Step {
+            observation: vec![0.0, 0.0],
+            reward: f64::NAN,
+            terminated: true,
+            truncated: false,
+        })
+    }
+}
+
+#[test]
+fn a_nan_loss_stops_training_and_names_the_loss() {
+    let mut env = NanReward {
+        obs_space: Space::symmetric(&[1.0, 1.0]),
+        act_space: Space::Discrete(2),
+    };
+    let config = cinder::agent::DqnConfig {
+        learning_starts: 10,
+        train_freq: 1,
+        batch_size: 4,
+        net_arch: vec![8],
+        ..Default::default()
+    };
+    let mut agent = cinder::agent::Dqn::new(config, &env, &Backend::Flex.device()).unwrap();
+    match agent.learn(&mut env, 100) {
+        Err(Error::NonFiniteLoss { name, step, .. }) => {
+            assert_eq!(name, "td");
+            assert_eq!(step, 11, "the first update, right after learning_starts");
+        }
+        other => panic!("expected NonFiniteLoss, got {:?}", other.map(|r| r.steps)),
+    }
+}
+
+#[test]
+fn metrics_and_checkpoints_land_in_the_run_directory() {
+    let dir = std::env::temp_dir().join(format!("cinder-loop-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut env = make("CartPole-v1").unwrap();
+    let mut agent = RandomAgent::new(RandomConfig { seed: 2 }, env.as_ref());
+    let config = TrainConfig {
+        total_steps: 3000,
+        eval_freq: 1000,
+        eval_episodes: 3,
+        progress: false,
+    };
+    let report = Trainer::new(config)
+        .run_dir(&dir)
+        .run(&mut agent, env.as_mut())
+        .unwrap();
+    assert_eq!(report.steps, 3000);
+    let table = MetricsTable::read(&dir.join("metrics.csv")).unwrap();
+    let evals = table.series("eval");
+    assert_eq!(
+        evals.iter().map(|e| e.0).collect::<Vec<_>>(),
+        vec![1000, 2000, 3000]
+    );
+    let train = table.series("train");
+    assert_eq!(train.len() as u64, report.episodes);
+    // Training episodes of the random policy last 10-100 steps and sum to the steps taken.
+    let lengths: f64 = train.iter().map(|t| t.1).sum();
+    assert!(train.iter().all(|t| (8.0..=200.0).contains(&t.1)));
+    assert!(lengths <= 3000.0 && lengths > 2800.0, "{lengths}");
+    assert!(dir.join("model.safetensors").exists() && dir.join("best.safetensors").exists());
+    assert_eq!(report.final_eval.unwrap().returns.len(), 3);
+    assert_eq!(agent.steps_trained(), 3000);
+}
+
+#[test]
+fn evaluation_is_seeded_per_episode() {
+    let mut env = make("CartPole-v1").unwrap();
+    let mut a = RandomAgent::new(RandomConfig { seed: 1 }, env.as_ref());
+    let mut b = RandomAgent::new(RandomConfig { seed: 1 }, env.as_ref());
+    let ra = evaluate(&mut a, env.as_mut(), 5, 40, true).unwrap();
+    let rb = evaluate(&mut b, env.as_mut(), 5, 40, true).unwrap();
+    assert_eq!(ra, rb);
+    let n = ra.returns.len() as f64;
+    let mean = ra.returns.iter().sum::<f64>() / n;
+    let std = (ra.returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt();
+    assert!((ra.mean - mean).abs() < 1e-12 && (ra.std - std).abs() < 1e-12);
+    assert_eq!(
+        ra.lengths.iter().map(|&l| l as f64).collect::<Vec<_>>(),
+        ra.returns
+    );
+}
