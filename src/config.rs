@@ -218,3 +218,28 @@ pub fn in_range(field: &str, value: f64, low: f64, high: f64) -> Result<(), Conf
         })
     }
 }
+
+/// Parses `overrides` over `defaults`: every key must be a field of `T` (a typo is an error
+/// naming the known fields), and missing keys keep the default. Used where an algorithm's
+/// defaults depend on the algorithm (DDPG vs TD3 share one config type).
+pub fn merge_onto<T: Serialize + DeserializeOwned>(
+    defaults: &T,
+    overrides: &toml::Table,
+    source_name: &str,
+) -> Result<T, ConfigError> {
+    let mut base = toml::Table::try_from(defaults).map_err(|e| ConfigError::Parse {
+        source_name: Some(source_name.to_string()),
+        message: e.to_string(),
+    })?;
+    for (key, value) in overrides {
+        if !base.contains_key(key) {
+            let known: Vec<&str> = base.keys().map(String::as_str).collect();
+            return Err(ConfigError::Parse {
+                source_name: Some(source_name.to_string()),
+                message: format!("unknown field `{key}`; known fields: {}", known.join(", ")),
+            });
+        }
+        base.insert(key.clone(), value.clone());
+    }
+    parse_table(&base, source_name)
+}

@@ -1,4 +1,40 @@
-//! cinder: deep reinforcement learning on Burn.
+//! # cinder — deep reinforcement learning on Burn
+//!
+//! Agents written as Burn modules, trained on CPU, behind one environment trait whose
+//! built-in tasks reproduce Gymnasium 1.4 exactly. Every trained agent saves to a
+//! `.safetensors` checkpoint that rebuilds it on its own and opens in Python.
+//!
+//! ```
+//! use cinder::agent::{Agent, Dqn, DqnConfig};
+//! use cinder::config::Backend;
+//!
+//! let device = Backend::Flex.device();
+//! let mut env = cinder::env::make("CartPole-v1")?;
+//! // The zoo preset's hyperparameters; a short budget for the example.
+//! let config = DqnConfig { learning_starts: 200, ..DqnConfig::from_preset("CartPole-v1")? };
+//! let mut agent = Dqn::new(config, env.as_ref(), &device)?;
+//! agent.learn(env.as_mut(), 1_000)?;
+//!
+//! let obs = env.reset(Some(0));
+//! let action = agent.act(&obs, true)?;
+//! let path = std::env::temp_dir().join("cinder-doc-dqn.safetensors");
+//! agent.save(&path)?;
+//! let mut again = Dqn::load(&path, &device)?;
+//! assert_eq!(again.act(&obs, true)?, action);
+//! # Ok::<(), cinder::Error>(())
+//! ```
+//!
+//! Modules:
+//! - [`env`]: the [`Env`](env::Env) trait, the registry ([`env::make`]), the Gymnasium ports,
+//!   wrappers for time limits and partial observability, reference-trace replay;
+//! - [`agent`]: one file per algorithm behind the object-safe [`Agent`](agent::Agent) trait;
+//! - [`buffer`]: replay, episode and sequence buffers;
+//! - [`nn`]: MLPs, target-network updates, gradient clipping;
+//! - [`train`]: the shared training loop, evaluation, schedules, exploration noise, metrics;
+//! - [`checkpoint`]: safetensors files with self-describing metadata;
+//! - [`config`]: presets and backend choice; [`plot`]: learning curves;
+//!   [`bench`]: benchmarks that print figures.
+
 pub mod agent;
 pub mod bench;
 pub mod buffer;

@@ -592,7 +592,10 @@ impl Agent for Dqn {
         self.steps += 1;
         let total = self.total_steps.max(self.steps);
         self.epsilon = self.schedule.value(self.steps, total);
-        if self.steps.is_multiple_of(self.config.target_update_interval) {
+        if self
+            .steps
+            .is_multiple_of(self.config.target_update_interval)
+        {
             self.target = if self.config.tau >= 1.0 {
                 hard_update(&self.q_net)
             } else {

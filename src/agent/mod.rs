@@ -1,15 +1,19 @@
 //! Agents: one file per algorithm, all behind the object-safe [`Agent`] trait so the CLI (and
 //! any program) can drive an agent chosen by id at run time.
 
+pub mod ddpg;
 pub mod dqn;
 mod random;
 mod registry;
+pub mod td3;
 
 use std::path::Path;
 
+pub use ddpg::{ActorCritic, ActorCriticConfig, Ddpg};
 pub use dqn::{Dqn, DqnConfig};
 pub use random::{RandomAgent, RandomConfig};
 pub use registry::{ALGORITHMS, build, load};
+pub use td3::Td3;
 
 use crate::env::{Action, Env, Space};
 use crate::error::{Error, Result, check_observation};

@@ -4,14 +4,16 @@ use std::path::Path;
 
 use burn::tensor::Device;
 
-use super::{Agent, Dqn, DqnConfig, RandomAgent, RandomConfig};
+use super::{
+    ActorCritic, ActorCriticConfig, Agent, Ddpg, Dqn, DqnConfig, RandomAgent, RandomConfig, Td3,
+};
 use crate::checkpoint::Checkpoint;
-use crate::config::{ConfigError, parse_table};
+use crate::config::{ConfigError, merge_onto, parse_table};
 use crate::env::Env;
 use crate::error::Result;
 
 /// The algorithm ids `build` and `load` know.
-pub const ALGORITHMS: &[&str] = &[Dqn::ID, RandomAgent::ID];
+pub const ALGORITHMS: &[&str] = &[Ddpg::ID, Dqn::ID, RandomAgent::ID, Td3::ID];
 
 fn unknown(algo: &str) -> ConfigError {
     ConfigError::UnknownAlgorithm {
@@ -39,6 +41,10 @@ pub fn build(
             let config: DqnConfig = parse_table(&table, &source)?;
             Ok(Box::new(Dqn::new(config, env, device)?))
         }
+        Ddpg::ID | Td3::ID => {
+            let config = merge_onto(&ActorCriticConfig::defaults(algo), &table, &source)?;
+            Ok(Box::new(ActorCritic::new(algo, config, env, device)?))
+        }
         RandomAgent::ID => {
             let config: RandomConfig = parse_table(&table, &source)?;
             Ok(Box::new(RandomAgent::new(config, env)))
@@ -52,6 +58,7 @@ pub fn load(path: &Path, device: &Device) -> Result<Box<dyn Agent>> {
     let ckpt = Checkpoint::read(path)?;
     match ckpt.metadata.algorithm()? {
         Dqn::ID => Ok(Box::new(Dqn::load(path, device)?)),
+        algo @ (Ddpg::ID | Td3::ID) => Ok(Box::new(ActorCritic::load(algo, path, device)?)),
         RandomAgent::ID => Ok(Box::new(RandomAgent::load(path)?)),
         other => Err(unknown(other).into()),
     }

@@ -1,0 +1,703 @@
+//! DDPG (Lillicrap et al. 2015) and the deterministic actor-critic core TD3 shares
+//! (see [`td3`](super::td3)).
+//!
+//! As the robotics lecture puts it: approximate Q-learning for the critic, then a policy that
+//! maximises the critic, whose gradient is the chain rule through the critic:
+//!
+//! ```text
+//!   critic:  min_θ  mean_i (Q_θ(x_i, u_i) − y_i)²,
+//!            y = r + γ (1 − d) Q_θ⁻(x', μ_ω⁻(x'))
+//!   actor:   max_ω  mean_i Q_θ(x_i, μ_ω(x_i)),   ∇_ω = Σ ∂Q_θ(x, a)/∂a · ∂μ_ω(x)/∂ω
+//!   targets: θ⁻ ← (1 − τ) θ⁻ + τ θ,   ω⁻ ← (1 − τ) ω⁻ + τ ω
+//! ```
+//!
+//! `d` is 1 only for terminated transitions (Pendulum episodes end by truncation and always
+//! bootstrap). Actions live in `[-1, 1]` inside the agent (the actor ends in `tanh`) and are
+//! scaled to the Box bounds when sent to the env; exploration adds Gaussian or
+//! Ornstein–Uhlenbeck noise and clips to `[-1, 1]`; the first `learning_starts` steps act
+//! uniformly. The actor's loss reaches the critic only as a function of its input: the critic is
+//! evaluated through a `no_grad` copy, so its parameters get no gradient from it.
+//!
+//! TD3 adds twin critics (the target takes their minimum), target-policy smoothing noise and a
+//! delayed actor/target update; with one critic, no smoothing and delay 1 it is DDPG, so both
+//! run this one implementation.
+
+use std::path::Path;
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData, activation::tanh};
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{RngExt, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use super::{ActInfo, Agent, Experience, Loss};
+use crate::buffer::{ReplayBatch, ReplayBuffer, Transition};
+use crate::checkpoint::{self, Checkpoint, Metadata, keys};
+use crate::config::{ConfigError, Preset, in_range, merge_onto, positive};
+use crate::env::{Action, Env, EnvSpec, Space, standard_normal};
+use crate::error::{Error, Result, check_observation};
+use crate::nn::{Activation, Mlp, MlpConfig, hard_update, polyak_update, to_vec};
+use crate::train::noise::{ActionNoise, NoiseConfig};
+
+/// Hyperparameters of DDPG and TD3 (one struct: TD3 is DDPG plus three options).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActorCriticConfig {
+    /// Seed of initialisation, exploration noise, replay sampling and smoothing noise.
+    pub seed: u64,
+    /// Adam step size of actor and critics.
+    pub learning_rate: f64,
+    /// Adam's ε (PyTorch's 1e-8).
+    pub adam_epsilon: f64,
+    /// Replay capacity.
+    pub buffer_size: usize,
+    /// Uniform-random steps before learning.
+    pub learning_starts: u64,
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Polyak coefficient τ of the target networks.
+    pub tau: f64,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Train every this many env steps.
+    pub train_freq: u64,
+    /// Gradient steps per training round.
+    pub gradient_steps: usize,
+    /// Exploration noise added to the actor's action.
+    pub action_noise: NoiseConfig,
+    /// Number of critics (1 for DDPG, 2 for TD3's twin critics).
+    pub n_critics: usize,
+    /// Actor and target updates every this many critic updates (TD3: 2).
+    pub policy_delay: u64,
+    /// Standard deviation of the target-policy smoothing noise (TD3: 0.2; 0 disables it).
+    pub target_policy_noise: f64,
+    /// Clip of the smoothing noise (TD3: 0.5).
+    pub target_noise_clip: f64,
+    /// Hidden widths of the actor.
+    pub actor_arch: Vec<usize>,
+    /// Hidden widths of each critic.
+    pub critic_arch: Vec<usize>,
+    /// Hidden nonlinearity.
+    pub activation: Activation,
+}
+
+impl ActorCriticConfig {
+    /// DDPG with Stable-Baselines3's defaults.
+    pub fn ddpg() -> Self {
+        Self {
+            seed: 0,
+            learning_rate: 1e-3,
+            adam_epsilon: 1e-8,
+            buffer_size: 1_000_000,
+            learning_starts: 100,
+            batch_size: 256,
+            tau: 0.005,
+            gamma: 0.99,
+            train_freq: 1,
+            gradient_steps: 1,
+            action_noise: NoiseConfig::None,
+            n_critics: 1,
+            policy_delay: 1,
+            target_policy_noise: 0.0,
+            target_noise_clip: 0.0,
+            actor_arch: vec![400, 300],
+            critic_arch: vec![400, 300],
+            activation: Activation::Relu,
+        }
+    }
+
+    /// The defaults of algorithm `algo` (`ddpg` or `td3`).
+    pub fn defaults(algo: &str) -> Self {
+        if algo == super::td3::ID {
+            super::td3::defaults()
+        } else {
+            Self::ddpg()
+        }
+    }
+
+    /// The `[agent]` table of the embedded preset `<algo>-<env>` over the algorithm's defaults.
+    pub fn from_preset(algo: &str, env: &str) -> Result<Self> {
+        let preset = Preset::embedded(algo, env)?;
+        Ok(merge_onto(
+            &Self::defaults(algo),
+            &preset.agent,
+            &format!("preset {algo}-{env}"),
+        )?)
+    }
+
+    /// Checks value ranges.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        positive("learning_rate", self.learning_rate)?;
+        positive("adam_epsilon", self.adam_epsilon)?;
+        positive("buffer_size", self.buffer_size as f64)?;
+        positive("batch_size", self.batch_size as f64)?;
+        positive("train_freq", self.train_freq as f64)?;
+        positive("policy_delay", self.policy_delay as f64)?;
+        in_range("n_critics", self.n_critics as f64, 1.0, 8.0)?;
+        in_range("tau", self.tau, f64::MIN_POSITIVE, 1.0)?;
+        in_range("gamma", self.gamma, 0.0, 1.0)?;
+        in_range(
+            "target_policy_noise",
+            self.target_policy_noise,
+            0.0,
+            f64::INFINITY,
+        )?;
+        in_range(
+            "target_noise_clip",
+            self.target_noise_clip,
+            0.0,
+            f64::INFINITY,
+        )?;
+        if self.actor_arch.contains(&0) || self.critic_arch.contains(&0) {
+            return Err(ConfigError::Invalid {
+                field: "actor_arch/critic_arch".into(),
+                message: "layer widths must be positive".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The deterministic policy `μ_ω(x) = tanh(MLP(x)) ∈ [-1, 1]^m`.
+#[derive(Module, Debug)]
+pub struct Actor {
+    /// The MLP before the `tanh`.
+    pub net: Mlp,
+}
+
+impl Actor {
+    /// Scaled actions `[batch, m]` for features `[batch, n]`.
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        tanh(self.net.forward(x))
+    }
+}
+
+/// One or more critics `Q_θi(x, a) = MLP_i([x, a])`.
+#[derive(Module, Debug)]
+pub struct Critics {
+    /// One MLP per critic.
+    pub nets: Vec<Mlp>,
+}
+
+impl Critics {
+    /// Each critic's Q-values `[batch, 1]` for features `[batch, n]` and scaled actions
+    /// `[batch, m]`.
+    pub fn forward(&self, x: Tensor<2>, a: Tensor<2>) -> Vec<Tensor<2>> {
+        let input = Tensor::cat(vec![x, a], 1);
+        self.nets.iter().map(|q| q.forward(input.clone())).collect()
+    }
+
+    /// The first critic only (the actor's objective).
+    pub fn first(&self, x: Tensor<2>, a: Tensor<2>) -> Tensor<2> {
+        self.nets[0].forward(Tensor::cat(vec![x, a], 1))
+    }
+}
+
+/// The networks a DDPG/TD3 checkpoint holds (`actor.net.layers.*`, `critics.nets.{i}.layers.*`).
+#[derive(Module, Debug)]
+pub struct ActorCriticNetworks {
+    /// The actor.
+    pub actor: Actor,
+    /// The critics.
+    pub critics: Critics,
+}
+
+/// The critic target `y = r + γ (1 − d) min_i Q_θi⁻(x', a')` from each target critic's values at
+/// `a'` (`[batch, 1]` each); `d` is 1 only for terminated transitions.
+pub fn critic_target(
+    rewards: Tensor<2>,
+    terminated: Tensor<2>,
+    next_q: Vec<Tensor<2>>,
+    gamma: f64,
+) -> Tensor<2> {
+    let min_q = next_q
+        .into_iter()
+        .reduce(|a, b| a.min_pair(b))
+        .expect("at least one critic");
+    let not_done = terminated.neg().add_scalar(1.0);
+    rewards + min_q * not_done.mul_scalar(gamma)
+}
+
+/// TD3's smoothed target action `a' = clip(μ_ω⁻(x') + clip(ε, −c, c), −1, 1)` given the noise
+/// draws `ε` (zeros for DDPG).
+pub fn smoothed_target_action(
+    target_action: Tensor<2>,
+    noise: Tensor<2>,
+    noise_clip: f64,
+) -> Tensor<2> {
+    (target_action + noise.clamp(-noise_clip, noise_clip)).clamp(-1.0, 1.0)
+}
+
+/// A DDPG or TD3 agent for a Box action space.
+pub struct ActorCritic {
+    algorithm: &'static str,
+    config: ActorCriticConfig,
+    env: EnvSpec,
+    observation_space: Space,
+    action_space: Space,
+    low: Vec<f32>,
+    high: Vec<f32>,
+    obs_dim: usize,
+    act_dim: usize,
+    device: Device,
+    autodiff: Device,
+    actor: Actor,
+    critics: Critics,
+    actor_target: Actor,
+    critics_target: Critics,
+    acting: Actor,
+    actor_optimizer: ModuleOptimizer,
+    critic_optimizer: ModuleOptimizer,
+    replay: ReplayBuffer,
+    noise: ActionNoise,
+    rng: Xoshiro256PlusPlus,
+    steps: u64,
+    updates: u64,
+}
+
+impl ActorCritic {
+    /// Loss names reported to the metrics.
+    pub const LOSSES: [&'static str; 2] = ["critic", "actor"];
+
+    /// A fresh agent running `algorithm` (`"ddpg"` or `"td3"`) for `env`, which must have a
+    /// bounded Box action space.
+    pub fn new(
+        algorithm: &str,
+        config: ActorCriticConfig,
+        env: &dyn Env,
+        device: &Device,
+    ) -> Result<Self> {
+        Self::build(
+            algorithm,
+            config,
+            env.spec(),
+            env.observation_space().clone(),
+            env.action_space().clone(),
+            device,
+            None,
+        )
+    }
+
+    fn build(
+        algorithm: &str,
+        config: ActorCriticConfig,
+        env: EnvSpec,
+        observation_space: Space,
+        action_space: Space,
+        device: &Device,
+        networks: Option<ActorCriticNetworks>,
+    ) -> Result<Self> {
+        config.validate()?;
+        let algorithm = match algorithm {
+            super::td3::ID => super::td3::ID,
+            _ => Ddpg::ID,
+        };
+        let unsupported = |what: String| Error::UnsupportedSpace {
+            algorithm: algorithm.into(),
+            what,
+        };
+        let (low, high) = match action_space.bounds() {
+            Some((l, h)) if l.iter().chain(h).all(|v| v.is_finite()) => (l.to_vec(), h.to_vec()),
+            Some(_) => return Err(unsupported("an unbounded Box action space".into())),
+            None => {
+                return Err(unsupported(format!(
+                    "the discrete action space {action_space}"
+                )));
+            }
+        };
+        if observation_space.is_discrete() {
+            return Err(unsupported(format!(
+                "the discrete observation space {observation_space}"
+            )));
+        }
+        let (obs_dim, act_dim) = (observation_space.flat_dim(), action_space.flat_dim());
+        let device = device.clone().inner();
+        let autodiff = device.clone().autodiff();
+        let networks = match networks {
+            Some(n) => n,
+            None => Self::init_networks(&config, obs_dim, act_dim, &autodiff),
+        };
+        let adam = AdamConfig::new().with_epsilon(config.adam_epsilon as f32);
+        let replay = ReplayBuffer::new(
+            config.buffer_size,
+            obs_dim,
+            act_dim,
+            config.seed.wrapping_add(1),
+        );
+        let noise = ActionNoise::new(&config.action_noise, act_dim, config.seed.wrapping_add(2));
+        Ok(Self {
+            algorithm,
+            actor_target: hard_update(&networks.actor),
+            critics_target: hard_update(&networks.critics),
+            acting: networks.actor.valid(),
+            actor: networks.actor,
+            critics: networks.critics,
+            actor_optimizer: adam.init(),
+            critic_optimizer: adam.init(),
+            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
+            config,
+            env,
+            observation_space,
+            action_space,
+            low,
+            high,
+            obs_dim,
+            act_dim,
+            device,
+            autodiff,
+            replay,
+            noise,
+            steps: 0,
+            updates: 0,
+        })
+    }
+
+    fn init_networks(
+        config: &ActorCriticConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        device: &Device,
+    ) -> ActorCriticNetworks {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
+        let actor = Actor {
+            net: MlpConfig::new(obs_dim, &config.actor_arch, act_dim, config.activation)
+                .init(&mut rng, device),
+        };
+        let critic_config =
+            MlpConfig::new(obs_dim + act_dim, &config.critic_arch, 1, config.activation);
+        let critics = Critics {
+            nets: (0..config.n_critics)
+                .map(|_| critic_config.init(&mut rng, device))
+                .collect(),
+        };
+        ActorCriticNetworks { actor, critics }
+    }
+
+    /// The config.
+    pub fn config(&self) -> &ActorCriticConfig {
+        &self.config
+    }
+
+    /// The actor.
+    pub fn actor(&self) -> &Actor {
+        &self.actor
+    }
+
+    /// The critics.
+    pub fn critics(&self) -> &Critics {
+        &self.critics
+    }
+
+    /// The replay buffer.
+    pub fn replay(&self) -> &ReplayBuffer {
+        &self.replay
+    }
+
+    /// Maps a scaled action in `[-1, 1]` to the env's bounds.
+    pub fn unscale(&self, scaled: &[f32]) -> Vec<f32> {
+        scaled
+            .iter()
+            .zip(self.low.iter().zip(&self.high))
+            .map(|(a, (lo, hi))| lo + 0.5 * (a + 1.0) * (hi - lo))
+            .collect()
+    }
+
+    /// Maps an env action to `[-1, 1]` (clipping to the bounds first).
+    pub fn scale(&self, action: &[f32]) -> Vec<f32> {
+        action
+            .iter()
+            .zip(self.low.iter().zip(&self.high))
+            .map(|(a, (lo, hi))| 2.0 * (a.clamp(*lo, *hi) - lo) / (hi - lo) - 1.0)
+            .collect()
+    }
+
+    /// The actor's scaled action for one observation.
+    pub fn policy(&self, observation: &[f32]) -> Result<Vec<f32>> {
+        check_observation(observation, self.obs_dim)?;
+        let x = Tensor::<2>::from_data(
+            TensorData::new(observation.to_vec(), [1, self.obs_dim]),
+            &self.device,
+        );
+        Ok(to_vec(self.acting.forward(x)))
+    }
+
+    /// The critics' values `Q_i(x, a)` for one observation and env action.
+    pub fn q_values(&self, observation: &[f32], action: &[f32]) -> Result<Vec<f32>> {
+        check_observation(observation, self.obs_dim)?;
+        let x = Tensor::<2>::from_data(
+            TensorData::new(observation.to_vec(), [1, self.obs_dim]),
+            &self.device,
+        );
+        let a = Tensor::<2>::from_data(
+            TensorData::new(self.scale(action), [1, self.act_dim]),
+            &self.device,
+        );
+        Ok(self
+            .critics
+            .valid()
+            .forward(x, a)
+            .into_iter()
+            .flat_map(to_vec)
+            .collect())
+    }
+
+    fn tensor(&self, values: &[f32], cols: usize, autodiff: bool) -> Tensor<2> {
+        let device = if autodiff {
+            &self.autodiff
+        } else {
+            &self.device
+        };
+        Tensor::from_data(
+            TensorData::new(values.to_vec(), [values.len() / cols, cols]),
+            device,
+        )
+    }
+
+    /// The critic update on one batch (scaled actions); returns the loss
+    /// `Σ_i mean (Q_i(x, u) − y)²`.
+    pub fn critic_step(&mut self, batch: &ReplayBatch) -> f64 {
+        let b = batch.size;
+        let next_obs = self.tensor(&batch.next_observations, self.obs_dim, false);
+        let smoothing: Vec<f32> = if self.config.target_policy_noise > 0.0 {
+            (0..b * self.act_dim)
+                .map(|_| (self.config.target_policy_noise * standard_normal(&mut self.rng)) as f32)
+                .collect()
+        } else {
+            vec![0.0; b * self.act_dim]
+        };
+        let next_action = smoothed_target_action(
+            self.actor_target.forward(next_obs.clone()),
+            self.tensor(&smoothing, self.act_dim, false),
+            self.config.target_noise_clip,
+        );
+        let next_q = self.critics_target.forward(next_obs, next_action);
+        let y = critic_target(
+            self.tensor(&batch.rewards, 1, false),
+            self.tensor(&batch.terminated, 1, false),
+            next_q,
+            self.config.gamma,
+        )
+        .autodiff();
+
+        let obs = self.tensor(&batch.observations, self.obs_dim, true);
+        let actions = self.tensor(&batch.actions, self.act_dim, true);
+        let loss = self
+            .critics
+            .forward(obs, actions)
+            .into_iter()
+            .map(|q| (q - y.clone()).powi_scalar(2).mean())
+            .reduce(|a, b| a + b)
+            .expect("at least one critic");
+        let value = loss.clone().into_scalar::<f32>() as f64;
+        let grads = GradientsParams::from_grads(loss.backward(), &self.critics);
+        let critics = std::mem::replace(&mut self.critics, self.critics_target.clone());
+        self.critics = self
+            .critic_optimizer
+            .step(self.config.learning_rate, critics, grads);
+        value
+    }
+
+    /// The actor update on one batch: minimises `−mean Q_1(x, μ(x))` through a `no_grad`
+    /// copy of the critic, so only the actor's parameters move. Returns the loss.
+    pub fn actor_step(&mut self, batch: &ReplayBatch) -> f64 {
+        let obs = self.tensor(&batch.observations, self.obs_dim, true);
+        let frozen = self.critics.clone().no_grad();
+        let loss = frozen
+            .first(obs.clone(), self.actor.forward(obs))
+            .mean()
+            .neg();
+        let value = loss.clone().into_scalar::<f32>() as f64;
+        let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
+        let actor = std::mem::replace(&mut self.actor, self.actor_target.clone());
+        self.actor = self
+            .actor_optimizer
+            .step(self.config.learning_rate, actor, grads);
+        value
+    }
+
+    /// One gradient step: the critic update, and every `policy_delay` updates the actor update
+    /// and the Polyak target updates. Returns the losses.
+    pub fn gradient_step(&mut self, batch: &ReplayBatch) -> Vec<Loss> {
+        self.updates += 1;
+        let mut losses = vec![("critic", self.critic_step(batch))];
+        if self.updates.is_multiple_of(self.config.policy_delay) {
+            losses.push(("actor", self.actor_step(batch)));
+            let tau = self.config.tau;
+            let critics_target = std::mem::replace(&mut self.critics_target, self.critics.valid());
+            self.critics_target = polyak_update(critics_target, &self.critics, tau);
+            let actor_target = std::mem::replace(&mut self.actor_target, self.acting.clone());
+            self.actor_target = polyak_update(actor_target, &self.actor, tau);
+        }
+        losses
+    }
+
+    fn networks(&self) -> ActorCriticNetworks {
+        ActorCriticNetworks {
+            actor: self.actor.clone(),
+            critics: self.critics.clone(),
+        }
+    }
+
+    fn metadata(&self) -> Metadata {
+        let mut m = Metadata::new(self.algorithm);
+        m.insert_json(keys::CONFIG, &self.config);
+        m.insert_json(keys::ENV, &self.env);
+        m.insert_json(keys::OBSERVATION_SPACE, &self.observation_space);
+        m.insert_json(keys::ACTION_SPACE, &self.action_space);
+        m.insert_json(keys::STEP, &self.steps);
+        m.insert_json(keys::SEED, &self.config.seed);
+        m
+    }
+
+    /// Rebuilds a saved DDPG or TD3 agent (`algorithm` must match the file).
+    pub fn load(algorithm: &str, path: &Path, device: &Device) -> Result<Self> {
+        let ckpt = Checkpoint::read(path)?;
+        let meta = &ckpt.metadata;
+        meta.expect_algorithm(algorithm)?;
+        let config: ActorCriticConfig = meta.get_json(keys::CONFIG)?;
+        let observation_space: Space = meta.get_json(keys::OBSERVATION_SPACE)?;
+        let action_space: Space = meta.get_json(keys::ACTION_SPACE)?;
+        config.validate()?;
+        let autodiff = device.clone().inner().autodiff();
+        let skeleton = Self::init_networks(
+            &config,
+            observation_space.flat_dim(),
+            action_space.flat_dim(),
+            &autodiff,
+        );
+        let networks = ckpt.load_into(skeleton)?;
+        let mut agent = Self::build(
+            algorithm,
+            config,
+            meta.get_json(keys::ENV)?,
+            observation_space,
+            action_space,
+            device,
+            Some(networks),
+        )?;
+        agent.steps = meta.get_json(keys::STEP)?;
+        Ok(agent)
+    }
+}
+
+/// DDPG's algorithm id and constructors.
+pub struct Ddpg;
+
+impl Ddpg {
+    /// Algorithm id.
+    pub const ID: &'static str = "ddpg";
+
+    /// A DDPG agent.
+    pub fn agent(config: ActorCriticConfig, env: &dyn Env, device: &Device) -> Result<ActorCritic> {
+        ActorCritic::new(Self::ID, config, env, device)
+    }
+
+    /// Loads a DDPG checkpoint.
+    pub fn load(path: &Path, device: &Device) -> Result<ActorCritic> {
+        ActorCritic::load(Self::ID, path, device)
+    }
+}
+
+impl Agent for ActorCritic {
+    fn algorithm(&self) -> &'static str {
+        self.algorithm
+    }
+
+    fn observation_space(&self) -> &Space {
+        &self.observation_space
+    }
+
+    fn action_space(&self) -> &Space {
+        &self.action_space
+    }
+
+    fn seed(&self) -> u64 {
+        self.config.seed
+    }
+
+    fn steps_trained(&self) -> u64 {
+        self.steps
+    }
+
+    fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
+        let mut scaled = self.policy(observation)?;
+        if !deterministic {
+            for (a, n) in scaled.iter_mut().zip(self.noise.sample(self.act_dim)) {
+                *a = (*a + n as f32).clamp(-1.0, 1.0);
+            }
+        }
+        Ok(Action::Continuous(self.unscale(&scaled)))
+    }
+
+    fn inspect(&mut self, observation: &[f32]) -> Result<ActInfo> {
+        let action = self.unscale(&self.policy(observation)?);
+        Ok(ActInfo {
+            mean: Some(action.clone()),
+            action,
+            q_values: None,
+        })
+    }
+
+    fn explore(&mut self, observation: &[f32]) -> Result<Action> {
+        if self.steps < self.config.learning_starts {
+            check_observation(observation, self.obs_dim)?;
+            let scaled: Vec<f32> = (0..self.act_dim)
+                .map(|_| self.rng.random_range(-1.0..=1.0))
+                .collect();
+            return Ok(Action::Continuous(self.unscale(&scaled)));
+        }
+        self.act(observation, false)
+    }
+
+    fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
+        let Action::Continuous(action) = e.action else {
+            return Err(Error::UnsupportedSpace {
+                algorithm: self.algorithm.into(),
+                what: "a discrete action".into(),
+            });
+        };
+        check_observation(e.observation, self.obs_dim)?;
+        check_observation(e.next_observation, self.obs_dim)?;
+        let scaled = self.scale(action);
+        self.replay.push(Transition {
+            observation: e.observation,
+            action: &scaled,
+            reward: e.reward as f32,
+            next_observation: e.next_observation,
+            terminated: e.terminated,
+            truncated: e.truncated,
+        });
+        self.steps += 1;
+        if e.terminated || e.truncated {
+            self.noise.reset();
+        }
+        let mut losses = Vec::new();
+        if self.steps.is_multiple_of(self.config.train_freq)
+            && self.steps > self.config.learning_starts
+        {
+            for _ in 0..self.config.gradient_steps {
+                let batch = self.replay.sample(self.config.batch_size);
+                losses.extend(self.gradient_step(&batch));
+            }
+            self.acting = self.actor.valid();
+        }
+        Ok(losses)
+    }
+
+    fn loss_names(&self) -> Vec<&'static str> {
+        Self::LOSSES.to_vec()
+    }
+
+    fn save(&self, path: &Path) -> Result<()> {
+        Ok(checkpoint::save(&self.networks(), &self.metadata(), path)?)
+    }
+
+    fn save_torch_layout(&self, path: &Path) -> Result<()> {
+        Ok(checkpoint::save_torch_layout(
+            &self.networks(),
+            &self.metadata(),
+            path,
+        )?)
+    }
+}
