@@ -218,7 +218,7 @@ fn short_runs_clearly_beat_random_and_repeat_exactly() {
 fn discrete_actions_are_refused_and_checkpoints_round_trip() {
     let env = make("CartPole-v1").unwrap();
     assert!(matches!(
-        Ddpg::new(
+        Ddpg::agent(
             ActorCriticConfig::ddpg(),
             env.as_ref(),
             &Backend::Flex.device()
