@@ -54,3 +54,87 @@ pub fn bench_all_envs(steps: u64, seed: u64) -> Result<Vec<EnvBenchResult>> {
         .map(|info| bench_env(info.id, steps, seed))
         .collect()
 }
+
+/// Time of one Adam training step and one batch-1 inference of an MLP on one backend.
+#[derive(Clone, Debug, Serialize)]
+pub struct BackendBenchResult {
+    /// Backend name.
+    pub backend: String,
+    /// Layer widths, input to output.
+    pub widths: Vec<usize>,
+    /// Training batch size.
+    pub batch: usize,
+    /// Microseconds per forward + backward + Adam step (median of 5 blocks).
+    pub train_step_us: f64,
+    /// Microseconds per batch-1 forward pass read back to the host (median of 5 blocks).
+    pub inference_us: f64,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Benchmarks an MLP of `widths` (ReLU) with batch `batch` on `backend`: `steps` training
+/// steps and `steps` inferences per timed block, five blocks each.
+pub fn bench_backend(
+    backend: crate::config::Backend,
+    widths: &[usize],
+    batch: usize,
+    steps: usize,
+) -> BackendBenchResult {
+    use burn::module::Module;
+    use burn::optim::{AdamConfig, GradientsParams};
+    use burn::tensor::{Tensor, TensorData};
+
+    let device = backend.device();
+    let autodiff = device.clone().autodiff();
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
+    let (input, output) = (widths[0], widths[widths.len() - 1]);
+    let config = crate::nn::MlpConfig::new(
+        input,
+        &widths[1..widths.len() - 1],
+        output,
+        crate::nn::Activation::Relu,
+    );
+    let mut net = config.init(&mut rng, &autodiff);
+    let mut optimizer = AdamConfig::new().with_epsilon(1e-8).init();
+    let x: Vec<f32> = (0..batch * input)
+        .map(|i| (i as f32 * 0.37).sin())
+        .collect();
+    let y: Vec<f32> = (0..batch * output)
+        .map(|i| (i as f32 * 0.11).cos())
+        .collect();
+    let mut train_blocks = Vec::new();
+    for _ in 0..5 {
+        let start = Instant::now();
+        for _ in 0..steps {
+            let xt = Tensor::<2>::from_data(TensorData::new(x.clone(), [batch, input]), &autodiff);
+            let yt = Tensor::<2>::from_data(TensorData::new(y.clone(), [batch, output]), &autodiff);
+            let loss = (net.forward(xt) - yt).powi_scalar(2).mean();
+            let grads = GradientsParams::from_grads(loss.backward(), &net);
+            net = optimizer.step(1e-4, net, grads);
+        }
+        let _ = crate::nn::to_vec(net.layers[0].bias.as_ref().expect("bias").val());
+        train_blocks.push(start.elapsed().as_secs_f64() * 1e6 / steps as f64);
+    }
+    let inference = net.valid();
+    let mut infer_blocks = Vec::new();
+    for _ in 0..5 {
+        let start = Instant::now();
+        for i in 0..steps {
+            let mut obs = x[..input].to_vec();
+            obs[0] += i as f32 * 1e-4;
+            let xt = Tensor::<2>::from_data(TensorData::new(obs, [1, input]), &device);
+            std::hint::black_box(crate::nn::to_vec(inference.forward(xt)));
+        }
+        infer_blocks.push(start.elapsed().as_secs_f64() * 1e6 / steps as f64);
+    }
+    BackendBenchResult {
+        backend: backend.to_string(),
+        widths: widths.to_vec(),
+        batch,
+        train_step_us: median(train_blocks),
+        inference_us: median(infer_blocks),
+    }
+}

@@ -154,6 +154,12 @@ enum BenchCommand {
         #[arg(long, default_value_t = 1_000_000)]
         steps: u64,
     },
+    /// MLP training step and batch-1 inference on both CPU backends (DQN's and DDPG's sizes).
+    Backends {
+        /// Steps per timed block.
+        #[arg(long, default_value_t = 300)]
+        steps: usize,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -419,6 +425,18 @@ fn run(command: Command) -> Result<ExitCode, Error> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Bench { what } => match what {
+            BenchCommand::Backends { steps } => {
+                for (widths, batch) in [
+                    (&[4usize, 256, 256, 2][..], 64),
+                    (&[4, 400, 300, 1][..], 256),
+                ] {
+                    for b in [Backend::Flex, Backend::Ndarray] {
+                        let r = cinder::bench::bench_backend(b, widths, batch, steps);
+                        println!("{}", serde_json::to_string(&r).expect("serialisable"));
+                    }
+                }
+                Ok(ExitCode::SUCCESS)
+            }
             BenchCommand::Envs { steps } => {
                 for result in cinder::bench::bench_all_envs(steps, 0)? {
                     println!("{}", serde_json::to_string(&result).expect("serialisable"));

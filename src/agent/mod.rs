@@ -5,6 +5,7 @@ pub mod ddpg;
 pub mod dqn;
 mod random;
 mod registry;
+pub mod reinforce;
 pub mod td3;
 
 use std::path::Path;
@@ -13,6 +14,7 @@ pub use ddpg::{ActorCritic, ActorCriticConfig, Ddpg};
 pub use dqn::{Dqn, DqnConfig};
 pub use random::{RandomAgent, RandomConfig};
 pub use registry::{ALGORITHMS, build, load};
+pub use reinforce::{Reinforce, ReinforceConfig};
 pub use td3::Td3;
 
 use crate::env::{Action, Env, Space};

@@ -6,7 +6,7 @@ mod episode;
 mod replay;
 mod sequence;
 
-pub use episode::{EpisodeBuffer, EpisodeStep, discounted_return, gae, reward_to_go};
+pub use episode::{Episode, EpisodeBuffer, EpisodeStep, discounted_return, gae, reward_to_go};
 pub use replay::{ReplayBatch, ReplayBuffer, Transition};
 pub use sequence::{SequenceBatch, SequenceBuffer};
 

@@ -1,0 +1,702 @@
+//! REINFORCE (Williams 1992), as the robotics lecture derives it: the likelihood-ratio
+//! gradient of the expected return,
+//!
+//! ```text
+//!   ∇J(θ) ≈ (1/N) Σ_i Σ_k ∇_θ log π_θ(u_ki | x_ki) · A_ki
+//! ```
+//!
+//! over N sampled episodes, with the weight `A_ki` one of
+//! - the whole episode's return `Σ_j r_ji` (`returns = "episode"`, the lecture's first form);
+//! - the reward-to-go `G_ki = Σ_{j≥k} γ^{j−k} r_ji` (`"reward_to_go"`, "temporal coherence");
+//! - either minus a learned state-value baseline `V_φ(x_ki)` (`baseline = true`), or GAE(λ)
+//!   advantages from the same value net (`gae_lambda = λ`, Schulman et al. 2016);
+//!
+//! optionally standardised over the batch. The value net regresses the reward-to-go with
+//! `mean (V_φ(x) − G)²`; a truncated episode bootstraps its last value from `V_φ(x_T)`, a
+//! terminated one from 0 (without a value net truncation cannot bootstrap and uses 0).
+//!
+//! Policies (chosen by the action space):
+//! - **Gaussian** (Box): `u ~ N(μ_θ(x), diag σ²)`, mean from an MLP and a learned
+//!   state-independent `log σ` clamped to `[log_std_min, log_std_max]`, with the exact
+//!   log-density `log π = −½ Σ ((u − μ)/σ)² − Σ log σ − (m/2) log 2π`. Samples are clipped to the
+//!   action bounds only when sent to the env; the log-probability is of the unclipped sample.
+//! - **Categorical** (Discrete): `π = softmax(f_θ(x))`, so `−log π(u|x)` is the cross-entropy
+//!   of the taken action: the lecture's "cross-entropy loss weighted by the sum of rewards".
+//!
+//! An entropy bonus `+β H(π(·|x))` can be added to the objective.
+
+use std::f64::consts::PI;
+use std::path::Path;
+
+use burn::module::{Module, Param};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::activation::log_softmax;
+use burn::tensor::{Device, Int, Tensor, TensorData};
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{RngExt, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use super::{ActInfo, Agent, Experience, Loss, ObservationEncoder};
+use crate::buffer::{Episode, EpisodeBuffer, EpisodeStep, gae, reward_to_go};
+use crate::checkpoint::{self, Checkpoint, Metadata, keys};
+use crate::config::{ConfigError, Preset, in_range, positive};
+use crate::env::{Action, Env, EnvSpec, Space, standard_normal};
+use crate::error::{Error, Result};
+use crate::nn::{Activation, Mlp, MlpConfig, clip_grad_norm, to_vec};
+
+/// The return each log-probability is weighted by.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReturnKind {
+    /// The whole (undiscounted-by-position) episode return `Σ_j γ^j r_j` for every step.
+    Episode,
+    /// The reward-to-go `Σ_{j≥k} γ^{j−k} r_j`.
+    #[default]
+    RewardToGo,
+}
+
+/// REINFORCE hyperparameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ReinforceConfig {
+    /// Seed of initialisation and action sampling.
+    pub seed: u64,
+    /// Adam step size of the policy.
+    pub learning_rate: f64,
+    /// Adam step size of the value net.
+    pub value_learning_rate: f64,
+    /// Gradient steps of the value regression per update (Spinning Up's `train_v_iters`).
+    pub value_steps: usize,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Episodes per update (N).
+    pub episodes_per_update: usize,
+    /// Which return weights the log-probabilities.
+    pub returns: ReturnKind,
+    /// Subtract a learned state-value baseline.
+    pub baseline: bool,
+    /// Use GAE(λ) advantages from the value net (implies a value net).
+    pub gae_lambda: Option<f64>,
+    /// Standardise the weights over each batch.
+    pub normalize_advantages: bool,
+    /// Entropy bonus coefficient β.
+    pub entropy_coef: f64,
+    /// Global gradient-norm clip of the policy update (0 disables it).
+    pub max_grad_norm: f64,
+    /// Hidden widths of the policy.
+    pub policy_arch: Vec<usize>,
+    /// Hidden widths of the value net.
+    pub value_arch: Vec<usize>,
+    /// Hidden nonlinearity.
+    pub activation: Activation,
+    /// Initial log standard deviation of the Gaussian policy.
+    pub log_std_init: f64,
+    /// Lower clamp of log σ.
+    pub log_std_min: f64,
+    /// Upper clamp of log σ.
+    pub log_std_max: f64,
+}
+
+impl Default for ReinforceConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            learning_rate: 1e-3,
+            value_learning_rate: 1e-3,
+            value_steps: 1,
+            gamma: 0.99,
+            episodes_per_update: 8,
+            returns: ReturnKind::RewardToGo,
+            baseline: true,
+            gae_lambda: None,
+            normalize_advantages: true,
+            entropy_coef: 0.0,
+            max_grad_norm: 0.0,
+            policy_arch: vec![64, 64],
+            value_arch: vec![64, 64],
+            activation: Activation::Tanh,
+            log_std_init: 0.0,
+            log_std_min: -5.0,
+            log_std_max: 2.0,
+        }
+    }
+}
+
+impl ReinforceConfig {
+    /// The `[agent]` table of the embedded preset `reinforce-<env>`.
+    pub fn from_preset(env: &str) -> Result<Self> {
+        Ok(Preset::embedded(Reinforce::ID, env)?.agent_config()?)
+    }
+
+    /// Checks value ranges.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        positive("learning_rate", self.learning_rate)?;
+        positive("value_learning_rate", self.value_learning_rate)?;
+        positive("episodes_per_update", self.episodes_per_update as f64)?;
+        positive("value_steps", self.value_steps as f64)?;
+        in_range("gamma", self.gamma, 0.0, 1.0)?;
+        if let Some(l) = self.gae_lambda {
+            in_range("gae_lambda", l, 0.0, 1.0)?;
+        }
+        in_range("entropy_coef", self.entropy_coef, 0.0, f64::INFINITY)?;
+        in_range("max_grad_norm", self.max_grad_norm, 0.0, f64::INFINITY)?;
+        if self.log_std_min >= self.log_std_max {
+            return Err(ConfigError::Invalid {
+                field: "log_std_min".into(),
+                message: "must be below log_std_max".into(),
+            });
+        }
+        in_range(
+            "log_std_init",
+            self.log_std_init,
+            self.log_std_min,
+            self.log_std_max,
+        )?;
+        Ok(())
+    }
+
+    fn uses_value(&self) -> bool {
+        self.baseline || self.gae_lambda.is_some()
+    }
+}
+
+/// `log N(u; μ, diag σ²)` per row, `[batch, 1]`, from `[batch, m]` actions and means and the
+/// `[m]` log standard deviations.
+pub fn gaussian_log_prob(actions: Tensor<2>, mean: Tensor<2>, log_std: Tensor<1>) -> Tensor<2> {
+    let m = actions.dims()[1];
+    let log_std: Tensor<2> = log_std.unsqueeze();
+    let z = (actions - mean) / log_std.clone().exp();
+    let log_norm = (m as f64) * 0.5 * (2.0 * PI).ln();
+    (z.powi_scalar(2).mul_scalar(-0.5) - log_std)
+        .sum_dim(1)
+        .sub_scalar(log_norm)
+}
+
+/// The entropy of `N(μ, diag σ²)`: `Σ (½ log 2πe + log σ)`, a `[1]` tensor.
+pub fn gaussian_entropy(log_std: Tensor<1>) -> Tensor<1> {
+    let m = log_std.dims()[0];
+    log_std
+        .sum()
+        .add_scalar(m as f64 * 0.5 * (2.0 * PI * std::f64::consts::E).ln())
+}
+
+/// A Gaussian policy: state-dependent mean, state-independent learned log σ.
+#[derive(Module, Debug)]
+pub struct GaussianPolicy {
+    /// `x ↦ μ_θ(x)`.
+    pub mean: Mlp,
+    /// `log σ`, one per action component (clamped when used).
+    pub log_std: Param<Tensor<1>>,
+}
+
+/// A softmax policy over discrete actions.
+#[derive(Module, Debug)]
+pub struct CategoricalPolicy {
+    /// `x ↦ logits`.
+    pub logits: Mlp,
+}
+
+/// The policy network, by action space.
+#[derive(Module, Debug)]
+pub enum Policy {
+    /// For Box actions.
+    Gaussian(GaussianPolicy),
+    /// For Discrete actions.
+    Categorical(CategoricalPolicy),
+}
+
+/// The networks a REINFORCE checkpoint holds.
+#[derive(Module, Debug)]
+pub struct ReinforceNetworks {
+    /// The policy.
+    pub policy: Policy,
+    /// The state-value baseline, if used.
+    pub value: Option<Mlp>,
+}
+
+impl Policy {
+    /// `log π(u | x)` `[batch, 1]` and the mean entropy `[1]` for observations `[batch, n]` and
+    /// actions (`[batch, m]` floats, or `[batch, 1]` indices for Categorical).
+    fn log_prob_and_entropy(
+        &self,
+        obs: Tensor<2>,
+        actions: &[f32],
+        clamp: (f64, f64),
+        device: &Device,
+    ) -> (Tensor<2>, Tensor<1>) {
+        let b = obs.dims()[0];
+        match self {
+            Policy::Gaussian(p) => {
+                let m = actions.len() / b;
+                let u = Tensor::<2>::from_data(TensorData::new(actions.to_vec(), [b, m]), device);
+                let log_std = p.log_std.val().clamp(clamp.0, clamp.1);
+                let lp = gaussian_log_prob(u, p.mean.forward(obs), log_std.clone());
+                (lp, gaussian_entropy(log_std))
+            }
+            Policy::Categorical(p) => {
+                let idx: Vec<i64> = actions.iter().map(|&a| a as i64).collect();
+                let idx = Tensor::<2, Int>::from_data(TensorData::new(idx, [b, 1]), device);
+                let log_p = log_softmax(p.logits.forward(obs), 1);
+                let entropy = (log_p.clone().exp() * log_p.clone())
+                    .sum_dim(1)
+                    .neg()
+                    .mean();
+                (log_p.gather(1, idx), entropy)
+            }
+        }
+    }
+}
+
+/// A REINFORCE agent.
+pub struct Reinforce {
+    config: ReinforceConfig,
+    env: EnvSpec,
+    observation_space: Space,
+    action_space: Space,
+    encoder: ObservationEncoder,
+    device: Device,
+    autodiff: Device,
+    policy: Policy,
+    value: Option<Mlp>,
+    acting: Policy,
+    acting_value: Option<Mlp>,
+    policy_optimizer: ModuleOptimizer,
+    value_optimizer: ModuleOptimizer,
+    buffer: EpisodeBuffer,
+    /// The unclipped sample of the last `explore`, stored by the next `observe`.
+    pending: Option<Vec<f32>>,
+    rng: Xoshiro256PlusPlus,
+    steps: u64,
+}
+
+impl Reinforce {
+    /// Algorithm id.
+    pub const ID: &'static str = "reinforce";
+    /// Loss names reported to the metrics.
+    pub const LOSSES: [&'static str; 3] = ["policy", "value", "entropy"];
+
+    /// A fresh agent for `env` (Gaussian policy for Box actions, categorical for Discrete).
+    pub fn new(config: ReinforceConfig, env: &dyn Env, device: &Device) -> Result<Self> {
+        Self::build(
+            config,
+            env.spec(),
+            env.observation_space().clone(),
+            env.action_space().clone(),
+            device,
+            None,
+        )
+    }
+
+    fn init_networks(
+        config: &ReinforceConfig,
+        input: usize,
+        action_space: &Space,
+        device: &Device,
+    ) -> ReinforceNetworks {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
+        let policy = match action_space {
+            Space::Discrete(n) => Policy::Categorical(CategoricalPolicy {
+                logits: MlpConfig::new(input, &config.policy_arch, *n, config.activation)
+                    .init(&mut rng, device),
+            }),
+            Space::Box { .. } => {
+                let m = action_space.flat_dim();
+                Policy::Gaussian(GaussianPolicy {
+                    mean: MlpConfig::new(input, &config.policy_arch, m, config.activation)
+                        .init(&mut rng, device),
+                    log_std: Param::from_tensor(Tensor::from_data(
+                        TensorData::new(vec![config.log_std_init as f32; m], [m]),
+                        device,
+                    )),
+                })
+            }
+        };
+        let value = config.uses_value().then(|| {
+            MlpConfig::new(input, &config.value_arch, 1, config.activation).init(&mut rng, device)
+        });
+        ReinforceNetworks { policy, value }
+    }
+
+    fn build(
+        config: ReinforceConfig,
+        env: EnvSpec,
+        observation_space: Space,
+        action_space: Space,
+        device: &Device,
+        networks: Option<ReinforceNetworks>,
+    ) -> Result<Self> {
+        config.validate()?;
+        if let Some((low, high)) = action_space.bounds()
+            && low.iter().chain(high).any(|v| !v.is_finite())
+        {
+            return Err(Error::UnsupportedSpace {
+                algorithm: Self::ID.into(),
+                what: "an unbounded Box action space".into(),
+            });
+        }
+        let encoder = ObservationEncoder::new(&observation_space);
+        let device = device.clone().inner();
+        let autodiff = device.clone().autodiff();
+        let networks = match networks {
+            Some(n) => n,
+            None => Self::init_networks(&config, encoder.dim(), &action_space, &autodiff),
+        };
+        Ok(Self {
+            acting: networks.policy.valid(),
+            acting_value: networks.value.as_ref().map(|v| v.valid()),
+            policy: networks.policy,
+            value: networks.value,
+            policy_optimizer: AdamConfig::new().with_epsilon(1e-8).init(),
+            value_optimizer: AdamConfig::new().with_epsilon(1e-8).init(),
+            buffer: EpisodeBuffer::new(),
+            pending: None,
+            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(1)),
+            config,
+            env,
+            observation_space,
+            action_space,
+            encoder,
+            device,
+            autodiff,
+            steps: 0,
+        })
+    }
+
+    /// The config.
+    pub fn config(&self) -> &ReinforceConfig {
+        &self.config
+    }
+
+    /// The current log σ of a Gaussian policy (clamped as used).
+    pub fn log_std(&self) -> Option<Vec<f32>> {
+        match &self.acting {
+            Policy::Gaussian(p) => Some(to_vec(
+                p.log_std
+                    .val()
+                    .clamp(self.config.log_std_min, self.config.log_std_max),
+            )),
+            Policy::Categorical(_) => None,
+        }
+    }
+
+    /// The policy's output for one observation: the Gaussian mean, or the action
+    /// probabilities.
+    pub fn distribution(&self, observation: &[f32]) -> Result<Vec<f32>> {
+        let x = self.encoder.encode_one(observation)?;
+        let x = Tensor::<2>::from_data(TensorData::new(x, [1, self.encoder.dim()]), &self.device);
+        Ok(match &self.acting {
+            Policy::Gaussian(p) => to_vec(p.mean.forward(x)),
+            Policy::Categorical(p) => {
+                to_vec(burn::tensor::activation::softmax(p.logits.forward(x), 1))
+            }
+        })
+    }
+
+    /// The value baseline's estimate for one observation, if there is one.
+    pub fn state_value(&self, observation: &[f32]) -> Result<Option<f32>> {
+        let Some(v) = &self.acting_value else {
+            return Ok(None);
+        };
+        let x = self.encoder.encode_one(observation)?;
+        let x = Tensor::<2>::from_data(TensorData::new(x, [1, self.encoder.dim()]), &self.device);
+        Ok(Some(to_vec(v.forward(x))[0]))
+    }
+
+    fn clip_to_space(&self, action: &[f32]) -> Action {
+        match &self.action_space {
+            Space::Discrete(_) => Action::Discrete(action[0] as usize),
+            Space::Box { low, high, .. } => Action::Continuous(
+                action
+                    .iter()
+                    .zip(low.iter().zip(high))
+                    .map(|(a, (lo, hi))| a.clamp(*lo, *hi))
+                    .collect(),
+            ),
+        }
+    }
+
+    /// A sampled (unclipped) or modal action as a flat vector.
+    fn sample(&mut self, observation: &[f32], deterministic: bool) -> Result<Vec<f32>> {
+        let out = self.distribution(observation)?;
+        Ok(match &self.acting {
+            Policy::Gaussian(_) => {
+                if deterministic {
+                    out
+                } else {
+                    let log_std = self.log_std().expect("Gaussian policy");
+                    out.iter()
+                        .zip(log_std)
+                        .map(|(mu, ls)| mu + ls.exp() * standard_normal(&mut self.rng) as f32)
+                        .collect()
+                }
+            }
+            Policy::Categorical(_) => {
+                let index = if deterministic {
+                    out.iter()
+                        .enumerate()
+                        .fold(
+                            (0, f32::NEG_INFINITY),
+                            |b, (i, &p)| if p > b.1 { (i, p) } else { b },
+                        )
+                        .0
+                } else {
+                    let u: f32 = self.rng.random();
+                    let mut acc = 0.0;
+                    out.iter()
+                        .position(|&p| {
+                            acc += p;
+                            acc > u
+                        })
+                        .unwrap_or(out.len() - 1)
+                };
+                vec![index as f32]
+            }
+        })
+    }
+
+    /// The per-step weights `A_ki` (and the value targets `G_ki`) of a batch of episodes.
+    pub fn weights(&self, episodes: &[Episode]) -> Result<(Vec<f64>, Vec<f64>)> {
+        let gamma = self.config.gamma;
+        let (mut weights, mut targets) = (Vec::new(), Vec::new());
+        for ep in episodes {
+            let rewards = ep.rewards();
+            let values: Option<Vec<f64>> = match self.acting_value {
+                Some(_) => Some(
+                    ep.steps
+                        .iter()
+                        .map(|s| {
+                            self.state_value(&s.observation)
+                                .map(|v| v.unwrap_or(0.0) as f64)
+                        })
+                        .collect::<Result<_>>()?,
+                ),
+                None => None,
+            };
+            let bootstrap = if ep.terminated {
+                0.0
+            } else {
+                self.state_value(&ep.final_observation)?.unwrap_or(0.0) as f64
+            };
+            let rtg = reward_to_go(&rewards, gamma, bootstrap);
+            let w: Vec<f64> = match (self.config.gae_lambda, &values) {
+                (Some(lambda), Some(v)) => gae(&rewards, v, bootstrap, gamma, lambda),
+                _ => {
+                    let g: Vec<f64> = match self.config.returns {
+                        ReturnKind::RewardToGo => rtg.clone(),
+                        ReturnKind::Episode => vec![rtg[0]; rtg.len()],
+                    };
+                    match (&values, self.config.baseline) {
+                        (Some(v), true) => g.iter().zip(v).map(|(g, v)| g - v).collect(),
+                        _ => g,
+                    }
+                }
+            };
+            weights.extend(w);
+            targets.extend(rtg);
+        }
+        if self.config.normalize_advantages && weights.len() > 1 {
+            let n = weights.len() as f64;
+            let mean = weights.iter().sum::<f64>() / n;
+            let std = (weights.iter().map(|w| (w - mean).powi(2)).sum::<f64>() / n).sqrt();
+            weights
+                .iter_mut()
+                .for_each(|w| *w = (*w - mean) / (std + 1e-8));
+        }
+        Ok((weights, targets))
+    }
+
+    /// One update from N finished episodes; returns the losses.
+    pub fn update(&mut self, episodes: &[Episode]) -> Result<Vec<Loss>> {
+        let (weights, targets) = self.weights(episodes)?;
+        let steps: Vec<&EpisodeStep> = episodes.iter().flat_map(|e| &e.steps).collect();
+        let t = steps.len();
+        let d = self.encoder.dim();
+        let mut obs = Vec::with_capacity(t * d);
+        let mut actions = Vec::new();
+        for s in &steps {
+            obs.extend(self.encoder.encode_one(&s.observation)?);
+            actions.extend_from_slice(&s.action);
+        }
+        let x = Tensor::<2>::from_data(TensorData::new(obs.clone(), [t, d]), &self.autodiff);
+        let clamp = (self.config.log_std_min, self.config.log_std_max);
+        let (log_prob, entropy) =
+            self.policy
+                .log_prob_and_entropy(x, &actions, clamp, &self.autodiff);
+        let w = Tensor::<2>::from_data(
+            TensorData::new(
+                weights.iter().map(|&w| w as f32).collect::<Vec<_>>(),
+                [t, 1],
+            ),
+            &self.autodiff,
+        );
+        // −(1/N) Σ_i Σ_k log π(u_ki|x_ki) A_ki − β H
+        let n = episodes.len() as f64;
+        let pg = (log_prob * w).sum().div_scalar(n).neg();
+        let loss = pg.clone() - entropy.clone().mul_scalar(self.config.entropy_coef);
+        let mut losses = vec![
+            ("policy", pg.into_scalar::<f32>() as f64),
+            ("entropy", entropy.into_scalar::<f32>() as f64),
+        ];
+        let mut grads = GradientsParams::from_grads(loss.backward(), &self.policy);
+        if self.config.max_grad_norm > 0.0 {
+            grads = clip_grad_norm(&self.policy, grads, self.config.max_grad_norm);
+        }
+        let policy = std::mem::replace(&mut self.policy, self.acting.clone());
+        self.policy = self
+            .policy_optimizer
+            .step(self.config.learning_rate, policy, grads);
+        self.acting = self.policy.valid();
+
+        if let Some(mut value) = self.value.take() {
+            let x = Tensor::<2>::from_data(TensorData::new(obs, [t, d]), &self.autodiff);
+            let g = Tensor::<2>::from_data(
+                TensorData::new(
+                    targets.iter().map(|&g| g as f32).collect::<Vec<_>>(),
+                    [t, 1],
+                ),
+                &self.autodiff,
+            );
+            let mut last = 0.0;
+            for _ in 0..self.config.value_steps {
+                let value_loss = (value.forward(x.clone()) - g.clone()).powi_scalar(2).mean();
+                last = value_loss.clone().into_scalar::<f32>() as f64;
+                let grads = GradientsParams::from_grads(value_loss.backward(), &value);
+                value = self
+                    .value_optimizer
+                    .step(self.config.value_learning_rate, value, grads);
+            }
+            losses.push(("value", last));
+            self.acting_value = Some(value.valid());
+            self.value = Some(value);
+        }
+        Ok(losses)
+    }
+
+    fn networks(&self) -> ReinforceNetworks {
+        ReinforceNetworks {
+            policy: self.policy.clone(),
+            value: self.value.clone(),
+        }
+    }
+
+    fn metadata(&self) -> Metadata {
+        let mut m = Metadata::new(Self::ID);
+        m.insert_json(keys::CONFIG, &self.config);
+        m.insert_json(keys::ENV, &self.env);
+        m.insert_json(keys::OBSERVATION_SPACE, &self.observation_space);
+        m.insert_json(keys::ACTION_SPACE, &self.action_space);
+        m.insert_json(keys::STEP, &self.steps);
+        m.insert_json(keys::SEED, &self.config.seed);
+        m
+    }
+
+    /// Rebuilds a saved agent.
+    pub fn load(path: &Path, device: &Device) -> Result<Self> {
+        let ckpt = Checkpoint::read(path)?;
+        let meta = &ckpt.metadata;
+        meta.expect_algorithm(Self::ID)?;
+        let config: ReinforceConfig = meta.get_json(keys::CONFIG)?;
+        config.validate()?;
+        let observation_space: Space = meta.get_json(keys::OBSERVATION_SPACE)?;
+        let action_space: Space = meta.get_json(keys::ACTION_SPACE)?;
+        let autodiff = device.clone().inner().autodiff();
+        let input = ObservationEncoder::new(&observation_space).dim();
+        let skeleton = Self::init_networks(&config, input, &action_space, &autodiff);
+        let networks = ckpt.load_into(skeleton)?;
+        let mut agent = Self::build(
+            config,
+            meta.get_json(keys::ENV)?,
+            observation_space,
+            action_space,
+            device,
+            Some(networks),
+        )?;
+        agent.steps = meta.get_json(keys::STEP)?;
+        Ok(agent)
+    }
+}
+
+impl Agent for Reinforce {
+    fn algorithm(&self) -> &'static str {
+        Self::ID
+    }
+
+    fn observation_space(&self) -> &Space {
+        &self.observation_space
+    }
+
+    fn action_space(&self) -> &Space {
+        &self.action_space
+    }
+
+    fn seed(&self) -> u64 {
+        self.config.seed
+    }
+
+    fn steps_trained(&self) -> u64 {
+        self.steps
+    }
+
+    fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
+        let a = self.sample(observation, deterministic)?;
+        Ok(self.clip_to_space(&a))
+    }
+
+    fn inspect(&mut self, observation: &[f32]) -> Result<ActInfo> {
+        let mode = self.sample(observation, true)?;
+        let action = self.clip_to_space(&mode).to_vec();
+        Ok(ActInfo {
+            action,
+            q_values: None,
+            mean: match self.acting {
+                Policy::Gaussian(_) => Some(mode),
+                Policy::Categorical(_) => None,
+            },
+        })
+    }
+
+    fn explore(&mut self, observation: &[f32]) -> Result<Action> {
+        // The unclipped sample goes to the buffer in `observe`; keep it until then.
+        let a = self.sample(observation, false)?;
+        self.pending = Some(a.clone());
+        Ok(self.clip_to_space(&a))
+    }
+
+    fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
+        let action = match self.pending.take() {
+            Some(a) => a,
+            None => e.action.to_vec(),
+        };
+        self.buffer.push(EpisodeStep {
+            observation: e.observation.to_vec(),
+            action,
+            reward: e.reward,
+        });
+        self.steps += 1;
+        if e.terminated || e.truncated {
+            self.buffer
+                .end_episode(e.terminated, e.next_observation.to_vec());
+            if self.buffer.episodes().len() >= self.config.episodes_per_update {
+                let episodes = self.buffer.drain();
+                return self.update(&episodes);
+            }
+        }
+        Ok(Vec::new())
+    }
+
+    fn loss_names(&self) -> Vec<&'static str> {
+        Self::LOSSES.to_vec()
+    }
+
+    fn save(&self, path: &Path) -> Result<()> {
+        Ok(checkpoint::save(&self.networks(), &self.metadata(), path)?)
+    }
+
+    fn save_torch_layout(&self, path: &Path) -> Result<()> {
+        Ok(checkpoint::save_torch_layout(
+            &self.networks(),
+            &self.metadata(),
+            path,
+        )?)
+    }
+}
