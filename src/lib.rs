@@ -31,6 +31,7 @@
 //! - [`buffer`]: replay, episode and sequence buffers;
 //! - [`nn`]: MLPs, target-network updates, gradient clipping;
 //! - [`train`]: the shared training loop, evaluation, schedules, exploration noise, metrics;
+//! - [`estimate`]: tabular value estimation (Monte-Carlo, TD(0), n-step, λ-return, TD(λ));
 //! - [`checkpoint`]: safetensors files with self-describing metadata;
 //! - [`config`]: presets and backend choice; [`plot`]: learning curves;
 //!   [`bench`]: benchmarks that print figures.
@@ -42,6 +43,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod env;
 mod error;
+pub mod estimate;
 pub mod nn;
 pub mod plot;
 pub mod train;

@@ -309,3 +309,35 @@ fn plot_draws_svg_and_png() {
     ]);
     assert_eq!(out.status.code(), Some(2));
 }
+
+#[test]
+fn qlearning_trains_and_evaluates_taxi_from_the_cli() {
+    let d = tmp("taxi");
+    let out = cinder(&[
+        "train",
+        "--algo",
+        "qlearning",
+        "--env",
+        "Taxi-v4",
+        "--out",
+        d.to_str().unwrap(),
+        "--no-progress",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let ckpt = d.join("model.safetensors");
+    let eval = json_line(&cinder(&[
+        "eval",
+        ckpt.to_str().unwrap(),
+        "--episodes",
+        "200",
+    ]));
+    assert_eq!(eval["env"], "Taxi-v4");
+    // The optimal policy's expected return is 7.93; random is about −770.
+    assert!(eval["mean"].as_f64().unwrap() > 7.0, "{eval}");
+    let act = json_line(&cinder(&["act", ckpt.to_str().unwrap(), "--obs", "328"]));
+    assert_eq!(act["q_values"].as_array().unwrap().len(), 6);
+}

@@ -3,9 +3,11 @@
 
 pub mod ddpg;
 pub mod dqn;
+pub mod finite_difference;
 mod random;
 mod registry;
 pub mod reinforce;
+pub mod tabular;
 pub mod td3;
 
 use std::path::Path;
@@ -15,6 +17,7 @@ pub use dqn::{Dqn, DqnConfig};
 pub use random::{RandomAgent, RandomConfig};
 pub use registry::{ALGORITHMS, build, load};
 pub use reinforce::{Reinforce, ReinforceConfig};
+pub use tabular::{QLearning, QLearningConfig};
 pub use td3::Td3;
 
 use crate::env::{Action, Env, Space};

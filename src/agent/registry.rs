@@ -5,8 +5,8 @@ use std::path::Path;
 use burn::tensor::Device;
 
 use super::{
-    ActorCritic, ActorCriticConfig, Agent, Ddpg, Dqn, DqnConfig, RandomAgent, RandomConfig,
-    Reinforce, ReinforceConfig, Td3,
+    ActorCritic, ActorCriticConfig, Agent, Ddpg, Dqn, DqnConfig, QLearning, QLearningConfig,
+    RandomAgent, RandomConfig, Reinforce, ReinforceConfig, Td3,
 };
 use crate::checkpoint::Checkpoint;
 use crate::config::{ConfigError, merge_onto, parse_table};
@@ -14,7 +14,14 @@ use crate::env::Env;
 use crate::error::Result;
 
 /// The algorithm ids `build` and `load` know.
-pub const ALGORITHMS: &[&str] = &[Ddpg::ID, Dqn::ID, RandomAgent::ID, Reinforce::ID, Td3::ID];
+pub const ALGORITHMS: &[&str] = &[
+    Ddpg::ID,
+    Dqn::ID,
+    QLearning::ID,
+    RandomAgent::ID,
+    Reinforce::ID,
+    Td3::ID,
+];
 
 fn unknown(algo: &str) -> ConfigError {
     ConfigError::UnknownAlgorithm {
@@ -46,6 +53,10 @@ pub fn build(
             let config = merge_onto(&ActorCriticConfig::defaults(algo), &table, &source)?;
             Ok(Box::new(ActorCritic::new(algo, config, env, device)?))
         }
+        QLearning::ID => {
+            let config: QLearningConfig = parse_table(&table, &source)?;
+            Ok(Box::new(QLearning::new(config, env, device)?))
+        }
         Reinforce::ID => {
             let config: ReinforceConfig = parse_table(&table, &source)?;
             Ok(Box::new(Reinforce::new(config, env, device)?))
@@ -64,6 +75,7 @@ pub fn load(path: &Path, device: &Device) -> Result<Box<dyn Agent>> {
     match ckpt.metadata.algorithm()? {
         Dqn::ID => Ok(Box::new(Dqn::load(path, device)?)),
         Reinforce::ID => Ok(Box::new(Reinforce::load(path, device)?)),
+        QLearning::ID => Ok(Box::new(QLearning::load(path, device)?)),
         algo @ (Ddpg::ID | Td3::ID) => Ok(Box::new(ActorCritic::load(algo, path, device)?)),
         RandomAgent::ID => Ok(Box::new(RandomAgent::load(path)?)),
         other => Err(unknown(other).into()),

@@ -1,0 +1,444 @@
+//! The robotics lecture's tabular methods on finite MDPs (`Discrete` observations and
+//! actions): batch Bellman iteration over collected transitions, online ε-greedy Q-learning,
+//! and value iteration on a known transition table as the exact reference.
+//!
+//! ```text
+//!   Bellman equation (one per transition):  Q(x, u) = r + γ max_u' Q(x', u')   (= r at an exit)
+//!   Q-learning (TD update):                 Q(x, u) ← Q(x, u) + α (r + γ(1 − d) max_u' Q(x', u') − Q(x, u))
+//!   value iteration:                        Q(s, a) = Σ_s' p(s'|s,a) (r + γ(1 − d) max_a' Q(s', a'))
+//! ```
+
+use std::path::Path;
+
+use burn::module::{Module, Param};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{RngExt, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use super::{ActInfo, Agent, Experience, Loss};
+use crate::checkpoint::{self, Checkpoint, Metadata, keys};
+use crate::config::{ConfigError, Preset, in_range, positive};
+use crate::env::toy::TabularEnv;
+use crate::env::{Action, Env, EnvSpec, Space};
+use crate::error::{Error, Result};
+use crate::nn::to_vec;
+use crate::train::LinearSchedule;
+
+/// A table `Q[state][action]`.
+pub type QTable = Vec<Vec<f64>>;
+
+/// A zero table.
+pub fn zero_table(n_states: usize, n_actions: usize) -> QTable {
+    vec![vec![0.0; n_actions]; n_states]
+}
+
+/// `max_u Q(x, u)`.
+pub fn max_q(q: &QTable, state: usize) -> f64 {
+    q[state].iter().copied().fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// `argmax_u Q(x, u)` (the lowest index among ties).
+pub fn greedy(q: &QTable, state: usize) -> usize {
+    q[state]
+        .iter()
+        .enumerate()
+        .fold(
+            (0, f64::NEG_INFINITY),
+            |b, (i, &v)| if v > b.1 { (i, v) } else { b },
+        )
+        .0
+}
+
+/// One collected transition, as an equation of the batch Bellman iteration.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BellmanTransition {
+    /// State x.
+    pub state: usize,
+    /// Action u.
+    pub action: usize,
+    /// Reward r.
+    pub reward: f64,
+    /// Next state x'.
+    pub next_state: usize,
+    /// The episode ended here: `Q(x, u) = r`.
+    pub exit: bool,
+}
+
+/// One sweep of the lecture's batch Bellman iteration: for each transition in order,
+/// substitute the current Q-values on the right side and solve for the left side, in place.
+/// Returns the largest change.
+pub fn bellman_sweep(q: &mut QTable, transitions: &[BellmanTransition], gamma: f64) -> f64 {
+    let mut change: f64 = 0.0;
+    for t in transitions {
+        let new = if t.exit {
+            t.reward
+        } else {
+            t.reward + gamma * max_q(q, t.next_state)
+        };
+        change = change.max((new - q[t.state][t.action]).abs());
+        q[t.state][t.action] = new;
+    }
+    change
+}
+
+/// Sweeps until no value changes by more than `tolerance` (the fixed point of the Bellman
+/// operator on these transitions) or `max_sweeps`; returns the sweeps run.
+pub fn bellman_fixed_point(
+    q: &mut QTable,
+    transitions: &[BellmanTransition],
+    gamma: f64,
+    tolerance: f64,
+    max_sweeps: usize,
+) -> usize {
+    for sweep in 1..=max_sweeps {
+        if bellman_sweep(q, transitions, gamma) <= tolerance {
+            return sweep;
+        }
+    }
+    max_sweeps
+}
+
+/// Value iteration on a known transition table to `tolerance`; returns the optimal `Q`.
+pub fn value_iteration(env: &TabularEnv, gamma: f64, tolerance: f64) -> QTable {
+    let (ns, na) = (env.n_states(), env.n_actions());
+    let mut q = zero_table(ns, na);
+    loop {
+        let v: Vec<f64> = (0..ns).map(|s| max_q(&q, s)).collect();
+        let mut change: f64 = 0.0;
+        for (s, row) in q.iter_mut().enumerate() {
+            for (a, value) in row.iter_mut().enumerate() {
+                let new: f64 = env
+                    .transitions(s, a)
+                    .iter()
+                    .map(|t| {
+                        let future = if t.terminated {
+                            0.0
+                        } else {
+                            gamma * v[t.next_state]
+                        };
+                        t.probability * (t.reward + future)
+                    })
+                    .sum();
+                change = change.max((new - *value).abs());
+                *value = new;
+            }
+        }
+        if change <= tolerance {
+            return q;
+        }
+    }
+}
+
+/// Q-learning hyperparameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct QLearningConfig {
+    /// Seed of exploration.
+    pub seed: u64,
+    /// Step size α at the start.
+    pub learning_rate: f64,
+    /// Step size after the decay.
+    pub learning_rate_final: f64,
+    /// Fraction of training over which α decays linearly.
+    pub learning_rate_fraction: f64,
+    /// Discount γ.
+    pub gamma: f64,
+    /// ε at the start.
+    pub exploration_initial_eps: f64,
+    /// ε after the decay.
+    pub exploration_final_eps: f64,
+    /// Fraction of training over which ε decays linearly.
+    pub exploration_fraction: f64,
+    /// Initial value of every table entry.
+    pub q_init: f64,
+}
+
+impl Default for QLearningConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            learning_rate: 0.1,
+            learning_rate_final: 0.1,
+            learning_rate_fraction: 1.0,
+            gamma: 0.99,
+            exploration_initial_eps: 1.0,
+            exploration_final_eps: 0.05,
+            exploration_fraction: 0.5,
+            q_init: 0.0,
+        }
+    }
+}
+
+impl QLearningConfig {
+    /// The `[agent]` table of the embedded preset `qlearning-<env>`.
+    pub fn from_preset(env: &str) -> Result<Self> {
+        Ok(Preset::embedded(QLearning::ID, env)?.agent_config()?)
+    }
+
+    /// Checks value ranges.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        positive("learning_rate", self.learning_rate)?;
+        in_range("learning_rate", self.learning_rate, 0.0, 1.0)?;
+        in_range("learning_rate_final", self.learning_rate_final, 0.0, 1.0)?;
+        in_range(
+            "learning_rate_fraction",
+            self.learning_rate_fraction,
+            0.0,
+            1.0,
+        )?;
+        in_range("gamma", self.gamma, 0.0, 1.0)?;
+        in_range(
+            "exploration_initial_eps",
+            self.exploration_initial_eps,
+            0.0,
+            1.0,
+        )?;
+        in_range(
+            "exploration_final_eps",
+            self.exploration_final_eps,
+            0.0,
+            1.0,
+        )?;
+        in_range("exploration_fraction", self.exploration_fraction, 0.0, 1.0)?;
+        Ok(())
+    }
+}
+
+/// The Q-table as a Burn module, so it saves like every other checkpoint (one tensor,
+/// `q_table`, `[states, actions]`).
+#[derive(Module, Debug)]
+pub struct QTableModule {
+    /// `Q[state, action]`.
+    pub q_table: Param<Tensor<2>>,
+}
+
+/// Online ε-greedy tabular Q-learning.
+pub struct QLearning {
+    config: QLearningConfig,
+    env: EnvSpec,
+    observation_space: Space,
+    action_space: Space,
+    q: QTable,
+    rng: Xoshiro256PlusPlus,
+    epsilon_schedule: LinearSchedule,
+    alpha_schedule: LinearSchedule,
+    epsilon: f64,
+    alpha: f64,
+    total_steps: u64,
+    steps: u64,
+    device: Device,
+}
+
+impl QLearning {
+    /// Algorithm id.
+    pub const ID: &'static str = "qlearning";
+
+    /// A fresh agent for an env with `Discrete` observations and actions.
+    pub fn new(config: QLearningConfig, env: &dyn Env, device: &Device) -> Result<Self> {
+        Self::build(
+            config,
+            env.spec(),
+            env.observation_space().clone(),
+            env.action_space().clone(),
+            device,
+        )
+    }
+
+    fn build(
+        config: QLearningConfig,
+        env: EnvSpec,
+        observation_space: Space,
+        action_space: Space,
+        device: &Device,
+    ) -> Result<Self> {
+        config.validate()?;
+        let (Some(ns), Some(na)) = (observation_space.n(), action_space.n()) else {
+            return Err(Error::UnsupportedSpace {
+                algorithm: Self::ID.into(),
+                what: format!(
+                    "{observation_space} observations with {action_space} actions (both must be Discrete)"
+                ),
+            });
+        };
+        Ok(Self {
+            q: vec![vec![config.q_init; na]; ns],
+            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed),
+            epsilon_schedule: LinearSchedule::new(
+                config.exploration_initial_eps,
+                config.exploration_final_eps,
+                config.exploration_fraction,
+            ),
+            alpha_schedule: LinearSchedule::new(
+                config.learning_rate,
+                config.learning_rate_final,
+                config.learning_rate_fraction,
+            ),
+            epsilon: config.exploration_initial_eps,
+            alpha: config.learning_rate,
+            config,
+            env,
+            observation_space,
+            action_space,
+            total_steps: 0,
+            steps: 0,
+            device: device.clone().inner(),
+        })
+    }
+
+    /// The table.
+    pub fn table(&self) -> &QTable {
+        &self.q
+    }
+
+    /// Replaces the table (e.g. with value iteration's, to evaluate that policy).
+    pub fn set_table(&mut self, q: QTable) -> Result<()> {
+        if q.len() != self.q.len() || q.iter().any(|r| r.len() != self.q[0].len()) {
+            return Err(Error::UnsupportedSpace {
+                algorithm: Self::ID.into(),
+                what: "a table of another shape".into(),
+            });
+        }
+        self.q = q;
+        Ok(())
+    }
+
+    fn state_of(&self, observation: &[f32]) -> Result<usize> {
+        let n = self.q.len();
+        crate::error::check_observation(observation, 1)?;
+        let v = observation[0];
+        if v < 0.0 || v.fract() != 0.0 || v as usize >= n {
+            return Err(Error::Env(crate::env::EnvError::NotAnIndex { value: v, n }));
+        }
+        Ok(v as usize)
+    }
+
+    fn module(&self) -> QTableModule {
+        let (ns, na) = (self.q.len(), self.q[0].len());
+        let flat: Vec<f32> = self.q.iter().flatten().map(|&v| v as f32).collect();
+        QTableModule {
+            q_table: Param::from_tensor(Tensor::from_data(
+                TensorData::new(flat, [ns, na]),
+                &self.device,
+            )),
+        }
+    }
+
+    fn metadata(&self) -> Metadata {
+        let mut m = Metadata::new(Self::ID);
+        m.insert_json(keys::CONFIG, &self.config);
+        m.insert_json(keys::ENV, &self.env);
+        m.insert_json(keys::OBSERVATION_SPACE, &self.observation_space);
+        m.insert_json(keys::ACTION_SPACE, &self.action_space);
+        m.insert_json(keys::STEP, &self.steps);
+        m.insert_json(keys::SEED, &self.config.seed);
+        m
+    }
+
+    /// Rebuilds a saved agent with its table.
+    pub fn load(path: &Path, device: &Device) -> Result<Self> {
+        let ckpt = Checkpoint::read(path)?;
+        let meta = &ckpt.metadata;
+        meta.expect_algorithm(Self::ID)?;
+        let mut agent = Self::build(
+            meta.get_json(keys::CONFIG)?,
+            meta.get_json(keys::ENV)?,
+            meta.get_json(keys::OBSERVATION_SPACE)?,
+            meta.get_json(keys::ACTION_SPACE)?,
+            device,
+        )?;
+        let loaded = ckpt.load_into(agent.module())?;
+        let na = agent.q[0].len();
+        let flat = to_vec(loaded.q_table.val());
+        agent.q = flat
+            .chunks(na)
+            .map(|r| r.iter().map(|&v| v as f64).collect())
+            .collect();
+        agent.steps = meta.get_json(keys::STEP)?;
+        Ok(agent)
+    }
+}
+
+impl Agent for QLearning {
+    fn algorithm(&self) -> &'static str {
+        Self::ID
+    }
+
+    fn observation_space(&self) -> &Space {
+        &self.observation_space
+    }
+
+    fn action_space(&self) -> &Space {
+        &self.action_space
+    }
+
+    fn seed(&self) -> u64 {
+        self.config.seed
+    }
+
+    fn steps_trained(&self) -> u64 {
+        self.steps
+    }
+
+    fn begin_training(&mut self, total_steps: u64) {
+        self.total_steps = self.steps + total_steps;
+    }
+
+    fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
+        let s = self.state_of(observation)?;
+        if !deterministic && self.rng.random::<f64>() < self.epsilon {
+            return Ok(Action::Discrete(self.rng.random_range(0..self.q[s].len())));
+        }
+        Ok(Action::Discrete(greedy(&self.q, s)))
+    }
+
+    fn inspect(&mut self, observation: &[f32]) -> Result<ActInfo> {
+        let s = self.state_of(observation)?;
+        Ok(ActInfo {
+            action: vec![greedy(&self.q, s) as f32],
+            q_values: Some(self.q[s].iter().map(|&v| v as f32).collect()),
+            mean: None,
+        })
+    }
+
+    fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
+        let (s, s2) = (
+            self.state_of(e.observation)?,
+            self.state_of(e.next_observation)?,
+        );
+        let Action::Discrete(a) = *e.action else {
+            return Err(Error::UnsupportedSpace {
+                algorithm: Self::ID.into(),
+                what: "a continuous action".into(),
+            });
+        };
+        let future = if e.terminated {
+            0.0
+        } else {
+            self.config.gamma * max_q(&self.q, s2)
+        };
+        let td_error = e.reward + future - self.q[s][a];
+        self.q[s][a] += self.alpha * td_error;
+        self.steps += 1;
+        let total = self.total_steps.max(self.steps);
+        self.epsilon = self.epsilon_schedule.value(self.steps, total);
+        self.alpha = self.alpha_schedule.value(self.steps, total);
+        Ok(vec![("td_error", td_error.abs())])
+    }
+
+    fn loss_names(&self) -> Vec<&'static str> {
+        vec!["td_error"]
+    }
+
+    fn save(&self, path: &Path) -> Result<()> {
+        Ok(checkpoint::save(&self.module(), &self.metadata(), path)?)
+    }
+
+    fn save_torch_layout(&self, path: &Path) -> Result<()> {
+        Ok(checkpoint::save_torch_layout(
+            &self.module(),
+            &self.metadata(),
+            path,
+        )?)
+    }
+}
