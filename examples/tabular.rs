@@ -43,26 +43,37 @@ fn main() -> cinder::Result<()> {
     println!("fixed point (gamma 0.9) after {sweeps} sweeps: {q:?}");
 
     let device = Backend::Flex.device();
-    for (id, steps, episodes) in [
-        ("FrozenLakeDeterministic-v1", 20_000, 1000),
-        ("FrozenLake-v1", 1_000_000, 1000),
-        ("Taxi-v4", 300_000, 1000),
+    for (id, steps) in [
+        ("FrozenLakeDeterministic-v1", 20_000),
+        ("FrozenLake-v1", 1_000_000),
+        ("Taxi-v4", 300_000),
     ] {
         let mut env = make(id)?;
-        let config = QLearningConfig::from_preset(id)?;
-        let gamma = config.gamma;
-        let mut agent = QLearning::new(config, env.as_ref(), &device)?;
-        agent.learn(env.as_mut(), steps)?;
-        let learned = evaluate(&mut agent, env.as_mut(), episodes, 0, true)?;
-        agent.set_table(value_iteration(
+        let preset = QLearningConfig::from_preset(id)?;
+        let gamma = preset.gamma;
+        let mut scores = Vec::new();
+        for seed in 0..3 {
+            let mut agent = QLearning::new(
+                QLearningConfig {
+                    seed,
+                    ..preset.clone()
+                },
+                env.as_ref(),
+                &device,
+            )?;
+            agent.learn(env.as_mut(), steps)?;
+            scores.push(evaluate(&mut agent, env.as_mut(), 1000, 0, true)?.mean);
+        }
+        let mut reference = QLearning::new(preset, env.as_ref(), &device)?;
+        reference.set_table(value_iteration(
             &make_tabular(id, &Default::default())?,
             gamma,
             1e-10,
         ))?;
-        let optimal = evaluate(&mut agent, env.as_mut(), episodes, 0, true)?;
+        let optimal = evaluate(&mut reference, env.as_mut(), 1000, 0, true)?;
         println!(
-            "{id}: Q-learning {:.3}, value iteration {:.3} (mean return over {episodes} episodes)",
-            learned.mean, optimal.mean
+            "{id} ({steps} steps): Q-learning seeds 0-2 {scores:.3?}, value iteration {:.3} (mean return, 1000 episodes)",
+            optimal.mean
         );
     }
     Ok(())
