@@ -46,6 +46,7 @@ mod error;
 pub mod estimate;
 pub mod nn;
 pub mod plot;
+pub mod repr;
 pub mod train;
 
 pub use error::{Error, Result, check_observation};

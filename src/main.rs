@@ -30,12 +30,12 @@ enum Command {
     /// Train an agent (default: DQN on CartPole-v1 with its preset) and write metrics.csv and
     /// model.safetensors to the run directory.
     Train {
-        /// Algorithm id.
-        #[arg(long, default_value = "dqn")]
-        algo: String,
-        /// Environment id.
-        #[arg(long, default_value = "CartPole-v1")]
-        env: String,
+        /// Algorithm id (default dqn; taken from --preset when given).
+        #[arg(long)]
+        algo: Option<String>,
+        /// Environment id (default CartPole-v1; overrides the preset's env when given).
+        #[arg(long)]
+        env: Option<String>,
         /// A preset TOML file (default: the embedded preset for algo and env, if any).
         #[arg(long)]
         preset: Option<PathBuf>,
@@ -54,6 +54,10 @@ enum Command {
         /// Evaluate every N steps (overrides the preset; 0 = only at the end).
         #[arg(long)]
         eval_freq: Option<u64>,
+        /// Present the last L (observation, previous action) pairs as the observation
+        /// (HistoryWindow; the frame-stack input for POMDPs).
+        #[arg(long)]
+        window: Option<usize>,
         /// Hide the progress bar.
         #[arg(long)]
         no_progress: bool,
@@ -219,24 +223,42 @@ fn run(command: Command) -> Result<ExitCode, Error> {
             out,
             backend: backend_name,
             eval_freq,
+            window,
             no_progress,
         } => {
             let device = backend(&backend_name)?.device();
             let preset = match preset {
-                Some(path) => Preset::from_file(&path)?,
-                None => match Preset::embedded(&algo, &env) {
-                    Ok(p) => p,
-                    Err(cinder::config::ConfigError::NoPreset { .. }) => {
-                        eprintln!("note: no preset for {algo} on {env}; using the defaults");
-                        Preset {
-                            algo: algo.clone(),
-                            env: env.clone(),
-                            train: TrainConfig::default(),
-                            agent: toml::Table::new(),
+                Some(path) => {
+                    let mut p = Preset::from_file(&path)?;
+                    if let Some(a) = algo.filter(|a| *a != p.algo) {
+                        return Err(cinder::config::ConfigError::Invalid {
+                            field: "algo".into(),
+                            message: format!("--algo {a} contradicts the preset's algo {}", p.algo),
                         }
+                        .into());
                     }
-                    Err(e) => return Err(e.into()),
-                },
+                    if let Some(e) = env {
+                        p.env = e;
+                    }
+                    p
+                }
+                None => {
+                    let algo = algo.unwrap_or_else(|| "dqn".into());
+                    let env = env.unwrap_or_else(|| "CartPole-v1".into());
+                    match Preset::embedded(&algo, &env) {
+                        Ok(p) => p,
+                        Err(cinder::config::ConfigError::NoPreset { .. }) => {
+                            eprintln!("note: no preset for {algo} on {env}; using the defaults");
+                            Preset {
+                                algo: algo.clone(),
+                                env: env.clone(),
+                                train: TrainConfig::default(),
+                                agent: toml::Table::new(),
+                            }
+                        }
+                        Err(e) => return Err(e.into()),
+                    }
+                }
             };
             let mut train = preset.train.clone();
             if let Some(s) = steps {
@@ -247,6 +269,22 @@ fn run(command: Command) -> Result<ExitCode, Error> {
             }
             train.progress = !no_progress;
             let mut environment = env::make(&preset.env)?;
+            let needed = agent::required_window(&preset.algo, &preset.agent)?;
+            if let (Some(given), Some(needed)) = (window, needed)
+                && given != needed
+            {
+                return Err(cinder::config::ConfigError::Invalid {
+                    field: "window".into(),
+                    message: format!(
+                        "{} is configured for windows of {needed}, not {given}",
+                        preset.algo
+                    ),
+                }
+                .into());
+            }
+            if let Some(len) = window.or(needed) {
+                environment = Box::new(env::wrappers::HistoryWindow::new(environment, len)?);
+            }
             let mut agent = agent::build(
                 &preset.algo,
                 &preset.agent,

@@ -107,10 +107,51 @@ fn a_short_run_clearly_beats_random() {
 fn the_same_seed_gives_the_same_agent() {
     let device = Backend::Flex.device();
     let obs = [0.01, -0.2, 0.03, 0.1];
-    let q = |seed| train(quick(seed), 2_000, &device).q_values(&obs).unwrap();
-    let a = q(3);
-    assert_eq!(a, q(3));
-    assert_ne!(a, q(4));
+    let run = |seed| {
+        let mut env = make("CartPole-v1").unwrap();
+        let mut agent = Dqn::new(quick(seed), env.as_ref(), &device).unwrap();
+        let report = agent.learn(env.as_mut(), 3_000).unwrap();
+        let returns = evaluate(&mut agent, env.as_mut(), 3, 7, true)
+            .unwrap()
+            .returns;
+        (
+            report.last_returns_mean,
+            returns,
+            agent.q_values(&obs).unwrap(),
+        )
+    };
+    let a = run(3);
+    assert_eq!(
+        a,
+        run(3),
+        "training returns, evaluation returns and Q-values repeat"
+    );
+    assert_ne!(a.2, run(4).2);
+}
+
+#[test]
+fn epsilon_follows_the_linear_schedule() {
+    let schedule = cinder::train::LinearSchedule::new(1.0, 0.04, 0.16);
+    assert_eq!(schedule.value(0, 50_000), 1.0);
+    assert!(
+        (schedule.value(4_000, 50_000) - 0.52).abs() < 1e-12,
+        "halfway through the decay"
+    );
+    assert_eq!(schedule.value(8_000, 50_000), 0.04);
+    assert_eq!(schedule.value(40_000, 50_000), 0.04);
+    let device = Backend::Flex.device();
+    let mut env = make("CartPole-v1").unwrap();
+    let config = DqnConfig {
+        exploration_fraction: 0.5,
+        exploration_final_eps: 0.1,
+        learning_starts: 10_000,
+        ..quick(0)
+    };
+    let mut agent = Dqn::new(config, env.as_ref(), &device).unwrap();
+    assert_eq!(agent.epsilon(), 1.0);
+    agent.learn(env.as_mut(), 1_000).unwrap();
+    // After 500 of the 1000 steps the decay is over; at the end ε = 0.1.
+    assert!((agent.epsilon() - 0.1).abs() < 1e-12, "{}", agent.epsilon());
 }
 
 #[test]

@@ -385,3 +385,15 @@ fn spaces_round_trip_through_json_with_infinite_bounds() {
         "{json}"
     );
 }
+
+#[test]
+fn a_history_window_is_part_of_the_spec_and_rebuilt_from_it() {
+    let env = HistoryWindow::new(make("PendulumNoVel-v1").unwrap(), 4).unwrap();
+    let spec = env.spec();
+    assert_eq!(spec.history_window, Some(4));
+    assert_eq!(spec.id, "PendulumNoVel-v1");
+    let json = serde_json::to_string(&spec).unwrap();
+    let mut rebuilt = cinder::env::make_from_spec(&serde_json::from_str(&json).unwrap()).unwrap();
+    assert_eq!(rebuilt.observation_space(), env.observation_space());
+    assert_eq!(rebuilt.reset(Some(1)).len(), 4 * (2 + 1 + 1));
+}

@@ -229,6 +229,50 @@ pub fn smoothed_target_action(
     (target_action + noise.clamp(-noise_clip, noise_clip)).clamp(-1.0, 1.0)
 }
 
+/// Maps between an env's bounded Box actions and the agent's `[-1, 1]` (SB3's scaling).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ActionScaler {
+    low: Vec<f32>,
+    high: Vec<f32>,
+}
+
+impl ActionScaler {
+    /// For a Box space with finite bounds; anything else is an `UnsupportedSpace` error of
+    /// `algorithm`.
+    pub fn for_space(algorithm: &str, space: &Space) -> Result<Self> {
+        let unsupported = |what: String| Error::UnsupportedSpace {
+            algorithm: algorithm.into(),
+            what,
+        };
+        match space.bounds() {
+            Some((l, h)) if l.iter().chain(h).all(|v| v.is_finite()) => Ok(Self {
+                low: l.to_vec(),
+                high: h.to_vec(),
+            }),
+            Some(_) => Err(unsupported("an unbounded Box action space".into())),
+            None => Err(unsupported(format!("the discrete action space {space}"))),
+        }
+    }
+
+    /// `[-1, 1]` → env bounds.
+    pub fn unscale(&self, scaled: &[f32]) -> Vec<f32> {
+        scaled
+            .iter()
+            .zip(self.low.iter().zip(&self.high))
+            .map(|(a, (lo, hi))| lo + 0.5 * (a + 1.0) * (hi - lo))
+            .collect()
+    }
+
+    /// Env action (clipped to the bounds first) → `[-1, 1]`.
+    pub fn scale(&self, action: &[f32]) -> Vec<f32> {
+        action
+            .iter()
+            .zip(self.low.iter().zip(&self.high))
+            .map(|(a, (lo, hi))| 2.0 * (a.clamp(*lo, *hi) - lo) / (hi - lo) - 1.0)
+            .collect()
+    }
+}
+
 /// A DDPG or TD3 agent for a Box action space.
 pub struct ActorCritic {
     algorithm: &'static str,
@@ -236,8 +280,7 @@ pub struct ActorCritic {
     env: EnvSpec,
     observation_space: Space,
     action_space: Space,
-    low: Vec<f32>,
-    high: Vec<f32>,
+    scaler: ActionScaler,
     obs_dim: usize,
     act_dim: usize,
     device: Device,
@@ -293,23 +336,12 @@ impl ActorCritic {
             super::td3::ID => super::td3::ID,
             _ => Ddpg::ID,
         };
-        let unsupported = |what: String| Error::UnsupportedSpace {
-            algorithm: algorithm.into(),
-            what,
-        };
-        let (low, high) = match action_space.bounds() {
-            Some((l, h)) if l.iter().chain(h).all(|v| v.is_finite()) => (l.to_vec(), h.to_vec()),
-            Some(_) => return Err(unsupported("an unbounded Box action space".into())),
-            None => {
-                return Err(unsupported(format!(
-                    "the discrete action space {action_space}"
-                )));
-            }
-        };
+        let scaler = ActionScaler::for_space(algorithm, &action_space)?;
         if observation_space.is_discrete() {
-            return Err(unsupported(format!(
-                "the discrete observation space {observation_space}"
-            )));
+            return Err(Error::UnsupportedSpace {
+                algorithm: algorithm.into(),
+                what: format!("the discrete observation space {observation_space}"),
+            });
         }
         let (obs_dim, act_dim) = (observation_space.flat_dim(), action_space.flat_dim());
         let device = device.clone().inner();
@@ -340,8 +372,7 @@ impl ActorCritic {
             env,
             observation_space,
             action_space,
-            low,
-            high,
+            scaler,
             obs_dim,
             act_dim,
             device,
@@ -396,20 +427,12 @@ impl ActorCritic {
 
     /// Maps a scaled action in `[-1, 1]` to the env's bounds.
     pub fn unscale(&self, scaled: &[f32]) -> Vec<f32> {
-        scaled
-            .iter()
-            .zip(self.low.iter().zip(&self.high))
-            .map(|(a, (lo, hi))| lo + 0.5 * (a + 1.0) * (hi - lo))
-            .collect()
+        self.scaler.unscale(scaled)
     }
 
     /// Maps an env action to `[-1, 1]` (clipping to the bounds first).
     pub fn scale(&self, action: &[f32]) -> Vec<f32> {
-        action
-            .iter()
-            .zip(self.low.iter().zip(&self.high))
-            .map(|(a, (lo, hi))| 2.0 * (a.clamp(*lo, *hi) - lo) / (hi - lo) - 1.0)
-            .collect()
+        self.scaler.scale(action)
     }
 
     /// The actor's scaled action for one observation.

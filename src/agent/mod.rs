@@ -4,6 +4,7 @@
 pub mod ddpg;
 pub mod dqn;
 pub mod finite_difference;
+pub mod mulvrep;
 mod random;
 mod registry;
 pub mod reinforce;
@@ -14,8 +15,9 @@ use std::path::Path;
 
 pub use ddpg::{ActorCritic, ActorCriticConfig, Ddpg};
 pub use dqn::{Dqn, DqnConfig};
+pub use mulvrep::{MuLvRep, MuLvRepConfig};
 pub use random::{RandomAgent, RandomConfig};
-pub use registry::{ALGORITHMS, build, load};
+pub use registry::{ALGORITHMS, build, load, required_window};
 pub use reinforce::{Reinforce, ReinforceConfig};
 pub use tabular::{QLearning, QLearningConfig};
 pub use td3::Td3;

@@ -5,8 +5,8 @@ use std::path::Path;
 use burn::tensor::Device;
 
 use super::{
-    ActorCritic, ActorCriticConfig, Agent, Ddpg, Dqn, DqnConfig, QLearning, QLearningConfig,
-    RandomAgent, RandomConfig, Reinforce, ReinforceConfig, Td3,
+    ActorCritic, ActorCriticConfig, Agent, Ddpg, Dqn, DqnConfig, MuLvRep, MuLvRepConfig, QLearning,
+    QLearningConfig, RandomAgent, RandomConfig, Reinforce, ReinforceConfig, Td3,
 };
 use crate::checkpoint::Checkpoint;
 use crate::config::{ConfigError, merge_onto, parse_table};
@@ -17,6 +17,7 @@ use crate::error::Result;
 pub const ALGORITHMS: &[&str] = &[
     Ddpg::ID,
     Dqn::ID,
+    MuLvRep::ID,
     QLearning::ID,
     RandomAgent::ID,
     Reinforce::ID,
@@ -53,6 +54,10 @@ pub fn build(
             let config = merge_onto(&ActorCriticConfig::defaults(algo), &table, &source)?;
             Ok(Box::new(ActorCritic::new(algo, config, env, device)?))
         }
+        MuLvRep::ID => {
+            let config: MuLvRepConfig = parse_table(&table, &source)?;
+            Ok(Box::new(MuLvRep::new(config, env, device)?))
+        }
         QLearning::ID => {
             let config: QLearningConfig = parse_table(&table, &source)?;
             Ok(Box::new(QLearning::new(config, env, device)?))
@@ -69,12 +74,25 @@ pub fn build(
     }
 }
 
+/// The history-window length an algorithm's config needs its env wrapped in
+/// ([`HistoryWindow`](crate::env::wrappers::HistoryWindow)), if any.
+pub fn required_window(algo: &str, config: &toml::Table) -> Result<Option<usize>> {
+    match algo {
+        MuLvRep::ID => {
+            let config: MuLvRepConfig = parse_table(config, &format!("[agent] config of {algo}"))?;
+            Ok(Some(config.window_len))
+        }
+        _ => Ok(None),
+    }
+}
+
 /// Rebuilds the agent saved at `path`, whatever its algorithm.
 pub fn load(path: &Path, device: &Device) -> Result<Box<dyn Agent>> {
     let ckpt = Checkpoint::read(path)?;
     match ckpt.metadata.algorithm()? {
         Dqn::ID => Ok(Box::new(Dqn::load(path, device)?)),
         Reinforce::ID => Ok(Box::new(Reinforce::load(path, device)?)),
+        MuLvRep::ID => Ok(Box::new(MuLvRep::load(path, device)?)),
         QLearning::ID => Ok(Box::new(QLearning::load(path, device)?)),
         algo @ (Ddpg::ID | Td3::ID) => Ok(Box::new(ActorCritic::load(algo, path, device)?)),
         RandomAgent::ID => Ok(Box::new(RandomAgent::load(path)?)),

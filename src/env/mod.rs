@@ -136,6 +136,10 @@ pub struct EnvSpec {
     /// The time limit, if the env is wrapped in one.
     #[serde(default)]
     pub max_episode_steps: Option<usize>,
+    /// The length of the [`HistoryWindow`](wrappers::HistoryWindow) the env is wrapped in, if
+    /// any (outermost wrapper).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub history_window: Option<usize>,
 }
 
 impl EnvSpec {
@@ -145,6 +149,7 @@ impl EnvSpec {
             id: id.into(),
             kwargs: BTreeMap::new(),
             max_episode_steps: None,
+            history_window: None,
         }
     }
 }

@@ -7,7 +7,7 @@ use serde_json::Value;
 
 use super::classic::{Acrobot, CartPole, MountainCarContinuous, Pendulum};
 use super::toy::{FrozenLakeConfig, TabularEnv, TaxiConfig, frozen_lake, lecture_grid, taxi};
-use super::wrappers::{ObservationMask, TimeLimit};
+use super::wrappers::{HistoryWindow, ObservationMask, TimeLimit};
 use super::{Env, EnvError, EnvSpec, Space};
 
 type Kwargs = BTreeMap<String, Value>;
@@ -240,9 +240,8 @@ fn frozen_lake_from(
 
 fn spec_with(id: &str, kw: &Kwargs) -> EnvSpec {
     EnvSpec {
-        id: id.to_string(),
         kwargs: kw.clone(),
-        max_episode_steps: None,
+        ..EnvSpec::new(id)
     }
 }
 
@@ -338,10 +337,14 @@ pub fn make_with(id: &str, kwargs: &Kwargs) -> Result<Box<dyn Env>, EnvError> {
 }
 
 /// Makes an env from a recorded [`EnvSpec`] (as stored in checkpoints), honouring a time limit
-/// that differs from the registered one.
+/// that differs from the registered one and re-applying a history window.
 pub fn make_from_spec(spec: &EnvSpec) -> Result<Box<dyn Env>, EnvError> {
     let e = entry(&spec.id)?;
     let inner = (e.build)(e.id, &spec.kwargs)?;
     let limit = spec.max_episode_steps.unwrap_or(e.max_episode_steps);
-    Ok(Box::new(TimeLimit::new(inner, limit)))
+    let env: Box<dyn Env> = Box::new(TimeLimit::new(inner, limit));
+    match spec.history_window {
+        Some(len) => Ok(Box::new(HistoryWindow::new(env, len)?)),
+        None => Ok(env),
+    }
 }

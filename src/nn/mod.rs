@@ -1,14 +1,16 @@
 //! Network building blocks shared by the agents: an [`Mlp`] with PyTorch's default
-//! initialisation drawn from a seeded host stream, target-network updates, and a global-norm
-//! gradient clip.
+//! initialisation drawn from a seeded host stream, a transformer [`WindowEncoder`] over history
+//! windows, target-network updates, and a global-norm gradient clip.
 
 mod clip;
 mod mlp;
 mod target;
+mod window_encoder;
 
 pub use clip::clip_grad_norm;
 pub use mlp::{Activation, Mlp, MlpConfig, linear};
-pub use target::{hard_update, polyak_update};
+pub use target::{frozen_autodiff, hard_update, polyak_update};
+pub use window_encoder::{WindowEncoder, WindowEncoderConfig};
 
 use burn::tensor::Tensor;
 

@@ -57,3 +57,17 @@ pub fn polyak_update<M: Module>(target: M, online: &M, tau: f64) -> M {
     );
     updated
 }
+
+struct Lift;
+
+impl ModuleMapper for Lift {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        param.map(|t| t.autodiff()).set_require_grad(false)
+    }
+}
+
+/// An autodiff copy of an off-graph (target/EMA) module whose parameters take no gradient:
+/// gradients flow *through* it to its inputs (e.g. the actor's action), never into it.
+pub fn frozen_autodiff<M: Module>(module: &M) -> M {
+    module.clone().map(&mut Lift)
+}

@@ -175,7 +175,10 @@ impl<E: Env> HistoryWindow<E> {
 
 impl<E: Env> Env for HistoryWindow<E> {
     fn spec(&self) -> EnvSpec {
-        self.inner.spec()
+        EnvSpec {
+            history_window: Some(self.layout.len),
+            ..self.inner.spec()
+        }
     }
 
     fn observation_space(&self) -> &Space {

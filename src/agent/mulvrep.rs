@@ -1,0 +1,773 @@
+//! μLV-Rep (and LV-Rep with `window_len = 1`): TD3 on a latent-variable representation learned
+//! by an ELBO, with a transformer over L-step windows for partially observed tasks.
+//!
+//! The representation lecture's construction: under L-decodability the window
+//! `x = (o_{h−L+1}, a_{h−L+1}, …, o_h)` determines the belief, and with the latent-variable
+//! model of [`repr::elbo`](crate::repr::elbo) the Q-function is linear in `p(z | x, a)`:
+//!
+//! ```text
+//!   Q(x, a) = ∫ w(z) p(z | x, a) dz ≈ (1/K) Σ_k w(μ_p(x, a) + σ_p(x, a) ⊙ ε_k)
+//! ```
+//!
+//! with K standard-normal draws `ε_k` fixed when the agent is built (saved with it) and `w` an
+//! MLP; two such critics and their targets run TD3's update
+//! (`y = r + γ(1 − d) min_i Q_i⁻(x', a')`, smoothed `a'`, delayed actor). Each env step after
+//! warm-up runs `repr_updates_per_step` ELBO steps on sampled windows, moves an EMA copy of the
+//! representation (`feature_tau`), then the TD3 step. Choices, as in the authors' code:
+//! - the critics read `p(z | x, a)` from the **EMA** copy, and **no critic gradient reaches the
+//!   representation** (it learns from the ELBO only);
+//! - the actor is TD3's deterministic actor on `h(x)` from the EMA encoder, detached; its loss
+//!   `−mean Q_1(x, μ_ω(h(x)))` reaches the action through a frozen copy of the EMA prior and the
+//!   first critic.
+
+use std::path::Path;
+
+use burn::module::{Module, Param};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{RngExt, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use super::ddpg::{ActionScaler, Actor, critic_target, smoothed_target_action};
+use super::{ActInfo, Agent, Experience, Loss};
+use crate::buffer::{SequenceBatch, SequenceBuffer};
+use crate::checkpoint::{self, Checkpoint, Metadata, keys};
+use crate::config::{ConfigError, Preset, in_range, positive};
+use crate::env::wrappers::HistoryLayout;
+use crate::env::{Action, Env, EnvSpec, Space, standard_normal};
+use crate::error::{Error, Result, check_observation};
+use crate::nn::{
+    Activation, Mlp, MlpConfig, WindowEncoderConfig, frozen_autodiff, hard_update, polyak_update,
+    to_vec,
+};
+use crate::repr::elbo::{DiagGaussian, LatentModel, LatentModelConfig, SequenceTensors};
+use crate::train::noise::{ActionNoise, NoiseConfig};
+
+/// μLV-Rep hyperparameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MuLvRepConfig {
+    /// Seed of every random stream.
+    pub seed: u64,
+    /// Window length L (1: LV-Rep on an MDP).
+    pub window_len: usize,
+    /// Future observations the model predicts (l).
+    pub future_len: usize,
+    /// Transformer width.
+    pub d_model: usize,
+    /// Transformer feed-forward width.
+    pub d_ff: usize,
+    /// Attention heads.
+    pub n_heads: usize,
+    /// Transformer layers.
+    pub n_layers: usize,
+    /// Transformer dropout.
+    pub dropout: f64,
+    /// Latent dimension.
+    pub latent_dim: usize,
+    /// Hidden widths of prior, posterior and decoder.
+    pub repr_hidden: Vec<usize>,
+    /// Monte-Carlo draws K of the critic.
+    pub num_noise: usize,
+    /// β.
+    pub kl_coef: f64,
+    /// KL balancing weight (None: plain KL).
+    pub kl_balance: Option<f64>,
+    /// Weight of the reward reconstruction.
+    pub reward_coef: f64,
+    /// Adam step size of the representation.
+    pub repr_learning_rate: f64,
+    /// ELBO steps per env step.
+    pub repr_updates_per_step: usize,
+    /// EMA coefficient of the representation copy the critics read.
+    pub feature_tau: f64,
+    /// Adam step size of actor and critics.
+    pub learning_rate: f64,
+    /// Hidden widths of the actor.
+    pub actor_arch: Vec<usize>,
+    /// Hidden widths of each critic's `w`.
+    pub critic_arch: Vec<usize>,
+    /// Replay capacity.
+    pub buffer_size: usize,
+    /// Uniform-random steps before learning.
+    pub learning_starts: u64,
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Polyak τ of actor and critic targets.
+    pub tau: f64,
+    /// Actor and target updates every this many critic updates.
+    pub policy_delay: u64,
+    /// Target-policy smoothing noise σ.
+    pub target_policy_noise: f64,
+    /// Its clip.
+    pub target_noise_clip: f64,
+    /// Exploration noise.
+    pub action_noise: NoiseConfig,
+}
+
+impl Default for MuLvRepConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            window_len: 4,
+            future_len: 3,
+            d_model: 64,
+            d_ff: 128,
+            n_heads: 4,
+            n_layers: 2,
+            dropout: 0.0,
+            latent_dim: 64,
+            repr_hidden: vec![256, 256],
+            num_noise: 20,
+            kl_coef: 1.0,
+            kl_balance: None,
+            reward_coef: 1.0,
+            repr_learning_rate: 3e-4,
+            repr_updates_per_step: 1,
+            feature_tau: 0.005,
+            learning_rate: 3e-4,
+            actor_arch: vec![256, 256],
+            critic_arch: vec![256],
+            buffer_size: 1_000_000,
+            learning_starts: 5_000,
+            batch_size: 128,
+            gamma: 0.99,
+            tau: 0.005,
+            policy_delay: 2,
+            target_policy_noise: 0.2,
+            target_noise_clip: 0.5,
+            action_noise: NoiseConfig::Gaussian { sigma: 0.1 },
+        }
+    }
+}
+
+impl MuLvRepConfig {
+    /// The `[agent]` table of the embedded preset `mulvrep-<env>`.
+    pub fn from_preset(env: &str) -> Result<Self> {
+        Ok(Preset::embedded(MuLvRep::ID, env)?.agent_config()?)
+    }
+
+    /// Checks value ranges.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for (field, v) in [
+            ("window_len", self.window_len),
+            ("future_len", self.future_len),
+            ("d_model", self.d_model),
+            ("d_ff", self.d_ff),
+            ("n_heads", self.n_heads),
+            ("n_layers", self.n_layers),
+            ("latent_dim", self.latent_dim),
+            ("num_noise", self.num_noise),
+            ("batch_size", self.batch_size),
+            ("buffer_size", self.buffer_size),
+        ] {
+            positive(field, v as f64)?;
+        }
+        if !self.d_model.is_multiple_of(self.n_heads) {
+            return Err(ConfigError::Invalid {
+                field: "n_heads".into(),
+                message: format!("must divide d_model = {}", self.d_model),
+            });
+        }
+        positive("policy_delay", self.policy_delay as f64)?;
+        positive("learning_rate", self.learning_rate)?;
+        positive("repr_learning_rate", self.repr_learning_rate)?;
+        in_range("dropout", self.dropout, 0.0, 1.0)?;
+        in_range("gamma", self.gamma, 0.0, 1.0)?;
+        in_range("tau", self.tau, f64::MIN_POSITIVE, 1.0)?;
+        in_range("feature_tau", self.feature_tau, f64::MIN_POSITIVE, 1.0)?;
+        in_range("kl_coef", self.kl_coef, 0.0, f64::INFINITY)?;
+        if let Some(a) = self.kl_balance {
+            in_range("kl_balance", a, 0.0, 1.0)?;
+        }
+        Ok(())
+    }
+
+    fn latent_model(&self) -> LatentModelConfig {
+        LatentModelConfig {
+            encoder: WindowEncoderConfig {
+                d_model: self.d_model,
+                d_ff: self.d_ff,
+                n_heads: self.n_heads,
+                n_layers: self.n_layers,
+                dropout: self.dropout,
+            },
+            future_len: self.future_len,
+            latent_dim: self.latent_dim,
+            hidden: self.repr_hidden.clone(),
+            activation: Activation::Relu,
+            kl_coef: self.kl_coef,
+            kl_balance: self.kl_balance,
+            reward_coef: self.reward_coef,
+            log_std_min: -10.0,
+            log_std_max: 2.0,
+        }
+    }
+}
+
+/// Critics `Q_i(x, a) = (1/K) Σ_k w_i(μ + σ ⊙ ε_k)` on the prior `p(z | x, a) = N(μ, σ²)`.
+#[derive(Module, Debug)]
+pub struct LatentCritics {
+    /// One `w` per critic.
+    pub nets: Vec<Mlp>,
+    /// The K fixed draws `ε_k`, `[K, latent]` (not trained).
+    pub noise: Param<Tensor<2>>,
+}
+
+impl LatentCritics {
+    /// Each critic's `[batch, 1]` values.
+    pub fn forward(&self, prior: &DiagGaussian) -> Vec<Tensor<2>> {
+        let z = self.samples(prior);
+        self.nets
+            .iter()
+            .map(|w| self.average(w.forward(z.clone()), prior))
+            .collect()
+    }
+
+    /// The first critic only.
+    pub fn first(&self, prior: &DiagGaussian) -> Tensor<2> {
+        self.average(self.nets[0].forward(self.samples(prior)), prior)
+    }
+
+    /// `[batch · K, latent]` samples `μ + σ ⊙ ε_k`.
+    fn samples(&self, prior: &DiagGaussian) -> Tensor<2> {
+        let [b, d] = prior.mean.dims();
+        let noise = self.noise.val();
+        let k = noise.dims()[0];
+        let mean: Tensor<3> = prior.mean.clone().unsqueeze_dim(1);
+        let std: Tensor<3> = prior.log_std.clone().exp().unsqueeze_dim(1);
+        let eps: Tensor<3> = noise.unsqueeze_dim(0);
+        (mean + std * eps).reshape([b * k, d])
+    }
+
+    fn average(&self, w: Tensor<2>, prior: &DiagGaussian) -> Tensor<2> {
+        let b = prior.mean.dims()[0];
+        let k = self.noise.dims()[0];
+        w.reshape([b, k]).mean_dim(1)
+    }
+}
+
+/// The networks a μLV-Rep checkpoint holds.
+#[derive(Module, Debug)]
+pub struct MuLvRepNetworks {
+    /// The representation being trained by the ELBO.
+    pub model: LatentModel,
+    /// Its EMA copy, which the actor and critics read.
+    pub model_ema: LatentModel,
+    /// The actor on `h(x)`.
+    pub actor: Actor,
+    /// The critics.
+    pub critics: LatentCritics,
+}
+
+/// A μLV-Rep agent. Its observations are [`HistoryWindow`](crate::env::wrappers::HistoryWindow)
+/// windows of length `window_len` (the CLI and `agent::build` wrap the env).
+pub struct MuLvRep {
+    config: MuLvRepConfig,
+    env: EnvSpec,
+    observation_space: Space,
+    action_space: Space,
+    layout: HistoryLayout,
+    scaler: ActionScaler,
+    device: Device,
+    autodiff: Device,
+    model: LatentModel,
+    model_ema: LatentModel,
+    actor: Actor,
+    actor_target: Actor,
+    acting: Actor,
+    critics: LatentCritics,
+    critics_target: LatentCritics,
+    repr_optimizer: ModuleOptimizer,
+    actor_optimizer: ModuleOptimizer,
+    critic_optimizer: ModuleOptimizer,
+    buffer: SequenceBuffer,
+    noise: ActionNoise,
+    rng: Xoshiro256PlusPlus,
+    steps: u64,
+    updates: u64,
+}
+
+impl MuLvRep {
+    /// Algorithm id.
+    pub const ID: &'static str = "mulvrep";
+    /// Loss names reported to the metrics.
+    pub const LOSSES: [&'static str; 5] = ["elbo", "recon", "kl", "critic", "actor"];
+
+    /// A fresh agent for `env`, whose observations must be windows of `config.window_len`
+    /// (wrap it in `HistoryWindow`). Box actions only.
+    pub fn new(config: MuLvRepConfig, env: &dyn Env, device: &Device) -> Result<Self> {
+        Self::build(
+            config,
+            env.spec(),
+            env.observation_space().clone(),
+            env.action_space().clone(),
+            device,
+            None,
+        )
+    }
+
+    fn layout_of(
+        config: &MuLvRepConfig,
+        observation_space: &Space,
+        action_space: &Space,
+    ) -> Result<HistoryLayout> {
+        let act_dim = action_space.flat_dim();
+        let token = observation_space.flat_dim() / config.window_len.max(1);
+        let obs_dim = token.saturating_sub(act_dim + 1);
+        let layout = HistoryLayout {
+            len: config.window_len,
+            obs_dim,
+            act_dim,
+        };
+        if obs_dim == 0 || layout.flat_dim() != observation_space.flat_dim() {
+            return Err(Error::UnsupportedSpace {
+                algorithm: Self::ID.into(),
+                what: format!(
+                    "observations of {} values: expected HistoryWindow windows of length {} (wrap the env)",
+                    observation_space.flat_dim(),
+                    config.window_len
+                ),
+            });
+        }
+        Ok(layout)
+    }
+
+    fn init_networks(
+        config: &MuLvRepConfig,
+        layout: HistoryLayout,
+        device: &Device,
+    ) -> MuLvRepNetworks {
+        // The transformer's initialiser draws from the backend's stream: seed it first.
+        device.seed(config.seed);
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
+        let model = LatentModel::new(
+            &config.latent_model(),
+            layout,
+            layout.act_dim,
+            &mut rng,
+            device,
+        );
+        let model_ema = model.clone();
+        let actor = Actor {
+            net: MlpConfig::new(
+                config.d_model,
+                &config.actor_arch,
+                layout.act_dim,
+                Activation::Relu,
+            )
+            .init(&mut rng, device),
+        };
+        let w = MlpConfig::new(config.latent_dim, &config.critic_arch, 1, Activation::Relu);
+        let noise: Vec<f32> = (0..config.num_noise * config.latent_dim)
+            .map(|_| standard_normal(&mut rng) as f32)
+            .collect();
+        let critics = LatentCritics {
+            nets: (0..2).map(|_| w.init(&mut rng, device)).collect(),
+            noise: Param::from_tensor(Tensor::from_data(
+                TensorData::new(noise, [config.num_noise, config.latent_dim]),
+                device,
+            ))
+            .set_require_grad(false),
+        };
+        MuLvRepNetworks {
+            model,
+            model_ema,
+            actor,
+            critics,
+        }
+    }
+
+    fn build(
+        config: MuLvRepConfig,
+        env: EnvSpec,
+        observation_space: Space,
+        action_space: Space,
+        device: &Device,
+        networks: Option<MuLvRepNetworks>,
+    ) -> Result<Self> {
+        config.validate()?;
+        let scaler = ActionScaler::for_space(Self::ID, &action_space)?;
+        let layout = Self::layout_of(&config, &observation_space, &action_space)?;
+        let device = device.clone().inner();
+        let autodiff = device.clone().autodiff();
+        let n = match networks {
+            Some(n) => n,
+            None => Self::init_networks(&config, layout, &autodiff),
+        };
+        let adam = AdamConfig::new().with_epsilon(1e-8);
+        let buffer = SequenceBuffer::new(
+            config.buffer_size,
+            config.window_len,
+            &Space::bounded(
+                vec![f32::NEG_INFINITY; layout.obs_dim],
+                vec![f32::INFINITY; layout.obs_dim],
+            ),
+            &action_space,
+            config.seed.wrapping_add(1),
+        );
+        Ok(Self {
+            model_ema: n.model_ema.valid(),
+            model: n.model,
+            actor_target: hard_update(&n.actor),
+            acting: n.actor.valid(),
+            actor: n.actor,
+            critics_target: hard_update(&n.critics),
+            critics: n.critics,
+            repr_optimizer: adam.init(),
+            actor_optimizer: adam.init(),
+            critic_optimizer: adam.init(),
+            buffer,
+            noise: ActionNoise::new(
+                &config.action_noise,
+                layout.act_dim,
+                config.seed.wrapping_add(2),
+            ),
+            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
+            config,
+            env,
+            observation_space,
+            action_space,
+            layout,
+            scaler,
+            device,
+            autodiff,
+            steps: 0,
+            updates: 0,
+        })
+    }
+
+    /// The config.
+    pub fn config(&self) -> &MuLvRepConfig {
+        &self.config
+    }
+
+    /// The window layout.
+    pub fn layout(&self) -> HistoryLayout {
+        self.layout
+    }
+
+    /// The representation trained by the ELBO.
+    pub fn model(&self) -> &LatentModel {
+        &self.model
+    }
+
+    /// The sequence buffer.
+    pub fn buffer(&self) -> &SequenceBuffer {
+        &self.buffer
+    }
+
+    fn tensor(&self, values: &[f32], cols: usize, autodiff: bool) -> Tensor<2> {
+        let device = if autodiff {
+            &self.autodiff
+        } else {
+            &self.device
+        };
+        Tensor::from_data(
+            TensorData::new(values.to_vec(), [values.len() / cols, cols]),
+            device,
+        )
+    }
+
+    fn normals(&mut self, n: usize) -> Vec<f32> {
+        (0..n)
+            .map(|_| standard_normal(&mut self.rng) as f32)
+            .collect()
+    }
+
+    /// The actor's scaled action for one window.
+    pub fn policy(&self, window: &[f32]) -> Result<Vec<f32>> {
+        check_observation(window, self.layout.flat_dim())?;
+        let x = self.tensor(window, self.layout.flat_dim(), false);
+        Ok(to_vec(self.acting.forward(self.model_ema.embed(x))))
+    }
+
+    /// The critics' values for one window and env action.
+    pub fn q_values(&self, window: &[f32], action: &[f32]) -> Result<Vec<f32>> {
+        check_observation(window, self.layout.flat_dim())?;
+        let x = self.tensor(window, self.layout.flat_dim(), false);
+        let a = self.tensor(&self.scaler.scale(action), self.layout.act_dim, false);
+        let prior = self.model_ema.prior(self.model_ema.embed(x), a);
+        Ok(self
+            .critics
+            .valid()
+            .forward(&prior)
+            .into_iter()
+            .flat_map(to_vec)
+            .collect())
+    }
+
+    fn batch_tensors(&self, batch: &SequenceBatch, autodiff: bool) -> SequenceTensors {
+        SequenceTensors {
+            windows: self.tensor(&batch.windows, self.layout.flat_dim(), autodiff),
+            actions: self.tensor(&batch.actions, self.layout.act_dim, autodiff),
+            rewards: self.tensor(&batch.rewards, 1, autodiff),
+            future: self.tensor(
+                &batch.future,
+                batch.future_len * self.layout.obs_dim,
+                autodiff,
+            ),
+            future_mask: self.tensor(&batch.future_mask, batch.future_len, autodiff),
+        }
+    }
+
+    /// One ELBO step on a batch; returns (loss, reconstruction, KL).
+    pub fn representation_step(&mut self, batch: &SequenceBatch) -> (f64, f64, f64) {
+        let tensors = self.batch_tensors(batch, true);
+        let eps = self.normals(batch.size * self.config.latent_dim);
+        let eps = self.tensor(&eps, self.config.latent_dim, true);
+        let terms = self.model.elbo(&tensors, eps);
+        let values = (
+            terms.loss.clone().into_scalar::<f32>() as f64,
+            terms.recon.into_scalar::<f32>() as f64,
+            terms.kl.into_scalar::<f32>() as f64,
+        );
+        let grads = GradientsParams::from_grads(terms.loss.backward(), &self.model);
+        let model = std::mem::replace(&mut self.model, self.model_ema.clone());
+        self.model = self
+            .repr_optimizer
+            .step(self.config.repr_learning_rate, model, grads);
+        let ema = std::mem::replace(&mut self.model_ema, self.model.valid());
+        self.model_ema = polyak_update(ema, &self.model, self.config.feature_tau);
+        values
+    }
+
+    /// The TD3 step on a batch; returns the losses.
+    pub fn actor_critic_step(&mut self, batch: &SequenceBatch) -> Vec<Loss> {
+        self.updates += 1;
+        let b = batch.size;
+        let m = self.layout.act_dim;
+        let windows = self.tensor(&batch.windows, self.layout.flat_dim(), false);
+        let next_windows = self.tensor(&batch.next_windows, self.layout.flat_dim(), false);
+        let h = self.model_ema.embed(windows);
+        let h_next = self.model_ema.embed(next_windows);
+
+        let smoothing: Vec<f32> = self
+            .normals(b * m)
+            .into_iter()
+            .map(|e| e * self.config.target_policy_noise as f32)
+            .collect();
+        let next_action = smoothed_target_action(
+            self.actor_target.forward(h_next.clone()),
+            self.tensor(&smoothing, m, false),
+            self.config.target_noise_clip,
+        );
+        let next_q = self
+            .critics_target
+            .forward(&self.model_ema.prior(h_next, next_action));
+        let y = critic_target(
+            self.tensor(&batch.rewards, 1, false),
+            self.tensor(&batch.terminated, 1, false),
+            next_q,
+            self.config.gamma,
+        )
+        .autodiff();
+        let actions = self.tensor(&batch.actions, m, false);
+        let prior = self.model_ema.prior(h.clone(), actions);
+        let prior = DiagGaussian {
+            mean: prior.mean.autodiff(),
+            log_std: prior.log_std.autodiff(),
+        };
+        let critic_loss = self
+            .critics
+            .forward(&prior)
+            .into_iter()
+            .map(|q| (q - y.clone()).powi_scalar(2).mean())
+            .reduce(|a, b| a + b)
+            .expect("two critics");
+        let mut losses = vec![("critic", critic_loss.clone().into_scalar::<f32>() as f64)];
+        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critics);
+        let critics = std::mem::replace(&mut self.critics, self.critics_target.clone());
+        self.critics = self
+            .critic_optimizer
+            .step(self.config.learning_rate, critics, grads);
+
+        if self.updates.is_multiple_of(self.config.policy_delay) {
+            let h = h.autodiff();
+            let frozen_model = frozen_autodiff(&self.model_ema);
+            let frozen_critics = self.critics.clone().no_grad();
+            let prior = frozen_model.prior(h.clone(), self.actor.forward(h));
+            let actor_loss = frozen_critics.first(&prior).mean().neg();
+            losses.push(("actor", actor_loss.clone().into_scalar::<f32>() as f64));
+            let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
+            let actor = std::mem::replace(&mut self.actor, self.actor_target.clone());
+            self.actor = self
+                .actor_optimizer
+                .step(self.config.learning_rate, actor, grads);
+            let tau = self.config.tau;
+            let ct = std::mem::replace(&mut self.critics_target, self.critics.valid());
+            self.critics_target = polyak_update(ct, &self.critics, tau);
+            let at = std::mem::replace(&mut self.actor_target, self.acting.clone());
+            self.actor_target = polyak_update(at, &self.actor, tau);
+        }
+        self.acting = self.actor.valid();
+        losses
+    }
+
+    fn networks(&self) -> MuLvRepNetworks {
+        MuLvRepNetworks {
+            model: self.model.clone(),
+            model_ema: frozen_autodiff(&self.model_ema),
+            actor: self.actor.clone(),
+            critics: self.critics.clone(),
+        }
+    }
+
+    fn metadata(&self) -> Metadata {
+        let mut m = Metadata::new(Self::ID);
+        m.insert_json(keys::CONFIG, &self.config);
+        m.insert_json(keys::ENV, &self.env);
+        m.insert_json(keys::OBSERVATION_SPACE, &self.observation_space);
+        m.insert_json(keys::ACTION_SPACE, &self.action_space);
+        m.insert_json(keys::STEP, &self.steps);
+        m.insert_json(keys::SEED, &self.config.seed);
+        m
+    }
+
+    /// Rebuilds a saved agent, transformer included.
+    pub fn load(path: &Path, device: &Device) -> Result<Self> {
+        let ckpt = Checkpoint::read(path)?;
+        let meta = &ckpt.metadata;
+        meta.expect_algorithm(Self::ID)?;
+        let config: MuLvRepConfig = meta.get_json(keys::CONFIG)?;
+        config.validate()?;
+        let observation_space: Space = meta.get_json(keys::OBSERVATION_SPACE)?;
+        let action_space: Space = meta.get_json(keys::ACTION_SPACE)?;
+        let layout = Self::layout_of(&config, &observation_space, &action_space)?;
+        let autodiff = device.clone().inner().autodiff();
+        let skeleton = Self::init_networks(&config, layout, &autodiff);
+        let networks = ckpt.load_into(skeleton)?;
+        let mut agent = Self::build(
+            config,
+            meta.get_json(keys::ENV)?,
+            observation_space,
+            action_space,
+            device,
+            Some(networks),
+        )?;
+        agent.steps = meta.get_json(keys::STEP)?;
+        Ok(agent)
+    }
+}
+
+impl Agent for MuLvRep {
+    fn algorithm(&self) -> &'static str {
+        Self::ID
+    }
+
+    fn observation_space(&self) -> &Space {
+        &self.observation_space
+    }
+
+    fn action_space(&self) -> &Space {
+        &self.action_space
+    }
+
+    fn seed(&self) -> u64 {
+        self.config.seed
+    }
+
+    fn steps_trained(&self) -> u64 {
+        self.steps
+    }
+
+    fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
+        let mut scaled = self.policy(observation)?;
+        if !deterministic {
+            for (a, n) in scaled
+                .iter_mut()
+                .zip(self.noise.sample(self.layout.act_dim))
+            {
+                *a = (*a + n as f32).clamp(-1.0, 1.0);
+            }
+        }
+        Ok(Action::Continuous(self.scaler.unscale(&scaled)))
+    }
+
+    fn inspect(&mut self, observation: &[f32]) -> Result<ActInfo> {
+        let action = self.scaler.unscale(&self.policy(observation)?);
+        Ok(ActInfo {
+            mean: Some(action.clone()),
+            action,
+            q_values: None,
+        })
+    }
+
+    fn explore(&mut self, observation: &[f32]) -> Result<Action> {
+        if self.steps < self.config.learning_starts {
+            check_observation(observation, self.layout.flat_dim())?;
+            let scaled: Vec<f32> = (0..self.layout.act_dim)
+                .map(|_| self.rng.random_range(-1.0..=1.0))
+                .collect();
+            return Ok(Action::Continuous(self.scaler.unscale(&scaled)));
+        }
+        self.act(observation, false)
+    }
+
+    fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
+        let Action::Continuous(action) = e.action else {
+            return Err(Error::UnsupportedSpace {
+                algorithm: Self::ID.into(),
+                what: "a discrete action".into(),
+            });
+        };
+        check_observation(e.observation, self.layout.flat_dim())?;
+        check_observation(e.next_observation, self.layout.flat_dim())?;
+        let obs = self.layout.current_observation(e.observation).to_vec();
+        let next = self.layout.current_observation(e.next_observation).to_vec();
+        // The buffer stores scaled actions, as the critics and the model see them.
+        let scaled = Action::Continuous(self.scaler.scale(action));
+        self.buffer.push(
+            &obs,
+            &scaled,
+            e.reward as f32,
+            &next,
+            e.terminated,
+            e.truncated,
+        );
+        self.steps += 1;
+        if e.terminated || e.truncated {
+            self.noise.reset();
+        }
+        if self.steps <= self.config.learning_starts {
+            return Ok(Vec::new());
+        }
+        let mut losses = Vec::new();
+        let mut batch = None;
+        for _ in 0..self.config.repr_updates_per_step {
+            let b = self
+                .buffer
+                .sample(self.config.batch_size, self.config.future_len);
+            let (elbo, recon, kl) = self.representation_step(&b);
+            losses.extend([("elbo", elbo), ("recon", recon), ("kl", kl)]);
+            batch = Some(b);
+        }
+        let batch = match batch {
+            Some(b) => b,
+            None => self
+                .buffer
+                .sample(self.config.batch_size, self.config.future_len),
+        };
+        losses.extend(self.actor_critic_step(&batch));
+        Ok(losses)
+    }
+
+    fn loss_names(&self) -> Vec<&'static str> {
+        Self::LOSSES.to_vec()
+    }
+
+    fn save(&self, path: &Path) -> Result<()> {
+        Ok(checkpoint::save(&self.networks(), &self.metadata(), path)?)
+    }
+
+    fn save_torch_layout(&self, path: &Path) -> Result<()> {
+        Ok(checkpoint::save_torch_layout(
+            &self.networks(),
+            &self.metadata(),
+            path,
+        )?)
+    }
+}

@@ -1,0 +1,124 @@
+//! A transformer encoder over L-step history windows (μLV-Rep's `h(x)`).
+
+use burn::module::Module;
+use burn::nn::transformer::{
+    TransformerEncoder, TransformerEncoderConfig, TransformerEncoderInput,
+};
+use burn::nn::{Linear, PositionalEncoding, PositionalEncodingConfig};
+use burn::tensor::{Device, Tensor};
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use super::linear;
+use crate::env::wrappers::HistoryLayout;
+
+/// Rows per transformer call (see [`WindowEncoder::forward`]).
+pub const CHUNK: usize = 128;
+
+/// Sizes of a [`WindowEncoder`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WindowEncoderConfig {
+    /// Width of the token embeddings and of the output `h(x)`.
+    pub d_model: usize,
+    /// Width of the transformer's position-wise feed-forward layers.
+    pub d_ff: usize,
+    /// Attention heads.
+    pub n_heads: usize,
+    /// Transformer layers.
+    pub n_layers: usize,
+    /// Dropout inside the transformer (0 for RL).
+    pub dropout: f64,
+}
+
+/// Embeds each token `(o_i, a_{i−1})` of a window linearly, adds sinusoidal positions, runs a
+/// pre-norm transformer encoder whose attention ignores padded steps (the window's validity
+/// flags become the padding mask), and returns the newest token's output as `h(x)`. The newest
+/// token is always valid, and padded steps are masked as attention keys, so what stands in a
+/// padded slot cannot change `h(x)`.
+#[derive(Module, Debug)]
+pub struct WindowEncoder {
+    /// Token embedding `[obs_dim + act_dim] → d_model`.
+    pub embed: Linear,
+    /// Sinusoidal position encoding.
+    pub positions: PositionalEncoding,
+    /// The transformer.
+    pub transformer: TransformerEncoder,
+    /// The window layout.
+    #[module(skip)]
+    pub layout: HistoryLayout,
+}
+
+impl WindowEncoder {
+    /// Builds the encoder. The embedding is drawn from `rng`; the transformer uses Burn's
+    /// initialiser, which draws from the backend's seeded stream (`device.seed` first for
+    /// reproducibility).
+    pub fn new(
+        config: &WindowEncoderConfig,
+        layout: HistoryLayout,
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
+        let input = layout.obs_dim + layout.act_dim;
+        Self {
+            embed: linear(input, config.d_model, rng, device),
+            positions: PositionalEncodingConfig::new(config.d_model)
+                .with_max_sequence_size(layout.len.max(1))
+                .init(device),
+            transformer: TransformerEncoderConfig::new(
+                config.d_model,
+                config.d_ff,
+                config.n_heads,
+                config.n_layers,
+            )
+            .with_dropout(config.dropout)
+            .with_norm_first(true)
+            .init(device),
+            layout,
+        }
+    }
+
+    /// `h(x)` `[batch, d_model]` for flat windows `[batch, L · token_dim]`.
+    ///
+    /// Large batches run in chunks of [`CHUNK`] rows: the transformer's projections are batched
+    /// matrix products of `L × d` blocks, and burn-flex switches to a much slower parallel path
+    /// for them above about two million multiply-adds (measured here: 12.6 ms for 128 rows, 48.9
+    /// ms for 256, forward and backward).
+    pub fn forward(&self, windows: Tensor<2>) -> Tensor<2> {
+        let [batch, width] = windows.dims();
+        if batch <= CHUNK {
+            return self.forward_chunk(windows);
+        }
+        let chunks: Vec<Tensor<2>> = (0..batch)
+            .step_by(CHUNK)
+            .map(|start| {
+                let end = (start + CHUNK).min(batch);
+                self.forward_chunk(windows.clone().slice([start..end, 0..width]))
+            })
+            .collect();
+        Tensor::cat(chunks, 0)
+    }
+
+    fn forward_chunk(&self, windows: Tensor<2>) -> Tensor<2> {
+        let [batch, _] = windows.dims();
+        let (len, token) = (self.layout.len, self.layout.token_dim());
+        let features = self.layout.obs_dim + self.layout.act_dim;
+        let tokens: Tensor<3> = windows.reshape([batch, len, token]);
+        let inputs = tokens.clone().slice([0..batch, 0..len, 0..features]);
+        let padded = tokens
+            .slice([0..batch, 0..len, token - 1..token])
+            .reshape([batch, len])
+            .lower_elem(0.5);
+        let x = self.positions.forward(self.embed.forward(inputs));
+        let out = self
+            .transformer
+            .forward(TransformerEncoderInput::new(x).mask_pad(padded));
+        let d = out.dims()[2];
+        out.slice([0..batch, len - 1..len, 0..d])
+            .reshape([batch, d])
+    }
+
+    /// Output width.
+    pub fn output_dim(&self) -> usize {
+        self.embed.weight.dims()[1]
+    }
+}

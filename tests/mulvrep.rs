@@ -1,0 +1,343 @@
+//! μLV-Rep: the diagonal-Gaussian KL, what the prior and encoder may see, the ELBO on a
+//! synthetic linear-Gaussian POMDP, checkpoints, determinism and the shipped model.
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::{Device, Tensor, TensorData};
+use cinder::agent::{Agent, MuLvRep, MuLvRepConfig};
+use cinder::buffer::SequenceBuffer;
+use cinder::config::Backend;
+use cinder::env::wrappers::{HistoryLayout, HistoryWindow};
+use cinder::env::{Action, Env, Space, make};
+use cinder::nn::{Activation, WindowEncoderConfig, to_vec};
+use cinder::repr::elbo::{
+    DiagGaussian, LatentModel, LatentModelConfig, SequenceTensors, gaussian_kl,
+};
+use cinder::train::evaluate;
+use rand::SeedableRng;
+use rand::rngs::Xoshiro256PlusPlus;
+
+fn t2(values: &[f32], cols: usize, device: &Device) -> Tensor<2> {
+    Tensor::from_data(
+        TensorData::new(values.to_vec(), [values.len() / cols, cols]),
+        device,
+    )
+}
+
+#[test]
+fn diagonal_gaussian_kl_matches_the_closed_form_and_monte_carlo() {
+    let d = Backend::Flex.device();
+    let (mq, lq, mp, lp) = (
+        [0.3f32, -1.0],
+        [-0.5f32, 0.2],
+        [0.0f32, 0.5],
+        [0.1f32, -0.3],
+    );
+    let q = DiagGaussian {
+        mean: t2(&mq, 2, &d),
+        log_std: t2(&lq, 2, &d),
+    };
+    let p = DiagGaussian {
+        mean: t2(&mp, 2, &d),
+        log_std: t2(&lp, 2, &d),
+    };
+    let kl = to_vec(gaussian_kl(&q, &p))[0] as f64;
+    let mut closed = 0.0;
+    for i in 0..2 {
+        let (sq, sp) = ((lq[i] as f64).exp(), (lp[i] as f64).exp());
+        closed += (sp / sq).ln()
+            + (sq * sq + (mq[i] - mp[i]) as f64 * (mq[i] - mp[i]) as f64) / (2.0 * sp * sp)
+            - 0.5;
+    }
+    assert!((kl - closed).abs() < 1e-5, "{kl} vs {closed}");
+    // Monte-Carlo: E_q[log q(z) − log p(z)].
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
+    let n = 200_000;
+    let log_n = |z: f64, m: f64, ls: f64| -0.5 * ((z - m) / ls.exp()).powi(2) - ls;
+    let mut acc = 0.0;
+    for _ in 0..n {
+        for i in 0..2 {
+            let z = mq[i] as f64 + (lq[i] as f64).exp() * cinder::env::standard_normal(&mut rng);
+            acc += log_n(z, mq[i] as f64, lq[i] as f64) - log_n(z, mp[i] as f64, lp[i] as f64);
+        }
+    }
+    let mc = acc / n as f64;
+    assert!((mc - closed).abs() < 0.02, "Monte-Carlo {mc} vs {closed}");
+    assert!(to_vec(gaussian_kl(&q, &q))[0].abs() < 1e-6, "KL(q‖q) = 0");
+}
+
+fn small_config() -> LatentModelConfig {
+    LatentModelConfig {
+        encoder: WindowEncoderConfig {
+            d_model: 16,
+            d_ff: 32,
+            n_heads: 2,
+            n_layers: 2,
+            dropout: 0.0,
+        },
+        future_len: 3,
+        latent_dim: 8,
+        hidden: vec![32],
+        activation: Activation::Elu,
+        kl_coef: 1.0,
+        kl_balance: None,
+        reward_coef: 1.0,
+        log_std_min: -10.0,
+        log_std_max: 2.0,
+    }
+}
+
+fn model(layout: HistoryLayout, device: &Device) -> LatentModel {
+    device.seed(1);
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+    LatentModel::new(&small_config(), layout, 1, &mut rng, device)
+}
+
+#[test]
+fn the_prior_never_sees_the_future_and_padding_changes_nothing() {
+    let d = Backend::Flex.device();
+    let layout = HistoryLayout {
+        len: 4,
+        obs_dim: 2,
+        act_dim: 1,
+    };
+    let m = model(layout, &d);
+    // One window: slots 0 and 1 padded, slots 2 and 3 valid.
+    let mut w = vec![0.0f32; layout.flat_dim()];
+    for (slot, obs) in [(2, [0.5, -0.2]), (3, [0.1, 0.9])] {
+        let t = slot * layout.token_dim();
+        w[t..t + 2].copy_from_slice(&obs);
+        w[t + 2] = 0.3;
+        w[t + 3] = 1.0;
+    }
+    let h = |w: &[f32]| to_vec(m.embed(t2(w, layout.flat_dim(), &d)));
+    let base = h(&w);
+    let mut padded = w.clone();
+    padded[0] = 7.0;
+    padded[1] = -3.0;
+    padded[2] = 0.9; // garbage in a padded slot (its valid flag stays 0)
+    assert_eq!(h(&padded), base, "a padded step changes nothing");
+    let mut older = w.clone();
+    older[2 * layout.token_dim()] = -0.5;
+    assert_ne!(h(&older), base, "a valid older step does change h(x)");
+
+    let hx = m.embed(t2(&w, layout.flat_dim(), &d));
+    let a = t2(&[0.4], 1, &d);
+    let prior = to_vec(m.prior(hx.clone(), a.clone()).mean);
+    let post = |future: &[f32]| {
+        to_vec(
+            m.posterior(
+                hx.clone(),
+                a.clone(),
+                t2(future, 6, &d),
+                t2(&[1.0, 1.0, 1.0], 3, &d),
+            )
+            .mean,
+        )
+    };
+    let (f1, f2) = (
+        [0.1f32, 0.2, 0.3, 0.4, 0.5, 0.6],
+        [0.9f32, -0.2, 0.3, 0.0, -0.5, 0.6],
+    );
+    assert_ne!(post(&f1), post(&f2), "the posterior reads the future");
+    assert_eq!(
+        to_vec(m.prior(hx, a).mean),
+        prior,
+        "the prior's inputs contain no future"
+    );
+}
+
+/// A linear-Gaussian POMDP: s = (position, velocity), s' = A s + B a + 0.02 ξ, the agent
+/// observes the position only.
+fn fill_linear_gaussian(buffer: &mut SequenceBuffer, steps: usize, seed: u64) {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+    let mut n = || cinder::env::standard_normal(&mut rng) as f32;
+    let mut s = [0.0f32, 0.0];
+    for t in 0..steps {
+        if t % 50 == 0 {
+            s = [0.5 * n(), 0.5 * n()];
+        }
+        let a = (0.5 * n()).clamp(-1.0, 1.0);
+        let next = [s[0] + 0.1 * s[1], 0.95 * s[1] + 0.1 * a];
+        let next = [next[0] + 0.02 * n(), next[1] + 0.02 * n()];
+        let reward = -next[0] * next[0];
+        buffer.push(
+            &[s[0]],
+            &Action::Continuous(vec![a]),
+            reward,
+            &[next[0]],
+            false,
+            t % 50 == 49,
+        );
+        s = next;
+    }
+}
+
+#[test]
+fn the_elbo_learns_a_linear_gaussian_pomdp() {
+    let d = Backend::Flex.device();
+    let ad = d.clone().autodiff();
+    let layout = HistoryLayout {
+        len: 4,
+        obs_dim: 1,
+        act_dim: 1,
+    };
+    let mut buffer = SequenceBuffer::new(
+        10_000,
+        4,
+        &Space::symmetric(&[10.0]),
+        &Space::symmetric(&[1.0]),
+        0,
+    );
+    fill_linear_gaussian(&mut buffer, 10_000, 3);
+    let mut m = {
+        ad.seed(2);
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(2);
+        LatentModel::new(&small_config(), layout, 1, &mut rng, &ad)
+    };
+    let mut opt = AdamConfig::new().with_epsilon(1e-8).init();
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(4);
+    let batch_tensors = |b: &cinder::buffer::SequenceBatch| SequenceTensors {
+        windows: t2(&b.windows, layout.flat_dim(), &ad),
+        actions: t2(&b.actions, 1, &ad),
+        rewards: t2(&b.rewards, 1, &ad),
+        future: t2(&b.future, 3, &ad),
+        future_mask: t2(&b.future_mask, 3, &ad),
+    };
+    // Held-out batch: prediction error of the decoded *prior* mean (no future seen).
+    let held = buffer.sample(512, 3);
+    let predict_error = |m: &LatentModel| {
+        let v = m.valid();
+        let t = SequenceTensors {
+            windows: t2(&held.windows, layout.flat_dim(), &d),
+            actions: t2(&held.actions, 1, &d),
+            rewards: t2(&held.rewards, 1, &d),
+            future: t2(&held.future, 3, &d),
+            future_mask: t2(&held.future_mask, 3, &d),
+        };
+        let prior = v.prior(v.embed(t.windows), t.actions);
+        let (pred, _) = v.decode(prior.mean);
+        let diff = (pred - t.future).powi_scalar(2) * t.future_mask.clone();
+        (diff.sum() / t.future_mask.sum()).into_scalar::<f32>()
+    };
+    let (mut first, mut last) = (None, 0.0);
+    let before = predict_error(&m);
+    for step in 0..1500 {
+        let b = buffer.sample(128, 3);
+        let eps: Vec<f32> = (0..128 * 8)
+            .map(|_| cinder::env::standard_normal(&mut rng) as f32)
+            .collect();
+        let terms = m.elbo(&batch_tensors(&b), t2(&eps, 8, &ad));
+        let loss: f32 = terms.loss.clone().into_scalar();
+        if step < 50 {
+            first = Some(first.unwrap_or(0.0) + loss / 50.0);
+        }
+        if step >= 1450 {
+            last += loss / 50.0;
+        }
+        let grads = GradientsParams::from_grads(terms.loss.backward(), &m);
+        m = opt.step(1e-3, m, grads);
+    }
+    let after = predict_error(&m);
+    let first = first.unwrap();
+    assert!(last < 0.5 * first, "negative ELBO {first} → {last}");
+    // The untrained model errs by about 1 here; the noise floor of a 3-step prediction is
+    // about 0.001.
+    assert!(before > 0.05, "{before}");
+    assert!(after < 0.01, "future-observation error {before} → {after}");
+}
+
+fn quick(seed: u64) -> MuLvRepConfig {
+    MuLvRepConfig {
+        seed,
+        d_model: 16,
+        d_ff: 32,
+        n_heads: 2,
+        latent_dim: 8,
+        repr_hidden: vec![32],
+        num_noise: 4,
+        actor_arch: vec![32],
+        critic_arch: vec![32],
+        learning_starts: 200,
+        batch_size: 32,
+        ..MuLvRepConfig::default()
+    }
+}
+
+fn windowed(id: &str, len: usize) -> Box<dyn Env> {
+    Box::new(HistoryWindow::new(make(id).unwrap(), len).unwrap())
+}
+
+#[test]
+fn checkpoints_round_trip_and_seeds_repeat() {
+    let device = Backend::Flex.device();
+    let run = |seed| {
+        let mut env = windowed("PendulumNoVel-v1", 4);
+        let mut agent = MuLvRep::new(quick(seed), env.as_ref(), &device).unwrap();
+        agent.learn(env.as_mut(), 400).unwrap();
+        agent
+    };
+    let agent = run(5);
+    let mut env = windowed("PendulumNoVel-v1", 4);
+    let window = env.reset(Some(3));
+    let again = run(5);
+    assert_eq!(
+        agent.policy(&window).unwrap(),
+        again.policy(&window).unwrap()
+    );
+    assert_eq!(
+        agent.q_values(&window, &[0.5]).unwrap(),
+        again.q_values(&window, &[0.5]).unwrap()
+    );
+    assert_ne!(
+        agent.policy(&window).unwrap(),
+        run(6).policy(&window).unwrap()
+    );
+
+    let path =
+        std::env::temp_dir().join(format!("cinder-mulvrep-{}.safetensors", std::process::id()));
+    agent.save(&path).unwrap();
+    let loaded = MuLvRep::load(&path, &device).unwrap();
+    assert_eq!(
+        loaded.policy(&window).unwrap(),
+        agent.policy(&window).unwrap()
+    );
+    assert_eq!(
+        loaded.q_values(&window, &[0.5]).unwrap(),
+        agent.q_values(&window, &[0.5]).unwrap()
+    );
+    let bytes = std::fs::read(&path).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    assert!(
+        st.names().iter().any(|n| n.contains("transformer")),
+        "the transformer is saved"
+    );
+    // The generic loader rebuilds it, and its env spec re-applies the window.
+    let mut any = cinder::agent::load(&path, &device).unwrap();
+    let spec: cinder::env::EnvSpec = cinder::checkpoint::Checkpoint::read(&path)
+        .unwrap()
+        .metadata
+        .get_json("cinder.env")
+        .unwrap();
+    assert_eq!(spec.history_window, Some(4));
+    assert!(any.act(&window, true).is_ok());
+    assert!(
+        MuLvRep::new(
+            quick(0),
+            make("PendulumNoVel-v1").unwrap().as_ref(),
+            &device
+        )
+        .is_err(),
+        "needs windows"
+    );
+}
+
+#[test]
+fn the_shipped_model_swings_up_the_masked_pendulum() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("models/mulvrep-PendulumNoVel-v1.safetensors");
+    let mut agent = MuLvRep::load(&path, &Backend::Flex.device()).unwrap();
+    let mut env = windowed("PendulumNoVel-v1", agent.config().window_len);
+    let result = evaluate(&mut agent, env.as_mut(), 10, 0, true).unwrap();
+    assert!(result.mean >= -250.0, "{}", result.mean);
+}
