@@ -500,10 +500,19 @@ impl MuLvRep {
             .collect())
     }
 
+    /// The batch's actions scaled to `[-1, 1]`.
+    fn scaled_actions(&self, batch: &SequenceBatch) -> Vec<f32> {
+        batch
+            .actions
+            .chunks(self.layout.act_dim)
+            .flat_map(|a| self.scaler.scale(a))
+            .collect()
+    }
+
     fn batch_tensors(&self, batch: &SequenceBatch, autodiff: bool) -> SequenceTensors {
         SequenceTensors {
             windows: self.tensor(&batch.windows, self.layout.flat_dim(), autodiff),
-            actions: self.tensor(&batch.actions, self.layout.act_dim, autodiff),
+            actions: self.tensor(&self.scaled_actions(batch), self.layout.act_dim, autodiff),
             rewards: self.tensor(&batch.rewards, 1, autodiff),
             future: self.tensor(
                 &batch.future,
@@ -565,7 +574,7 @@ impl MuLvRep {
             self.config.gamma,
         )
         .autodiff();
-        let actions = self.tensor(&batch.actions, m, false);
+        let actions = self.tensor(&self.scaled_actions(batch), m, false);
         let prior = self.model_ema.prior(h.clone(), actions);
         let prior = DiagGaussian {
             mean: prior.mean.autodiff(),
@@ -708,21 +717,21 @@ impl Agent for MuLvRep {
     }
 
     fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
-        let Action::Continuous(action) = e.action else {
+        if !matches!(e.action, Action::Continuous(_)) {
             return Err(Error::UnsupportedSpace {
                 algorithm: Self::ID.into(),
                 what: "a discrete action".into(),
             });
-        };
+        }
         check_observation(e.observation, self.layout.flat_dim())?;
         check_observation(e.next_observation, self.layout.flat_dim())?;
         let obs = self.layout.current_observation(e.observation).to_vec();
         let next = self.layout.current_observation(e.next_observation).to_vec();
-        // The buffer stores scaled actions, as the critics and the model see them.
-        let scaled = Action::Continuous(self.scaler.scale(action));
+        // The buffer keeps the env's action, so the windows it cuts carry the same previous
+        // actions as the HistoryWindow the agent acts on; batches are scaled to [-1, 1].
         self.buffer.push(
             &obs,
-            &scaled,
+            e.action,
             e.reward as f32,
             &next,
             e.terminated,

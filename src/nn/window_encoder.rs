@@ -1,6 +1,7 @@
 //! A transformer encoder over L-step history windows (μLV-Rep's `h(x)`).
 
 use burn::module::Module;
+use burn::nn::activation::ActivationConfig;
 use burn::nn::transformer::{
     TransformerEncoder, TransformerEncoderConfig, TransformerEncoderInput,
 };
@@ -72,6 +73,9 @@ impl WindowEncoder {
             )
             .with_dropout(config.dropout)
             .with_norm_first(true)
+            // Burn's GELU evaluates erf per element on the host: a sixth of a μLV-Rep update
+            // went to it. ReLU feed-forward layers cost a fraction of that.
+            .with_activation(ActivationConfig::Relu)
             .init(device),
             layout,
         }
