@@ -31,11 +31,11 @@ use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use super::{ActInfo, Agent, Experience, Loss};
+use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{ReplayBatch, ReplayBuffer, Transition};
-use crate::checkpoint::{self, Checkpoint, Metadata, keys};
+use crate::checkpoint::{self, Checkpoint};
 use crate::config::{ConfigError, Preset, in_range, merge_onto, positive};
-use crate::env::{Action, Env, EnvSpec, Space, standard_normal};
+use crate::env::{Action, Env, Space, standard_normal};
 use crate::error::{Error, Result, check_observation};
 use crate::nn::{Activation, Mlp, MlpConfig, hard_update, polyak_update, to_vec};
 use crate::train::noise::{ActionNoise, NoiseConfig};
@@ -275,11 +275,8 @@ impl ActionScaler {
 
 /// A DDPG or TD3 agent for a Box action space.
 pub struct ActorCritic {
-    algorithm: &'static str,
     config: ActorCriticConfig,
-    env: EnvSpec,
-    observation_space: Space,
-    action_space: Space,
+    info: AgentInfo,
     scaler: ActionScaler,
     obs_dim: usize,
     act_dim: usize,
@@ -295,7 +292,6 @@ pub struct ActorCritic {
     replay: ReplayBuffer,
     noise: ActionNoise,
     rng: Xoshiro256PlusPlus,
-    steps: u64,
     updates: u64,
 }
 
@@ -311,39 +307,36 @@ impl ActorCritic {
         env: &dyn Env,
         device: &Device,
     ) -> Result<Self> {
-        Self::build(
-            algorithm,
-            config,
-            env.spec(),
-            env.observation_space().clone(),
-            env.action_space().clone(),
-            device,
-            None,
-        )
+        let info = AgentInfo::new(Self::algorithm_id(algorithm), env, config.seed);
+        Self::build(config, info, device, None)
+    }
+
+    /// `"td3"` for TD3, `"ddpg"` for anything else.
+    fn algorithm_id(algorithm: &str) -> &'static str {
+        match algorithm {
+            super::td3::ID => super::td3::ID,
+            _ => Ddpg::ID,
+        }
     }
 
     fn build(
-        algorithm: &str,
         config: ActorCriticConfig,
-        env: EnvSpec,
-        observation_space: Space,
-        action_space: Space,
+        info: AgentInfo,
         device: &Device,
         networks: Option<ActorCriticNetworks>,
     ) -> Result<Self> {
         config.validate()?;
-        let algorithm = match algorithm {
-            super::td3::ID => super::td3::ID,
-            _ => Ddpg::ID,
-        };
-        let scaler = ActionScaler::for_space(algorithm, &action_space)?;
-        if observation_space.is_discrete() {
+        let scaler = ActionScaler::for_space(info.algorithm, &info.action_space)?;
+        if info.observation_space.is_discrete() {
             return Err(Error::UnsupportedSpace {
-                algorithm: algorithm.into(),
-                what: format!("the discrete observation space {observation_space}"),
+                algorithm: info.algorithm.into(),
+                what: format!("the discrete observation space {}", info.observation_space),
             });
         }
-        let (obs_dim, act_dim) = (observation_space.flat_dim(), action_space.flat_dim());
+        let (obs_dim, act_dim) = (
+            info.observation_space.flat_dim(),
+            info.action_space.flat_dim(),
+        );
         let device = device.clone().inner();
         let autodiff = device.clone().autodiff();
         let networks = match networks {
@@ -359,7 +352,6 @@ impl ActorCritic {
         );
         let noise = ActionNoise::new(&config.action_noise, act_dim, config.seed.wrapping_add(2));
         Ok(Self {
-            algorithm,
             actor_target: hard_update(&networks.actor),
             critics_target: hard_update(&networks.critics),
             acting: networks.actor.valid(),
@@ -369,9 +361,7 @@ impl ActorCritic {
             critic_optimizer: adam.init(),
             rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
             config,
-            env,
-            observation_space,
-            action_space,
+            info,
             scaler,
             obs_dim,
             act_dim,
@@ -379,7 +369,6 @@ impl ActorCritic {
             autodiff,
             replay,
             noise,
-            steps: 0,
             updates: 0,
         })
     }
@@ -562,45 +551,20 @@ impl ActorCritic {
         }
     }
 
-    fn metadata(&self) -> Metadata {
-        let mut m = Metadata::new(self.algorithm);
-        m.insert_json(keys::CONFIG, &self.config);
-        m.insert_json(keys::ENV, &self.env);
-        m.insert_json(keys::OBSERVATION_SPACE, &self.observation_space);
-        m.insert_json(keys::ACTION_SPACE, &self.action_space);
-        m.insert_json(keys::STEP, &self.steps);
-        m.insert_json(keys::SEED, &self.config.seed);
-        m
-    }
-
     /// Rebuilds a saved DDPG or TD3 agent (`algorithm` must match the file).
     pub fn load(algorithm: &str, path: &Path, device: &Device) -> Result<Self> {
         let ckpt = Checkpoint::read(path)?;
-        let meta = &ckpt.metadata;
-        meta.expect_algorithm(algorithm)?;
-        let config: ActorCriticConfig = meta.get_json(keys::CONFIG)?;
-        let observation_space: Space = meta.get_json(keys::OBSERVATION_SPACE)?;
-        let action_space: Space = meta.get_json(keys::ACTION_SPACE)?;
+        let (info, config): (AgentInfo, ActorCriticConfig) =
+            AgentInfo::read(&ckpt, Self::algorithm_id(algorithm))?;
         config.validate()?;
         let autodiff = device.clone().inner().autodiff();
-        let skeleton = Self::init_networks(
-            &config,
-            observation_space.flat_dim(),
-            action_space.flat_dim(),
-            &autodiff,
+        let (obs_dim, act_dim) = (
+            info.observation_space.flat_dim(),
+            info.action_space.flat_dim(),
         );
+        let skeleton = Self::init_networks(&config, obs_dim, act_dim, &autodiff);
         let networks = ckpt.load_into(skeleton)?;
-        let mut agent = Self::build(
-            algorithm,
-            config,
-            meta.get_json(keys::ENV)?,
-            observation_space,
-            action_space,
-            device,
-            Some(networks),
-        )?;
-        agent.steps = meta.get_json(keys::STEP)?;
-        Ok(agent)
+        Self::build(config, info, device, Some(networks))
     }
 }
 
@@ -623,24 +587,8 @@ impl Ddpg {
 }
 
 impl Agent for ActorCritic {
-    fn algorithm(&self) -> &'static str {
-        self.algorithm
-    }
-
-    fn observation_space(&self) -> &Space {
-        &self.observation_space
-    }
-
-    fn action_space(&self) -> &Space {
-        &self.action_space
-    }
-
-    fn seed(&self) -> u64 {
-        self.config.seed
-    }
-
-    fn steps_trained(&self) -> u64 {
-        self.steps
+    fn info(&self) -> &AgentInfo {
+        &self.info
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
@@ -663,7 +611,7 @@ impl Agent for ActorCritic {
     }
 
     fn explore(&mut self, observation: &[f32]) -> Result<Action> {
-        if self.steps < self.config.learning_starts {
+        if self.info.steps < self.config.learning_starts {
             check_observation(observation, self.obs_dim)?;
             let scaled: Vec<f32> = (0..self.act_dim)
                 .map(|_| self.rng.random_range(-1.0..=1.0))
@@ -676,7 +624,7 @@ impl Agent for ActorCritic {
     fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
         let Action::Continuous(action) = e.action else {
             return Err(Error::UnsupportedSpace {
-                algorithm: self.algorithm.into(),
+                algorithm: self.info.algorithm.into(),
                 what: "a discrete action".into(),
             });
         };
@@ -691,13 +639,13 @@ impl Agent for ActorCritic {
             terminated: e.terminated,
             truncated: e.truncated,
         });
-        self.steps += 1;
+        self.info.steps += 1;
         if e.terminated || e.truncated {
             self.noise.reset();
         }
         let mut losses = Vec::new();
-        if self.steps.is_multiple_of(self.config.train_freq)
-            && self.steps > self.config.learning_starts
+        if self.info.steps.is_multiple_of(self.config.train_freq)
+            && self.info.steps > self.config.learning_starts
         {
             for _ in 0..self.config.gradient_steps {
                 let batch = self.replay.sample(self.config.batch_size);
@@ -713,13 +661,17 @@ impl Agent for ActorCritic {
     }
 
     fn save(&self, path: &Path) -> Result<()> {
-        Ok(checkpoint::save(&self.networks(), &self.metadata(), path)?)
+        Ok(checkpoint::save(
+            &self.networks(),
+            &self.info.metadata(&self.config),
+            path,
+        )?)
     }
 
     fn save_torch_layout(&self, path: &Path) -> Result<()> {
         Ok(checkpoint::save_torch_layout(
             &self.networks(),
-            &self.metadata(),
+            &self.info.metadata(&self.config),
             path,
         )?)
     }

@@ -26,11 +26,11 @@ use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use super::{ActInfo, Agent, Experience, Loss, ObservationEncoder};
+use super::{ActInfo, Agent, AgentInfo, Experience, Loss, ObservationEncoder};
 use crate::buffer::{ReplayBatch, ReplayBuffer, Transition};
-use crate::checkpoint::{self, Checkpoint, Metadata, keys};
+use crate::checkpoint::{self, Checkpoint};
 use crate::config::{ConfigError, Preset, in_range, positive};
-use crate::env::{Action, Env, EnvSpec, Space};
+use crate::env::{Action, Env, Space};
 use crate::error::{Error, Result};
 use crate::nn::{Activation, Mlp, MlpConfig, clip_grad_norm, hard_update, polyak_update, to_vec};
 use crate::train::LinearSchedule;
@@ -228,9 +228,7 @@ pub fn td_loss(error: Tensor<2>, loss: TdLoss) -> Tensor<1> {
 /// A DQN agent for a `Discrete` action space.
 pub struct Dqn {
     config: DqnConfig,
-    env: EnvSpec,
-    observation_space: Space,
-    action_space: Space,
+    info: AgentInfo,
     encoder: ObservationEncoder,
     n_actions: usize,
     device: Device,
@@ -243,7 +241,6 @@ pub struct Dqn {
     rng: Xoshiro256PlusPlus,
     schedule: LinearSchedule,
     total_steps: u64,
-    steps: u64,
     epsilon: f64,
 }
 
@@ -256,30 +253,19 @@ impl Dqn {
     /// A fresh agent for `env` (which must have a `Discrete` action space). `device` is a
     /// plain (non-autodiff) device, e.g. `Backend::Flex.device()`.
     pub fn new(config: DqnConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        Self::build(
-            config,
-            env.spec(),
-            env.observation_space().clone(),
-            env.action_space().clone(),
-            device,
-            None,
-        )
+        let info = AgentInfo::new(Self::ID, env, config.seed);
+        Self::build(config, info, device, None)
     }
 
     fn build(
         config: DqnConfig,
-        env: EnvSpec,
-        observation_space: Space,
-        action_space: Space,
+        info: AgentInfo,
         device: &Device,
         q_net: Option<Mlp>,
     ) -> Result<Self> {
         config.validate()?;
-        let n_actions = action_space.n().ok_or_else(|| Error::UnsupportedSpace {
-            algorithm: Self::ID.into(),
-            what: format!("the continuous action space {action_space}"),
-        })?;
-        let encoder = ObservationEncoder::new(&observation_space);
+        let n_actions = Self::n_actions(&info.action_space)?;
+        let encoder = ObservationEncoder::new(&info.observation_space);
         let device = device.clone().inner();
         let autodiff = device.clone().autodiff();
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
@@ -308,9 +294,7 @@ impl Dqn {
         Ok(Self {
             epsilon: config.exploration_initial_eps,
             config,
-            env,
-            observation_space,
-            action_space,
+            info,
             encoder,
             n_actions,
             device,
@@ -323,7 +307,13 @@ impl Dqn {
             rng,
             schedule,
             total_steps: 0,
-            steps: 0,
+        })
+    }
+
+    fn n_actions(action_space: &Space) -> Result<usize> {
+        action_space.n().ok_or_else(|| Error::UnsupportedSpace {
+            algorithm: Self::ID.into(),
+            what: format!("the continuous action space {action_space}"),
         })
     }
 
@@ -464,17 +454,6 @@ impl Dqn {
         value
     }
 
-    fn metadata(&self) -> Metadata {
-        let mut m = Metadata::new(Self::ID);
-        m.insert_json(keys::CONFIG, &self.config);
-        m.insert_json(keys::ENV, &self.env);
-        m.insert_json(keys::OBSERVATION_SPACE, &self.observation_space);
-        m.insert_json(keys::ACTION_SPACE, &self.action_space);
-        m.insert_json(keys::STEP, &self.steps);
-        m.insert_json(keys::SEED, &self.config.seed);
-        m
-    }
-
     fn networks(&self) -> QNetworks {
         QNetworks {
             q_net: self.q_net.clone(),
@@ -485,66 +464,28 @@ impl Dqn {
     /// and optimizer state).
     pub fn load(path: &Path, device: &Device) -> Result<Self> {
         let ckpt = Checkpoint::read(path)?;
-        let meta = &ckpt.metadata;
-        meta.expect_algorithm(Self::ID)?;
-        let config: DqnConfig = meta.get_json(keys::CONFIG)?;
-        let observation_space: Space = meta.get_json(keys::OBSERVATION_SPACE)?;
-        let action_space: Space = meta.get_json(keys::ACTION_SPACE)?;
-        let env: EnvSpec = meta.get_json(keys::ENV)?;
-        let steps: u64 = meta.get_json(keys::STEP)?;
+        let (info, config): (AgentInfo, DqnConfig) = AgentInfo::read(&ckpt, Self::ID)?;
         config.validate()?;
-        let n_actions =
-            action_space
-                .n()
-                .ok_or_else(|| checkpoint::CheckpointError::BadMetadata {
-                    path: path.to_path_buf(),
-                    key: keys::ACTION_SPACE.into(),
-                    message: "DQN needs a Discrete action space".into(),
-                })?;
         let autodiff = device.clone().inner().autodiff();
-        let encoder = ObservationEncoder::new(&observation_space);
+        let encoder = ObservationEncoder::new(&info.observation_space);
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
+        let n_actions = Self::n_actions(&info.action_space)?;
         let skeleton = QNetworks {
             q_net: Self::network_config(&config, encoder.dim(), n_actions)
                 .init(&mut rng, &autodiff),
         };
         let nets = ckpt.load_into(skeleton)?;
-        let mut agent = Self::build(
-            config,
-            env,
-            observation_space,
-            action_space,
-            device,
-            Some(nets.q_net),
-        )?;
-        agent.steps = steps;
-        Ok(agent)
+        Self::build(config, info, device, Some(nets.q_net))
     }
 }
 
 impl Agent for Dqn {
-    fn algorithm(&self) -> &'static str {
-        Self::ID
-    }
-
-    fn observation_space(&self) -> &Space {
-        &self.observation_space
-    }
-
-    fn action_space(&self) -> &Space {
-        &self.action_space
-    }
-
-    fn seed(&self) -> u64 {
-        self.config.seed
-    }
-
-    fn steps_trained(&self) -> u64 {
-        self.steps
+    fn info(&self) -> &AgentInfo {
+        &self.info
     }
 
     fn begin_training(&mut self, total_steps: u64) {
-        self.total_steps = self.steps + total_steps;
+        self.total_steps = self.info.steps + total_steps;
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
@@ -565,7 +506,7 @@ impl Agent for Dqn {
     }
 
     fn explore(&mut self, observation: &[f32]) -> Result<Action> {
-        if self.steps < self.config.learning_starts {
+        if self.info.steps < self.config.learning_starts {
             self.encoder.check(observation)?;
             return Ok(Action::Discrete(self.rng.random_range(0..self.n_actions)));
         }
@@ -589,10 +530,11 @@ impl Agent for Dqn {
             terminated: e.terminated,
             truncated: e.truncated,
         });
-        self.steps += 1;
-        let total = self.total_steps.max(self.steps);
-        self.epsilon = self.schedule.value(self.steps, total);
+        self.info.steps += 1;
+        let total = self.total_steps.max(self.info.steps);
+        self.epsilon = self.schedule.value(self.info.steps, total);
         if self
+            .info
             .steps
             .is_multiple_of(self.config.target_update_interval)
         {
@@ -607,8 +549,8 @@ impl Agent for Dqn {
             };
         }
         let mut losses = Vec::new();
-        if self.steps.is_multiple_of(self.config.train_freq)
-            && self.steps > self.config.learning_starts
+        if self.info.steps.is_multiple_of(self.config.train_freq)
+            && self.info.steps > self.config.learning_starts
             && self.config.gradient_steps > 0
         {
             losses.push(("td", self.train_round()));
@@ -621,13 +563,17 @@ impl Agent for Dqn {
     }
 
     fn save(&self, path: &Path) -> Result<()> {
-        Ok(checkpoint::save(&self.networks(), &self.metadata(), path)?)
+        Ok(checkpoint::save(
+            &self.networks(),
+            &self.info.metadata(&self.config),
+            path,
+        )?)
     }
 
     fn save_torch_layout(&self, path: &Path) -> Result<()> {
         Ok(checkpoint::save_torch_layout(
             &self.networks(),
-            &self.metadata(),
+            &self.info.metadata(&self.config),
             path,
         )?)
     }

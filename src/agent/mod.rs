@@ -22,7 +22,11 @@ pub use reinforce::{Reinforce, ReinforceConfig};
 pub use tabular::{QLearning, QLearningConfig};
 pub use td3::Td3;
 
-use crate::env::{Action, Env, Space};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+use crate::checkpoint::{Checkpoint, Metadata, keys};
+use crate::env::{Action, Env, EnvSpec, Space};
 use crate::error::{Error, Result, check_observation};
 use crate::train::{TrainConfig, TrainReport, Trainer};
 
@@ -59,22 +63,98 @@ pub struct ActInfo {
 /// A loss value reported by an update: `(name, value)`.
 pub type Loss = (&'static str, f64);
 
+/// What every agent records about itself and writes into its checkpoints besides its config
+/// and networks.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AgentInfo {
+    /// Algorithm id.
+    pub algorithm: &'static str,
+    /// How the env was made.
+    pub env: EnvSpec,
+    /// Its observation space.
+    pub observation_space: Space,
+    /// Its action space.
+    pub action_space: Space,
+    /// The agent's seed.
+    pub seed: u64,
+    /// Env steps trained.
+    pub steps: u64,
+}
+
+impl AgentInfo {
+    /// A fresh agent's record for `env`.
+    pub fn new(algorithm: &'static str, env: &dyn Env, seed: u64) -> Self {
+        Self {
+            algorithm,
+            env: env.spec(),
+            observation_space: env.observation_space().clone(),
+            action_space: env.action_space().clone(),
+            seed,
+            steps: 0,
+        }
+    }
+
+    /// The checkpoint metadata of an agent with this record and `config`.
+    pub fn metadata(&self, config: &impl Serialize) -> Metadata {
+        let mut m = Metadata::new(self.algorithm);
+        m.insert_json(keys::CONFIG, config);
+        m.insert_json(keys::ENV, &self.env);
+        m.insert_json(keys::OBSERVATION_SPACE, &self.observation_space);
+        m.insert_json(keys::ACTION_SPACE, &self.action_space);
+        m.insert_json(keys::STEP, &self.steps);
+        m.insert_json(keys::SEED, &self.seed);
+        m
+    }
+
+    /// Reads the record and config of an `algorithm` checkpoint (another algorithm's file is
+    /// an error).
+    pub fn read<C: DeserializeOwned>(
+        ckpt: &Checkpoint,
+        algorithm: &'static str,
+    ) -> Result<(Self, C)> {
+        let meta = &ckpt.metadata;
+        meta.expect_algorithm(algorithm)?;
+        let info = Self {
+            algorithm,
+            env: meta.get_json(keys::ENV)?,
+            observation_space: meta.get_json(keys::OBSERVATION_SPACE)?,
+            action_space: meta.get_json(keys::ACTION_SPACE)?,
+            seed: meta.get_json(keys::SEED)?,
+            steps: meta.get_json(keys::STEP)?,
+        };
+        Ok((info, meta.get_json(keys::CONFIG)?))
+    }
+}
+
 /// The interface every agent implements.
 ///
 /// Acting: [`act`](Agent::act). Training: the shared loop ([`Trainer`], or
 /// [`learn`](Agent::learn)) calls [`explore`](Agent::explore) for each step and
 /// [`observe`](Agent::observe) with the outcome; the agent decides when to update.
 pub trait Agent: Send {
+    /// The agent's record: algorithm, env, spaces, seed, steps trained.
+    fn info(&self) -> &AgentInfo;
+
     /// The algorithm id (`"dqn"`, `"random"`, …).
-    fn algorithm(&self) -> &'static str;
+    fn algorithm(&self) -> &'static str {
+        self.info().algorithm
+    }
     /// The observation space the agent was built for.
-    fn observation_space(&self) -> &Space;
+    fn observation_space(&self) -> &Space {
+        &self.info().observation_space
+    }
     /// The action space the agent acts in.
-    fn action_space(&self) -> &Space;
+    fn action_space(&self) -> &Space {
+        &self.info().action_space
+    }
     /// The seed the agent was built with (the training loop seeds the env with it).
-    fn seed(&self) -> u64;
+    fn seed(&self) -> u64 {
+        self.info().seed
+    }
     /// Env steps trained so far.
-    fn steps_trained(&self) -> u64;
+    fn steps_trained(&self) -> u64 {
+        self.info().steps
+    }
 
     /// Called by the training loop before it runs `total_steps` more steps (schedules such
     /// as DQN's ε are fractions of the run).

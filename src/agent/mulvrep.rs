@@ -30,12 +30,12 @@ use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::ddpg::{ActionScaler, Actor, critic_target, smoothed_target_action};
-use super::{ActInfo, Agent, Experience, Loss};
+use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{SequenceBatch, SequenceBuffer};
-use crate::checkpoint::{self, Checkpoint, Metadata, keys};
+use crate::checkpoint::{self, Checkpoint};
 use crate::config::{ConfigError, Preset, in_range, positive};
 use crate::env::wrappers::HistoryLayout;
-use crate::env::{Action, Env, EnvSpec, Space, standard_normal};
+use crate::env::{Action, Env, Space, standard_normal};
 use crate::error::{Error, Result, check_observation};
 use crate::nn::{
     Activation, Mlp, MlpConfig, WindowEncoderConfig, frozen_autodiff, hard_update, polyak_update,
@@ -44,7 +44,8 @@ use crate::nn::{
 use crate::repr::elbo::{DiagGaussian, LatentModel, LatentModelConfig, SequenceTensors};
 use crate::train::noise::{ActionNoise, NoiseConfig};
 
-/// μLV-Rep hyperparameters.
+/// μLV-Rep hyperparameters. The defaults are the values tuned on PendulumNoVel-v1 (see
+/// docs/mulvrep.md); the starting point was K = 20, β = 1, lr 3e-4, batch 256.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MuLvRepConfig {
@@ -120,17 +121,17 @@ impl Default for MuLvRepConfig {
             n_layers: 2,
             dropout: 0.0,
             latent_dim: 64,
-            repr_hidden: vec![256, 256],
-            num_noise: 20,
-            kl_coef: 1.0,
+            repr_hidden: vec![128, 128],
+            num_noise: 10,
+            kl_coef: 0.05,
             kl_balance: None,
             reward_coef: 1.0,
             repr_learning_rate: 3e-4,
             repr_updates_per_step: 1,
             feature_tau: 0.005,
-            learning_rate: 3e-4,
+            learning_rate: 1e-3,
             actor_arch: vec![256, 256],
-            critic_arch: vec![256],
+            critic_arch: vec![128],
             buffer_size: 1_000_000,
             learning_starts: 5_000,
             batch_size: 128,
@@ -267,9 +268,7 @@ pub struct MuLvRepNetworks {
 /// windows of length `window_len` (the CLI and `agent::build` wrap the env).
 pub struct MuLvRep {
     config: MuLvRepConfig,
-    env: EnvSpec,
-    observation_space: Space,
-    action_space: Space,
+    info: AgentInfo,
     layout: HistoryLayout,
     scaler: ActionScaler,
     device: Device,
@@ -287,7 +286,6 @@ pub struct MuLvRep {
     buffer: SequenceBuffer,
     noise: ActionNoise,
     rng: Xoshiro256PlusPlus,
-    steps: u64,
     updates: u64,
 }
 
@@ -300,14 +298,8 @@ impl MuLvRep {
     /// A fresh agent for `env`, whose observations must be windows of `config.window_len`
     /// (wrap it in `HistoryWindow`). Box actions only.
     pub fn new(config: MuLvRepConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        Self::build(
-            config,
-            env.spec(),
-            env.observation_space().clone(),
-            env.action_space().clone(),
-            device,
-            None,
-        )
+        let info = AgentInfo::new(Self::ID, env, config.seed);
+        Self::build(config, info, device, None)
     }
 
     fn layout_of(
@@ -383,15 +375,13 @@ impl MuLvRep {
 
     fn build(
         config: MuLvRepConfig,
-        env: EnvSpec,
-        observation_space: Space,
-        action_space: Space,
+        info: AgentInfo,
         device: &Device,
         networks: Option<MuLvRepNetworks>,
     ) -> Result<Self> {
         config.validate()?;
-        let scaler = ActionScaler::for_space(Self::ID, &action_space)?;
-        let layout = Self::layout_of(&config, &observation_space, &action_space)?;
+        let scaler = ActionScaler::for_space(Self::ID, &info.action_space)?;
+        let layout = Self::layout_of(&config, &info.observation_space, &info.action_space)?;
         let device = device.clone().inner();
         let autodiff = device.clone().autodiff();
         let n = match networks {
@@ -406,7 +396,7 @@ impl MuLvRep {
                 vec![f32::NEG_INFINITY; layout.obs_dim],
                 vec![f32::INFINITY; layout.obs_dim],
             ),
-            &action_space,
+            &info.action_space,
             config.seed.wrapping_add(1),
         );
         Ok(Self {
@@ -428,14 +418,11 @@ impl MuLvRep {
             ),
             rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
             config,
-            env,
-            observation_space,
-            action_space,
+            info,
             layout,
             scaler,
             device,
             autodiff,
-            steps: 0,
             updates: 0,
         })
     }
@@ -625,62 +612,22 @@ impl MuLvRep {
         }
     }
 
-    fn metadata(&self) -> Metadata {
-        let mut m = Metadata::new(Self::ID);
-        m.insert_json(keys::CONFIG, &self.config);
-        m.insert_json(keys::ENV, &self.env);
-        m.insert_json(keys::OBSERVATION_SPACE, &self.observation_space);
-        m.insert_json(keys::ACTION_SPACE, &self.action_space);
-        m.insert_json(keys::STEP, &self.steps);
-        m.insert_json(keys::SEED, &self.config.seed);
-        m
-    }
-
     /// Rebuilds a saved agent, transformer included.
     pub fn load(path: &Path, device: &Device) -> Result<Self> {
         let ckpt = Checkpoint::read(path)?;
-        let meta = &ckpt.metadata;
-        meta.expect_algorithm(Self::ID)?;
-        let config: MuLvRepConfig = meta.get_json(keys::CONFIG)?;
+        let (info, config): (AgentInfo, MuLvRepConfig) = AgentInfo::read(&ckpt, Self::ID)?;
         config.validate()?;
-        let observation_space: Space = meta.get_json(keys::OBSERVATION_SPACE)?;
-        let action_space: Space = meta.get_json(keys::ACTION_SPACE)?;
-        let layout = Self::layout_of(&config, &observation_space, &action_space)?;
+        let layout = Self::layout_of(&config, &info.observation_space, &info.action_space)?;
         let autodiff = device.clone().inner().autodiff();
         let skeleton = Self::init_networks(&config, layout, &autodiff);
         let networks = ckpt.load_into(skeleton)?;
-        let mut agent = Self::build(
-            config,
-            meta.get_json(keys::ENV)?,
-            observation_space,
-            action_space,
-            device,
-            Some(networks),
-        )?;
-        agent.steps = meta.get_json(keys::STEP)?;
-        Ok(agent)
+        Self::build(config, info, device, Some(networks))
     }
 }
 
 impl Agent for MuLvRep {
-    fn algorithm(&self) -> &'static str {
-        Self::ID
-    }
-
-    fn observation_space(&self) -> &Space {
-        &self.observation_space
-    }
-
-    fn action_space(&self) -> &Space {
-        &self.action_space
-    }
-
-    fn seed(&self) -> u64 {
-        self.config.seed
-    }
-
-    fn steps_trained(&self) -> u64 {
-        self.steps
+    fn info(&self) -> &AgentInfo {
+        &self.info
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
@@ -706,7 +653,7 @@ impl Agent for MuLvRep {
     }
 
     fn explore(&mut self, observation: &[f32]) -> Result<Action> {
-        if self.steps < self.config.learning_starts {
+        if self.info.steps < self.config.learning_starts {
             check_observation(observation, self.layout.flat_dim())?;
             let scaled: Vec<f32> = (0..self.layout.act_dim)
                 .map(|_| self.rng.random_range(-1.0..=1.0))
@@ -737,11 +684,11 @@ impl Agent for MuLvRep {
             e.terminated,
             e.truncated,
         );
-        self.steps += 1;
+        self.info.steps += 1;
         if e.terminated || e.truncated {
             self.noise.reset();
         }
-        if self.steps <= self.config.learning_starts {
+        if self.info.steps <= self.config.learning_starts {
             return Ok(Vec::new());
         }
         let mut losses = Vec::new();
@@ -769,13 +716,17 @@ impl Agent for MuLvRep {
     }
 
     fn save(&self, path: &Path) -> Result<()> {
-        Ok(checkpoint::save(&self.networks(), &self.metadata(), path)?)
+        Ok(checkpoint::save(
+            &self.networks(),
+            &self.info.metadata(&self.config),
+            path,
+        )?)
     }
 
     fn save_torch_layout(&self, path: &Path) -> Result<()> {
         Ok(checkpoint::save_torch_layout(
             &self.networks(),
-            &self.metadata(),
+            &self.info.metadata(&self.config),
             path,
         )?)
     }

@@ -7,9 +7,9 @@ use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
-use super::{Agent, Experience, Loss};
-use crate::checkpoint::{self, Checkpoint, Metadata, keys};
-use crate::env::{Action, Env, EnvSpec, Space};
+use super::{Agent, AgentInfo, Experience, Loss};
+use crate::checkpoint::{self, Checkpoint, keys};
+use crate::env::{Action, Env};
 use crate::error::{Result, check_observation};
 
 /// The random agent's config.
@@ -24,11 +24,8 @@ pub struct RandomConfig {
 /// policy has no mode).
 pub struct RandomAgent {
     config: RandomConfig,
-    env: EnvSpec,
-    observation_space: Space,
-    action_space: Space,
+    info: AgentInfo,
     rng: Xoshiro256PlusPlus,
-    steps: u64,
 }
 
 impl RandomAgent {
@@ -37,95 +34,49 @@ impl RandomAgent {
 
     /// A random agent for `env`'s spaces.
     pub fn new(config: RandomConfig, env: &dyn Env) -> Self {
-        Self::from_parts(
-            config,
-            env.spec(),
-            env.observation_space().clone(),
-            env.action_space().clone(),
-            0,
-        )
+        let info = AgentInfo::new(Self::ID, env, config.seed);
+        Self::from_parts(config, info)
     }
 
-    fn from_parts(
-        config: RandomConfig,
-        env: EnvSpec,
-        observation_space: Space,
-        action_space: Space,
-        steps: u64,
-    ) -> Self {
+    fn from_parts(config: RandomConfig, info: AgentInfo) -> Self {
         Self {
             rng: Xoshiro256PlusPlus::seed_from_u64(config.seed),
             config,
-            env,
-            observation_space,
-            action_space,
-            steps,
+            info,
         }
     }
 
     /// Rebuilds a saved random agent.
     pub fn load(path: &Path) -> Result<Self> {
-        let ckpt = Checkpoint::read(path)?;
-        let meta = &ckpt.metadata;
-        meta.expect_algorithm(Self::ID)?;
-        Ok(Self::from_parts(
-            meta.get_json(keys::CONFIG)?,
-            meta.get_json(keys::ENV)?,
-            meta.get_json(keys::OBSERVATION_SPACE)?,
-            meta.get_json(keys::ACTION_SPACE)?,
-            meta.get_json(keys::STEP)?,
-        ))
-    }
-
-    fn metadata(&self) -> Metadata {
-        let mut m = Metadata::new(Self::ID);
-        m.insert_json(keys::CONFIG, &self.config);
-        m.insert_json(keys::ENV, &self.env);
-        m.insert_json(keys::OBSERVATION_SPACE, &self.observation_space);
-        m.insert_json(keys::ACTION_SPACE, &self.action_space);
-        m.insert_json(keys::STEP, &self.steps);
-        m.insert_json(keys::SEED, &self.config.seed);
-        m
+        let (info, config) = AgentInfo::read(&Checkpoint::read(path)?, Self::ID)?;
+        Ok(Self::from_parts(config, info))
     }
 }
 
 impl Agent for RandomAgent {
-    fn algorithm(&self) -> &'static str {
-        Self::ID
-    }
-
-    fn observation_space(&self) -> &Space {
-        &self.observation_space
-    }
-
-    fn action_space(&self) -> &Space {
-        &self.action_space
-    }
-
-    fn seed(&self) -> u64 {
-        self.config.seed
-    }
-
-    fn steps_trained(&self) -> u64 {
-        self.steps
+    fn info(&self) -> &AgentInfo {
+        &self.info
     }
 
     fn act(&mut self, observation: &[f32], _deterministic: bool) -> Result<Action> {
-        check_observation(observation, self.observation_space.flat_dim())?;
-        Ok(self.action_space.sample(&mut self.rng))
+        check_observation(observation, self.info.observation_space.flat_dim())?;
+        Ok(self.info.action_space.sample(&mut self.rng))
     }
 
     fn observe(&mut self, _experience: &Experience<'_>) -> Result<Vec<Loss>> {
-        self.steps += 1;
+        self.info.steps += 1;
         Ok(Vec::new())
     }
 
     fn save(&self, path: &Path) -> Result<()> {
-        Ok(checkpoint::save_metadata_only(&self.metadata(), path)?)
+        Ok(checkpoint::save_metadata_only(
+            &self.info.metadata(&self.config),
+            path,
+        )?)
     }
 
     fn save_torch_layout(&self, path: &Path) -> Result<()> {
-        let mut meta = self.metadata();
+        let mut meta = self.info.metadata(&self.config);
         meta.insert(keys::LAYOUT, "pytorch");
         Ok(checkpoint::save_metadata_only(&meta, path)?)
     }

@@ -36,11 +36,11 @@ use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use super::{ActInfo, Agent, Experience, Loss, ObservationEncoder};
+use super::{ActInfo, Agent, AgentInfo, Experience, Loss, ObservationEncoder};
 use crate::buffer::{Episode, EpisodeBuffer, EpisodeStep, gae, reward_to_go};
-use crate::checkpoint::{self, Checkpoint, Metadata, keys};
+use crate::checkpoint::{self, Checkpoint};
 use crate::config::{ConfigError, Preset, in_range, positive};
-use crate::env::{Action, Env, EnvSpec, Space, standard_normal};
+use crate::env::{Action, Env, Space, standard_normal};
 use crate::error::{Error, Result};
 use crate::nn::{Activation, Mlp, MlpConfig, clip_grad_norm, to_vec};
 
@@ -250,9 +250,7 @@ impl Policy {
 /// A REINFORCE agent.
 pub struct Reinforce {
     config: ReinforceConfig,
-    env: EnvSpec,
-    observation_space: Space,
-    action_space: Space,
+    info: AgentInfo,
     encoder: ObservationEncoder,
     device: Device,
     autodiff: Device,
@@ -266,7 +264,6 @@ pub struct Reinforce {
     /// The unclipped sample of the last `explore`, stored by the next `observe`.
     pending: Option<Vec<f32>>,
     rng: Xoshiro256PlusPlus,
-    steps: u64,
 }
 
 impl Reinforce {
@@ -277,14 +274,8 @@ impl Reinforce {
 
     /// A fresh agent for `env` (Gaussian policy for Box actions, categorical for Discrete).
     pub fn new(config: ReinforceConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        Self::build(
-            config,
-            env.spec(),
-            env.observation_space().clone(),
-            env.action_space().clone(),
-            device,
-            None,
-        )
+        let info = AgentInfo::new(Self::ID, env, config.seed);
+        Self::build(config, info, device, None)
     }
 
     fn init_networks(
@@ -319,14 +310,12 @@ impl Reinforce {
 
     fn build(
         config: ReinforceConfig,
-        env: EnvSpec,
-        observation_space: Space,
-        action_space: Space,
+        info: AgentInfo,
         device: &Device,
         networks: Option<ReinforceNetworks>,
     ) -> Result<Self> {
         config.validate()?;
-        if let Some((low, high)) = action_space.bounds()
+        if let Some((low, high)) = info.action_space.bounds()
             && low.iter().chain(high).any(|v| !v.is_finite())
         {
             return Err(Error::UnsupportedSpace {
@@ -334,12 +323,12 @@ impl Reinforce {
                 what: "an unbounded Box action space".into(),
             });
         }
-        let encoder = ObservationEncoder::new(&observation_space);
+        let encoder = ObservationEncoder::new(&info.observation_space);
         let device = device.clone().inner();
         let autodiff = device.clone().autodiff();
         let networks = match networks {
             Some(n) => n,
-            None => Self::init_networks(&config, encoder.dim(), &action_space, &autodiff),
+            None => Self::init_networks(&config, encoder.dim(), &info.action_space, &autodiff),
         };
         Ok(Self {
             acting: networks.policy.valid(),
@@ -352,13 +341,10 @@ impl Reinforce {
             pending: None,
             rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(1)),
             config,
-            env,
-            observation_space,
-            action_space,
+            info,
             encoder,
             device,
             autodiff,
-            steps: 0,
         })
     }
 
@@ -403,7 +389,7 @@ impl Reinforce {
     }
 
     fn clip_to_space(&self, action: &[f32]) -> Action {
-        match &self.action_space {
+        match &self.info.action_space {
             Space::Discrete(_) => Action::Discrete(action[0] as usize),
             Space::Box { low, high, .. } => Action::Continuous(
                 action
@@ -579,62 +565,22 @@ impl Reinforce {
         }
     }
 
-    fn metadata(&self) -> Metadata {
-        let mut m = Metadata::new(Self::ID);
-        m.insert_json(keys::CONFIG, &self.config);
-        m.insert_json(keys::ENV, &self.env);
-        m.insert_json(keys::OBSERVATION_SPACE, &self.observation_space);
-        m.insert_json(keys::ACTION_SPACE, &self.action_space);
-        m.insert_json(keys::STEP, &self.steps);
-        m.insert_json(keys::SEED, &self.config.seed);
-        m
-    }
-
     /// Rebuilds a saved agent.
     pub fn load(path: &Path, device: &Device) -> Result<Self> {
         let ckpt = Checkpoint::read(path)?;
-        let meta = &ckpt.metadata;
-        meta.expect_algorithm(Self::ID)?;
-        let config: ReinforceConfig = meta.get_json(keys::CONFIG)?;
+        let (info, config): (AgentInfo, ReinforceConfig) = AgentInfo::read(&ckpt, Self::ID)?;
         config.validate()?;
-        let observation_space: Space = meta.get_json(keys::OBSERVATION_SPACE)?;
-        let action_space: Space = meta.get_json(keys::ACTION_SPACE)?;
         let autodiff = device.clone().inner().autodiff();
-        let input = ObservationEncoder::new(&observation_space).dim();
-        let skeleton = Self::init_networks(&config, input, &action_space, &autodiff);
+        let input = ObservationEncoder::new(&info.observation_space).dim();
+        let skeleton = Self::init_networks(&config, input, &info.action_space, &autodiff);
         let networks = ckpt.load_into(skeleton)?;
-        let mut agent = Self::build(
-            config,
-            meta.get_json(keys::ENV)?,
-            observation_space,
-            action_space,
-            device,
-            Some(networks),
-        )?;
-        agent.steps = meta.get_json(keys::STEP)?;
-        Ok(agent)
+        Self::build(config, info, device, Some(networks))
     }
 }
 
 impl Agent for Reinforce {
-    fn algorithm(&self) -> &'static str {
-        Self::ID
-    }
-
-    fn observation_space(&self) -> &Space {
-        &self.observation_space
-    }
-
-    fn action_space(&self) -> &Space {
-        &self.action_space
-    }
-
-    fn seed(&self) -> u64 {
-        self.config.seed
-    }
-
-    fn steps_trained(&self) -> u64 {
-        self.steps
+    fn info(&self) -> &AgentInfo {
+        &self.info
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
@@ -672,7 +618,7 @@ impl Agent for Reinforce {
             action,
             reward: e.reward,
         });
-        self.steps += 1;
+        self.info.steps += 1;
         if e.terminated || e.truncated {
             self.buffer
                 .end_episode(e.terminated, e.next_observation.to_vec());
@@ -689,13 +635,17 @@ impl Agent for Reinforce {
     }
 
     fn save(&self, path: &Path) -> Result<()> {
-        Ok(checkpoint::save(&self.networks(), &self.metadata(), path)?)
+        Ok(checkpoint::save(
+            &self.networks(),
+            &self.info.metadata(&self.config),
+            path,
+        )?)
     }
 
     fn save_torch_layout(&self, path: &Path) -> Result<()> {
         Ok(checkpoint::save_torch_layout(
             &self.networks(),
-            &self.metadata(),
+            &self.info.metadata(&self.config),
             path,
         )?)
     }

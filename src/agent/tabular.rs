@@ -16,11 +16,11 @@ use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use super::{ActInfo, Agent, Experience, Loss};
-use crate::checkpoint::{self, Checkpoint, Metadata, keys};
+use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
+use crate::checkpoint::{self, Checkpoint};
 use crate::config::{ConfigError, Preset, in_range, positive};
 use crate::env::toy::TabularEnv;
-use crate::env::{Action, Env, EnvSpec, Space};
+use crate::env::{Action, Env};
 use crate::error::{Error, Result};
 use crate::nn::to_vec;
 use crate::train::LinearSchedule;
@@ -216,9 +216,7 @@ pub struct QTableModule {
 /// Online ε-greedy tabular Q-learning.
 pub struct QLearning {
     config: QLearningConfig,
-    env: EnvSpec,
-    observation_space: Space,
-    action_space: Space,
+    info: AgentInfo,
     q: QTable,
     rng: Xoshiro256PlusPlus,
     epsilon_schedule: LinearSchedule,
@@ -226,7 +224,6 @@ pub struct QLearning {
     epsilon: f64,
     alpha: f64,
     total_steps: u64,
-    steps: u64,
     device: Device,
 }
 
@@ -236,28 +233,18 @@ impl QLearning {
 
     /// A fresh agent for an env with `Discrete` observations and actions.
     pub fn new(config: QLearningConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        Self::build(
-            config,
-            env.spec(),
-            env.observation_space().clone(),
-            env.action_space().clone(),
-            device,
-        )
+        let info = AgentInfo::new(Self::ID, env, config.seed);
+        Self::build(config, info, device)
     }
 
-    fn build(
-        config: QLearningConfig,
-        env: EnvSpec,
-        observation_space: Space,
-        action_space: Space,
-        device: &Device,
-    ) -> Result<Self> {
+    fn build(config: QLearningConfig, info: AgentInfo, device: &Device) -> Result<Self> {
         config.validate()?;
-        let (Some(ns), Some(na)) = (observation_space.n(), action_space.n()) else {
+        let (Some(ns), Some(na)) = (info.observation_space.n(), info.action_space.n()) else {
             return Err(Error::UnsupportedSpace {
                 algorithm: Self::ID.into(),
                 what: format!(
-                    "{observation_space} observations with {action_space} actions (both must be Discrete)"
+                    "{} observations with {} actions (both must be Discrete)",
+                    info.observation_space, info.action_space
                 ),
             });
         };
@@ -277,11 +264,8 @@ impl QLearning {
             epsilon: config.exploration_initial_eps,
             alpha: config.learning_rate,
             config,
-            env,
-            observation_space,
-            action_space,
+            info,
             total_steps: 0,
-            steps: 0,
             device: device.clone().inner(),
         })
     }
@@ -324,29 +308,11 @@ impl QLearning {
         }
     }
 
-    fn metadata(&self) -> Metadata {
-        let mut m = Metadata::new(Self::ID);
-        m.insert_json(keys::CONFIG, &self.config);
-        m.insert_json(keys::ENV, &self.env);
-        m.insert_json(keys::OBSERVATION_SPACE, &self.observation_space);
-        m.insert_json(keys::ACTION_SPACE, &self.action_space);
-        m.insert_json(keys::STEP, &self.steps);
-        m.insert_json(keys::SEED, &self.config.seed);
-        m
-    }
-
     /// Rebuilds a saved agent with its table.
     pub fn load(path: &Path, device: &Device) -> Result<Self> {
         let ckpt = Checkpoint::read(path)?;
-        let meta = &ckpt.metadata;
-        meta.expect_algorithm(Self::ID)?;
-        let mut agent = Self::build(
-            meta.get_json(keys::CONFIG)?,
-            meta.get_json(keys::ENV)?,
-            meta.get_json(keys::OBSERVATION_SPACE)?,
-            meta.get_json(keys::ACTION_SPACE)?,
-            device,
-        )?;
+        let (info, config) = AgentInfo::read(&ckpt, Self::ID)?;
+        let mut agent = Self::build(config, info, device)?;
         let loaded = ckpt.load_into(agent.module())?;
         let na = agent.q[0].len();
         let flat = to_vec(loaded.q_table.val());
@@ -354,34 +320,17 @@ impl QLearning {
             .chunks(na)
             .map(|r| r.iter().map(|&v| v as f64).collect())
             .collect();
-        agent.steps = meta.get_json(keys::STEP)?;
         Ok(agent)
     }
 }
 
 impl Agent for QLearning {
-    fn algorithm(&self) -> &'static str {
-        Self::ID
-    }
-
-    fn observation_space(&self) -> &Space {
-        &self.observation_space
-    }
-
-    fn action_space(&self) -> &Space {
-        &self.action_space
-    }
-
-    fn seed(&self) -> u64 {
-        self.config.seed
-    }
-
-    fn steps_trained(&self) -> u64 {
-        self.steps
+    fn info(&self) -> &AgentInfo {
+        &self.info
     }
 
     fn begin_training(&mut self, total_steps: u64) {
-        self.total_steps = self.steps + total_steps;
+        self.total_steps = self.info.steps + total_steps;
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
@@ -419,10 +368,10 @@ impl Agent for QLearning {
         };
         let td_error = e.reward + future - self.q[s][a];
         self.q[s][a] += self.alpha * td_error;
-        self.steps += 1;
-        let total = self.total_steps.max(self.steps);
-        self.epsilon = self.epsilon_schedule.value(self.steps, total);
-        self.alpha = self.alpha_schedule.value(self.steps, total);
+        self.info.steps += 1;
+        let total = self.total_steps.max(self.info.steps);
+        self.epsilon = self.epsilon_schedule.value(self.info.steps, total);
+        self.alpha = self.alpha_schedule.value(self.info.steps, total);
         Ok(vec![("td_error", td_error.abs())])
     }
 
@@ -431,13 +380,17 @@ impl Agent for QLearning {
     }
 
     fn save(&self, path: &Path) -> Result<()> {
-        Ok(checkpoint::save(&self.module(), &self.metadata(), path)?)
+        Ok(checkpoint::save(
+            &self.module(),
+            &self.info.metadata(&self.config),
+            path,
+        )?)
     }
 
     fn save_torch_layout(&self, path: &Path) -> Result<()> {
         Ok(checkpoint::save_torch_layout(
             &self.module(),
-            &self.metadata(),
+            &self.info.metadata(&self.config),
             path,
         )?)
     }
