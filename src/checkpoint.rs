@@ -2,7 +2,7 @@
 //! everything needed to rebuild the agent (algorithm, env spec, spaces, config, step, version).
 //!
 //! Tensor names are Burn's field paths (`q.layers.0.weight`, …), so Python's
-//! `safetensors.numpy.load_file` opens the file directly; [`export_torch_layout`] rewrites it
+//! `safetensors.numpy.load_file` opens the file directly; [`Layout::PyTorch`] writes it
 //! in PyTorch's layout (Linear weights `[out, in]`). Writes are atomic: the file is written to a
 //! temporary sibling, synced, and renamed over the target, so a crash never leaves a torn
 //! checkpoint and an existing one survives a failed save.
@@ -318,32 +318,40 @@ fn serialize_module<M: Module>(
         .map_err(|e| CheckpointError::Serialize(e.to_string()))
 }
 
-/// Saves `module`'s parameters with `metadata` to `path`, atomically.
-pub fn save<M: Module>(
+/// How tensors are laid out in a written checkpoint.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Layout {
+    /// Burn's: Linear weights `[in, out]`; the form agents load.
+    #[default]
+    Burn,
+    /// PyTorch's: Linear weights `[out, in]`, as `torch.nn.Linear.weight`; for Python users
+    /// (marked `cinder.layout = pytorch`; agents refuse to load it).
+    PyTorch,
+}
+
+/// Writes `module`'s parameters with `metadata` to `path` in `layout`, atomically.
+pub fn write<M: Module>(
     module: &M,
     metadata: &Metadata,
     path: &Path,
+    layout: Layout,
 ) -> Result<(), CheckpointError> {
-    let bytes = serialize_module(module, metadata, false)?;
+    let bytes = serialize_module(module, metadata, layout == Layout::PyTorch)?;
     atomic_write(path, &bytes)
 }
 
-/// Saves a checkpoint that has metadata and no tensors (agents without networks).
-pub fn save_metadata_only(metadata: &Metadata, path: &Path) -> Result<(), CheckpointError> {
-    let info: HashMap<String, String> = metadata.entries.clone().into_iter().collect();
+/// Writes a checkpoint that has metadata and no tensors (agents without networks).
+pub fn write_metadata_only(
+    metadata: &Metadata,
+    path: &Path,
+    layout: Layout,
+) -> Result<(), CheckpointError> {
+    let mut info: HashMap<String, String> = metadata.entries.clone().into_iter().collect();
+    if layout == Layout::PyTorch {
+        info.insert(keys::LAYOUT.into(), "pytorch".into());
+    }
     let empty: Vec<(String, safetensors::tensor::TensorView<'_>)> = Vec::new();
     let bytes = safetensors::serialize(empty, Some(info))
         .map_err(|e| CheckpointError::Serialize(e.to_string()))?;
-    atomic_write(path, &bytes)
-}
-
-/// Writes `module` to `path` in PyTorch's layout (Linear weights `[out, in]`, as
-/// `torch.nn.Linear.weight`), with the same metadata plus `cinder.layout = pytorch`.
-pub fn save_torch_layout<M: Module>(
-    module: &M,
-    metadata: &Metadata,
-    path: &Path,
-) -> Result<(), CheckpointError> {
-    let bytes = serialize_module(module, metadata, true)?;
     atomic_write(path, &bytes)
 }

@@ -25,7 +25,7 @@ pub use td3::Td3;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-use crate::checkpoint::{Checkpoint, Metadata, keys};
+use crate::checkpoint::{Checkpoint, Layout, Metadata, keys};
 use crate::env::{Action, Env, EnvSpec, Space};
 use crate::error::{Error, Result, check_observation};
 use crate::train::{TrainConfig, TrainReport, Trainer};
@@ -188,11 +188,18 @@ pub trait Agent: Send {
         Vec::new()
     }
 
+    /// Writes the agent as a checkpoint in `layout`.
+    fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()>;
+
     /// Writes the agent as a checkpoint that rebuilds it on its own.
-    fn save(&self, path: &Path) -> Result<()>;
+    fn save(&self, path: &Path) -> Result<()> {
+        self.write_checkpoint(path, Layout::Burn)
+    }
 
     /// Writes the networks in PyTorch's layout (Linear weights `[out, in]`) for Python users.
-    fn save_torch_layout(&self, path: &Path) -> Result<()>;
+    fn save_torch_layout(&self, path: &Path) -> Result<()> {
+        self.write_checkpoint(path, Layout::PyTorch)
+    }
 
     /// Trains for `steps` env steps with the default loop settings (no files written);
     /// use [`Trainer`] for evaluation, metrics and checkpoints.

@@ -32,7 +32,7 @@ use serde::{Deserialize, Serialize};
 use super::ddpg::{ActionScaler, Actor, critic_target, smoothed_target_action};
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{SequenceBatch, SequenceBuffer};
-use crate::checkpoint::{self, Checkpoint};
+use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, in_range, positive};
 use crate::env::wrappers::HistoryLayout;
 use crate::env::{Action, Env, Space, standard_normal};
@@ -715,19 +715,13 @@ impl Agent for MuLvRep {
         Self::LOSSES.to_vec()
     }
 
-    fn save(&self, path: &Path) -> Result<()> {
-        Ok(checkpoint::save(
+    fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
+        let metadata = self.info.metadata(&self.config);
+        Ok(checkpoint::write(
             &self.networks(),
-            &self.info.metadata(&self.config),
+            &metadata,
             path,
-        )?)
-    }
-
-    fn save_torch_layout(&self, path: &Path) -> Result<()> {
-        Ok(checkpoint::save_torch_layout(
-            &self.networks(),
-            &self.info.metadata(&self.config),
-            path,
+            layout,
         )?)
     }
 }

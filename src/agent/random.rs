@@ -8,7 +8,7 @@ use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
 use super::{Agent, AgentInfo, Experience, Loss};
-use crate::checkpoint::{self, Checkpoint, keys};
+use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::env::{Action, Env};
 use crate::error::{Result, check_observation};
 
@@ -68,16 +68,8 @@ impl Agent for RandomAgent {
         Ok(Vec::new())
     }
 
-    fn save(&self, path: &Path) -> Result<()> {
-        Ok(checkpoint::save_metadata_only(
-            &self.info.metadata(&self.config),
-            path,
-        )?)
-    }
-
-    fn save_torch_layout(&self, path: &Path) -> Result<()> {
-        let mut meta = self.info.metadata(&self.config);
-        meta.insert(keys::LAYOUT, "pytorch");
-        Ok(checkpoint::save_metadata_only(&meta, path)?)
+    fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
+        let metadata = self.info.metadata(&self.config);
+        Ok(checkpoint::write_metadata_only(&metadata, path, layout)?)
     }
 }

@@ -38,7 +38,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss, ObservationEncoder};
 use crate::buffer::{Episode, EpisodeBuffer, EpisodeStep, gae, reward_to_go};
-use crate::checkpoint::{self, Checkpoint};
+use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, in_range, positive};
 use crate::env::{Action, Env, Space, standard_normal};
 use crate::error::{Error, Result};
@@ -634,19 +634,13 @@ impl Agent for Reinforce {
         Self::LOSSES.to_vec()
     }
 
-    fn save(&self, path: &Path) -> Result<()> {
-        Ok(checkpoint::save(
+    fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
+        let metadata = self.info.metadata(&self.config);
+        Ok(checkpoint::write(
             &self.networks(),
-            &self.info.metadata(&self.config),
+            &metadata,
             path,
-        )?)
-    }
-
-    fn save_torch_layout(&self, path: &Path) -> Result<()> {
-        Ok(checkpoint::save_torch_layout(
-            &self.networks(),
-            &self.info.metadata(&self.config),
-            path,
+            layout,
         )?)
     }
 }

@@ -17,7 +17,7 @@ use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
-use crate::checkpoint::{self, Checkpoint};
+use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, in_range, positive};
 use crate::env::toy::TabularEnv;
 use crate::env::{Action, Env};
@@ -379,19 +379,8 @@ impl Agent for QLearning {
         vec!["td_error"]
     }
 
-    fn save(&self, path: &Path) -> Result<()> {
-        Ok(checkpoint::save(
-            &self.module(),
-            &self.info.metadata(&self.config),
-            path,
-        )?)
-    }
-
-    fn save_torch_layout(&self, path: &Path) -> Result<()> {
-        Ok(checkpoint::save_torch_layout(
-            &self.module(),
-            &self.info.metadata(&self.config),
-            path,
-        )?)
+    fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
+        let metadata = self.info.metadata(&self.config);
+        Ok(checkpoint::write(&self.module(), &metadata, path, layout)?)
     }
 }
