@@ -341,3 +341,23 @@ fn the_shipped_model_swings_up_the_masked_pendulum() {
     let result = evaluate(&mut agent, env.as_mut(), 10, 0, true).unwrap();
     assert!(result.mean >= -250.0, "{}", result.mean);
 }
+
+#[test]
+fn window_length_one_is_lv_rep_on_the_mdp() {
+    let device = Backend::Flex.device();
+    let config = MuLvRepConfig {
+        window_len: 1,
+        ..quick(2)
+    };
+    let mut env = windowed("Pendulum-v1", 1);
+    let mut agent = MuLvRep::new(config, env.as_ref(), &device).unwrap();
+    assert_eq!(agent.layout().len, 1);
+    assert_eq!(agent.layout().obs_dim, 3);
+    let report = agent.learn(env.as_mut(), 300).unwrap();
+    assert_eq!(report.steps, 300);
+    let window = env.reset(Some(0));
+    assert_eq!(window.len(), 3 + 1 + 1);
+    let q = agent.q_values(&window, &[0.0]).unwrap();
+    assert_eq!(q.len(), 2);
+    assert!(q.iter().all(|v| v.is_finite()));
+}
