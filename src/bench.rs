@@ -138,3 +138,53 @@ pub fn bench_backend(
         inference_us: median(infer_blocks),
     }
 }
+
+/// Wall time per env step of an off-policy agent once it learns (acting, storing and that
+/// step's updates).
+#[derive(Clone, Debug, Serialize)]
+pub struct UpdateBenchResult {
+    /// What was benchmarked (a preset name, plus overrides).
+    pub name: String,
+    /// Algorithm id.
+    pub algo: String,
+    /// Env id.
+    pub env: String,
+    /// Timed steps (after `learning_starts`).
+    pub steps: u64,
+    /// Milliseconds per timed step.
+    pub ms_per_step: f64,
+}
+
+/// Builds `preset`'s agent (its `[agent]` table with `overrides` on top and `learning_starts`
+/// set to `warmup`), runs the warm-up, then times `steps` learning steps.
+pub fn bench_updates(
+    name: &str,
+    preset: &crate::config::Preset,
+    overrides: &toml::Table,
+    warmup: u64,
+    steps: u64,
+    device: &burn::tensor::Device,
+) -> Result<UpdateBenchResult> {
+    let mut table = preset.agent.clone();
+    table.extend(overrides.clone());
+    table.insert(
+        "learning_starts".into(),
+        toml::Value::Integer(warmup as i64),
+    );
+    let mut env = make(&preset.env)?;
+    if let Some(len) = crate::agent::required_window(&preset.algo, &table)? {
+        env = Box::new(crate::env::wrappers::HistoryWindow::new(env, len)?);
+    }
+    let mut agent = crate::agent::build(&preset.algo, &table, None, env.as_ref(), device)?;
+    agent.learn(env.as_mut(), warmup)?;
+    let start = Instant::now();
+    agent.learn(env.as_mut(), steps)?;
+    let seconds = start.elapsed().as_secs_f64();
+    Ok(UpdateBenchResult {
+        name: name.to_string(),
+        algo: preset.algo.clone(),
+        env: preset.env.clone(),
+        steps,
+        ms_per_step: seconds * 1e3 / steps as f64,
+    })
+}

@@ -2,7 +2,7 @@
 //! choice.
 //!
 //! A preset names an algorithm and an env and holds two tables: `[train]` for the training
-//! loop ([`TrainConfig`](crate::train::TrainConfig)) and `[agent]` for the algorithm's own
+//! loop ([`crate::train::TrainConfig`]) and `[agent]` for the algorithm's own
 //! config (network sizes, hyperparameters, seed):
 //!
 //! ```toml

@@ -25,16 +25,18 @@
 //! ```
 //!
 //! Modules:
-//! - [`env`]: the [`Env`](env::Env) trait, the registry ([`env::make`]), the Gymnasium ports,
+//! - [`mod@env`]: the [`Env`](env::Env) trait, the registry ([`env::make`]), the Gymnasium ports,
 //!   wrappers for time limits and partial observability, reference-trace replay;
 //! - [`agent`]: one file per algorithm behind the object-safe [`Agent`](agent::Agent) trait;
 //! - [`buffer`]: replay, episode and sequence buffers;
-//! - [`nn`]: MLPs, target-network updates, gradient clipping;
+//! - [`nn`]: MLPs, target-network updates, gradient clipping, the transformer window encoder;
+//! - [`repr`]: representation learners (the ELBO latent-variable model of LV-Rep / μLV-Rep,
+//!   the score-matching spectral representation of Diff-SR);
 //! - [`train`]: the shared training loop, evaluation, schedules, exploration noise, metrics;
 //! - [`estimate`]: tabular value estimation (Monte-Carlo, TD(0), n-step, λ-return, TD(λ));
 //! - [`checkpoint`]: safetensors files with self-describing metadata;
 //! - [`config`]: presets and backend choice; [`plot`]: learning curves;
-//!   [`bench`]: benchmarks that print figures.
+//!   [`mod@bench`]: benchmarks that print figures.
 
 pub mod agent;
 pub mod bench;

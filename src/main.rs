@@ -164,6 +164,13 @@ enum BenchCommand {
         #[arg(long, default_value_t = 300)]
         steps: usize,
     },
+    /// Milliseconds per learning step of the off-policy presets (TD3, μLV-Rep, Diff-SR), in
+    /// one run so they compare as ratios.
+    Updates {
+        /// Timed steps per agent (after a 1,000-step warm-up).
+        #[arg(long, default_value_t = 500)]
+        steps: u64,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -472,6 +479,41 @@ fn run(command: Command) -> Result<ExitCode, Error> {
                         let r = cinder::bench::bench_backend(b, widths, batch, steps);
                         println!("{}", serde_json::to_string(&r).expect("serialisable"));
                     }
+                }
+                Ok(ExitCode::SUCCESS)
+            }
+            BenchCommand::Updates { steps } => {
+                let device = Backend::Flex.device();
+                // Diff-SR with the issue's starting sizes, beside the preset's smaller ones.
+                let diffsr_large: toml::Table = toml::from_str(
+                    "feature_dim = 256\nscore_hidden = [512]\nreward_hidden = 256\n\
+                     critic_fourier = 256\ncritic_hidden = [256]\npsi_hidden = [256, 256]",
+                )
+                .expect("valid TOML");
+                let cases = [
+                    ("td3-Pendulum-v1", toml::Table::new()),
+                    ("td3-PendulumNoVel-v1", toml::Table::new()),
+                    ("mulvrep-PendulumNoVel-v1", toml::Table::new()),
+                    ("diffsr-Pendulum-v1", toml::Table::new()),
+                    ("diffsr-Pendulum-v1", diffsr_large),
+                ];
+                for (name, overrides) in cases {
+                    let (algo, env) = name.split_once('-').expect("preset names are algo-env");
+                    let preset = cinder::config::Preset::embedded(algo, env)?;
+                    let label = if overrides.is_empty() {
+                        name.to_string()
+                    } else {
+                        format!(
+                            "{name} + {}",
+                            toml::to_string(&overrides)
+                                .unwrap_or_default()
+                                .replace('\n', " ")
+                        )
+                    };
+                    let r = cinder::bench::bench_updates(
+                        &label, &preset, &overrides, 1_000, steps, &device,
+                    )?;
+                    println!("{}", serde_json::to_string(&r).expect("serialisable"));
                 }
                 Ok(ExitCode::SUCCESS)
             }

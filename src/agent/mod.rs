@@ -2,6 +2,7 @@
 //! any program) can drive an agent chosen by id at run time.
 
 pub mod ddpg;
+pub mod diffsr;
 pub mod dqn;
 pub mod finite_difference;
 pub mod mulvrep;
@@ -14,6 +15,7 @@ pub mod td3;
 use std::path::Path;
 
 pub use ddpg::{ActorCritic, ActorCriticConfig, Ddpg};
+pub use diffsr::{DiffSr, DiffSrConfig};
 pub use dqn::{Dqn, DqnConfig};
 pub use mulvrep::{MuLvRep, MuLvRepConfig};
 pub use random::{RandomAgent, RandomConfig};

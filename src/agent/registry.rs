@@ -5,8 +5,9 @@ use std::path::Path;
 use burn::tensor::Device;
 
 use super::{
-    ActorCritic, ActorCriticConfig, Agent, Ddpg, Dqn, DqnConfig, MuLvRep, MuLvRepConfig, QLearning,
-    QLearningConfig, RandomAgent, RandomConfig, Reinforce, ReinforceConfig, Td3,
+    ActorCritic, ActorCriticConfig, Agent, Ddpg, DiffSr, DiffSrConfig, Dqn, DqnConfig, MuLvRep,
+    MuLvRepConfig, QLearning, QLearningConfig, RandomAgent, RandomConfig, Reinforce,
+    ReinforceConfig, Td3,
 };
 use crate::checkpoint::Checkpoint;
 use crate::config::{ConfigError, merge_onto, parse_table};
@@ -16,6 +17,7 @@ use crate::error::Result;
 /// The algorithm ids `build` and `load` know.
 pub const ALGORITHMS: &[&str] = &[
     Ddpg::ID,
+    DiffSr::ID,
     Dqn::ID,
     MuLvRep::ID,
     QLearning::ID,
@@ -53,6 +55,10 @@ pub fn build(
         Ddpg::ID | Td3::ID => {
             let config = merge_onto(&ActorCriticConfig::defaults(algo), &table, &source)?;
             Ok(Box::new(ActorCritic::new(algo, config, env, device)?))
+        }
+        DiffSr::ID => {
+            let config: DiffSrConfig = parse_table(&table, &source)?;
+            Ok(Box::new(DiffSr::new(config, env, device)?))
         }
         MuLvRep::ID => {
             let config: MuLvRepConfig = parse_table(&table, &source)?;
@@ -93,6 +99,7 @@ pub fn load(path: &Path, device: &Device) -> Result<Box<dyn Agent>> {
         Dqn::ID => Ok(Box::new(Dqn::load(path, device)?)),
         Reinforce::ID => Ok(Box::new(Reinforce::load(path, device)?)),
         MuLvRep::ID => Ok(Box::new(MuLvRep::load(path, device)?)),
+        DiffSr::ID => Ok(Box::new(DiffSr::load(path, device)?)),
         QLearning::ID => Ok(Box::new(QLearning::load(path, device)?)),
         algo @ (Ddpg::ID | Td3::ID) => Ok(Box::new(ActorCritic::load(algo, path, device)?)),
         RandomAgent::ID => Ok(Box::new(RandomAgent::load(path)?)),

@@ -83,7 +83,7 @@ impl WindowEncoder {
 
     /// `h(x)` `[batch, d_model]` for flat windows `[batch, L · token_dim]`.
     ///
-    /// Large batches run in chunks of [`CHUNK`] rows: the transformer's projections are batched
+    /// Large batches run in chunks of `CHUNK` (128) rows: the transformer's projections are batched
     /// matrix products of `L × d` blocks, and burn-flex switches to a much slower parallel path
     /// for them above about two million multiply-adds (measured here: 12.6 ms for 128 rows, 48.9
     /// ms for 256, forward and backward).

@@ -1,0 +1,647 @@
+//! Diff-SR: TD3 on the score-based spectral representation of
+//! [`repr::score`](crate::repr::score).
+//!
+//! Under `T(s' | s, a) ∝ exp(ψ(s, a)ᵀ ν(s'))` the Q-function is linear in the random Fourier
+//! features of `ψ`, so each critic is a head on `ψ`:
+//!
+//! ```text
+//!   Q_i(s, a) = w_i(φ_ω(W_i LayerNorm(ψ(s, a)))),   φ_ω(x) = [sin x, cos x]
+//! ```
+//!
+//! with `w_i` linear (`critic_hidden = []`) or a small ELU MLP (the authors' default, one
+//! hidden layer). Each env step after warm-up runs `repr_updates_per_step` score-matching steps
+//! on replay batches (noise levels drawn uniformly from the VP schedule), moves an EMA copy of
+//! the representation (`feature_tau`), then TD3's update:
+//! `y = r + γ(1 − d) min_i Q_i⁻(ψ_ema(s', a'))` with a smoothed target action `a'`, the actor
+//! `μ_ω(s)` on the raw state every `policy_delay` updates, Polyak targets.
+//!
+//! Choices, as in the authors' code (`back_critic_grad = false`): the critics read `ψ` from the
+//! **EMA** copy and **no critic gradient reaches ψ** (it learns from score matching and the
+//! reward head only); the actor's loss `−mean Q_1(ψ_ema(s, μ_ω(s)))` reaches the action through
+//! a frozen copy of the EMA `ψ` and the first critic.
+
+use std::path::Path;
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{RngExt, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use super::ddpg::{ActionScaler, Actor, critic_target, smoothed_target_action};
+use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
+use crate::buffer::{ReplayBatch, ReplayBuffer, Transition};
+use crate::checkpoint::{self, Checkpoint, Layout};
+use crate::config::{ConfigError, Preset, in_range, positive};
+use crate::env::{Action, Env, standard_normal};
+use crate::error::{Error, Result, check_observation};
+use crate::nn::{Activation, MlpConfig, frozen_autodiff, hard_update, polyak_update, to_vec};
+use crate::repr::score::{
+    FourierHead, NoiseSchedule, ScoreBatch, ScoreModel, ScoreModelConfig, level_features,
+};
+use crate::train::noise::{ActionNoise, NoiseConfig};
+
+/// Diff-SR hyperparameters. The defaults are the values settled on for Pendulum-v1 (see
+/// docs/diffsr.md).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DiffSrConfig {
+    /// Seed of every random stream.
+    pub seed: u64,
+    /// Representation dimension d of `ψ`.
+    pub feature_dim: usize,
+    /// Hidden widths of the `ψ` network.
+    pub psi_hidden: Vec<usize>,
+    /// Hidden widths of the score network `G(s̃', β)`.
+    pub score_hidden: Vec<usize>,
+    /// Width of the noise-level features.
+    pub level_dim: usize,
+    /// Number of noise levels T of the VP schedule.
+    pub noise_levels: usize,
+    /// Fourier width of the reward head.
+    pub reward_hidden: usize,
+    /// Weight of the reward error in the representation loss.
+    pub reward_coef: f64,
+    /// Adam step size of the representation.
+    pub score_learning_rate: f64,
+    /// Score-matching steps per env step.
+    pub repr_updates_per_step: usize,
+    /// EMA coefficient of the representation copy the critics read.
+    pub feature_tau: f64,
+    /// Fourier width of each critic (`W ∈ R^{fourier × d}`).
+    pub critic_fourier: usize,
+    /// Hidden widths of each critic's head `w` after the Fourier features (`[]`: linear).
+    pub critic_hidden: Vec<usize>,
+    /// Adam step size of actor and critics.
+    pub learning_rate: f64,
+    /// Hidden widths of the actor.
+    pub actor_arch: Vec<usize>,
+    /// Replay capacity.
+    pub buffer_size: usize,
+    /// Uniform-random steps before learning.
+    pub learning_starts: u64,
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Polyak τ of actor and critic targets.
+    pub tau: f64,
+    /// Actor and target updates every this many critic updates.
+    pub policy_delay: u64,
+    /// Target-policy smoothing noise σ.
+    pub target_policy_noise: f64,
+    /// Its clip.
+    pub target_noise_clip: f64,
+    /// Exploration noise.
+    pub action_noise: NoiseConfig,
+}
+
+impl Default for DiffSrConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            feature_dim: 64,
+            psi_hidden: vec![128, 128],
+            score_hidden: vec![256],
+            level_dim: 16,
+            noise_levels: 50,
+            reward_hidden: 64,
+            reward_coef: 0.1,
+            score_learning_rate: 3e-4,
+            repr_updates_per_step: 1,
+            feature_tau: 0.005,
+            critic_fourier: 128,
+            critic_hidden: vec![128],
+            learning_rate: 1e-3,
+            actor_arch: vec![256, 256],
+            buffer_size: 1_000_000,
+            learning_starts: 5_000,
+            batch_size: 256,
+            gamma: 0.98,
+            tau: 0.005,
+            policy_delay: 2,
+            target_policy_noise: 0.2,
+            target_noise_clip: 0.5,
+            action_noise: NoiseConfig::Gaussian { sigma: 0.1 },
+        }
+    }
+}
+
+impl DiffSrConfig {
+    /// The `[agent]` table of the embedded preset `diffsr-<env>`.
+    pub fn from_preset(env: &str) -> Result<Self> {
+        Ok(Preset::embedded(DiffSr::ID, env)?.agent_config()?)
+    }
+
+    /// Checks value ranges.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for (field, v) in [
+            ("feature_dim", self.feature_dim),
+            ("level_dim", self.level_dim),
+            ("noise_levels", self.noise_levels),
+            ("reward_hidden", self.reward_hidden),
+            ("critic_fourier", self.critic_fourier),
+            ("batch_size", self.batch_size),
+            ("buffer_size", self.buffer_size),
+        ] {
+            positive(field, v as f64)?;
+        }
+        if [
+            &self.psi_hidden,
+            &self.score_hidden,
+            &self.critic_hidden,
+            &self.actor_arch,
+        ]
+        .iter()
+        .any(|widths| widths.contains(&0))
+        {
+            return Err(ConfigError::Invalid {
+                field: "psi_hidden/score_hidden/critic_hidden/actor_arch".into(),
+                message: "layer widths must be positive".into(),
+            });
+        }
+        positive("policy_delay", self.policy_delay as f64)?;
+        positive("learning_rate", self.learning_rate)?;
+        positive("score_learning_rate", self.score_learning_rate)?;
+        in_range("gamma", self.gamma, 0.0, 1.0)?;
+        in_range("tau", self.tau, f64::MIN_POSITIVE, 1.0)?;
+        in_range("feature_tau", self.feature_tau, f64::MIN_POSITIVE, 1.0)?;
+        in_range("reward_coef", self.reward_coef, 0.0, f64::INFINITY)?;
+        in_range(
+            "target_policy_noise",
+            self.target_policy_noise,
+            0.0,
+            f64::INFINITY,
+        )?;
+        in_range(
+            "target_noise_clip",
+            self.target_noise_clip,
+            0.0,
+            f64::INFINITY,
+        )?;
+        Ok(())
+    }
+
+    /// The representation's sizes for a state of `state_dim` and actions of `action_dim`.
+    pub fn score_model(&self, state_dim: usize, action_dim: usize) -> ScoreModelConfig {
+        ScoreModelConfig {
+            state_dim,
+            action_dim,
+            feature_dim: self.feature_dim,
+            psi_hidden: self.psi_hidden.clone(),
+            score_hidden: self.score_hidden.clone(),
+            level_dim: self.level_dim,
+            reward_hidden: self.reward_hidden,
+            activation: Activation::Elu,
+        }
+    }
+}
+
+/// Twin critics, each a [`FourierHead`] on `ψ(s, a)`.
+#[derive(Module, Debug)]
+pub struct FourierCritics {
+    /// One head per critic.
+    pub nets: Vec<FourierHead>,
+}
+
+impl FourierCritics {
+    /// Each critic's `[batch, 1]` values for features `ψ`.
+    pub fn forward(&self, psi: Tensor<2>) -> Vec<Tensor<2>> {
+        self.nets.iter().map(|q| q.forward(psi.clone())).collect()
+    }
+}
+
+/// The networks a Diff-SR checkpoint holds.
+#[derive(Module, Debug)]
+pub struct DiffSrNetworks {
+    /// The representation trained by score matching.
+    pub model: ScoreModel,
+    /// Its EMA copy, which the actor and critics read.
+    pub model_ema: ScoreModel,
+    /// The actor on the state.
+    pub actor: Actor,
+    /// The critics.
+    pub critics: FourierCritics,
+}
+
+/// A Diff-SR agent for a Box observation and a bounded Box action space.
+pub struct DiffSr {
+    config: DiffSrConfig,
+    info: AgentInfo,
+    scaler: ActionScaler,
+    schedule: NoiseSchedule,
+    obs_dim: usize,
+    act_dim: usize,
+    device: Device,
+    autodiff: Device,
+    model: ScoreModel,
+    model_ema: ScoreModel,
+    actor: Actor,
+    actor_target: Actor,
+    acting: Actor,
+    critics: FourierCritics,
+    critics_target: FourierCritics,
+    repr_optimizer: ModuleOptimizer,
+    actor_optimizer: ModuleOptimizer,
+    critic_optimizer: ModuleOptimizer,
+    replay: ReplayBuffer,
+    noise: ActionNoise,
+    rng: Xoshiro256PlusPlus,
+    updates: u64,
+}
+
+impl DiffSr {
+    /// Algorithm id.
+    pub const ID: &'static str = "diffsr";
+    /// Loss names reported to the metrics.
+    pub const LOSSES: [&'static str; 4] = ["score", "reward", "critic", "actor"];
+
+    /// A fresh agent for `env`.
+    pub fn new(config: DiffSrConfig, env: &dyn Env, device: &Device) -> Result<Self> {
+        let info = AgentInfo::new(Self::ID, env, config.seed);
+        Self::build(config, info, device, None)
+    }
+
+    fn init_networks(
+        config: &DiffSrConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        device: &Device,
+    ) -> DiffSrNetworks {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
+        let model = ScoreModel::new(&config.score_model(obs_dim, act_dim), &mut rng, device);
+        let actor = Actor {
+            net: MlpConfig::new(obs_dim, &config.actor_arch, act_dim, Activation::Relu)
+                .init(&mut rng, device),
+        };
+        let critics = FourierCritics {
+            nets: (0..2)
+                .map(|_| {
+                    FourierHead::new(
+                        config.feature_dim,
+                        config.critic_fourier,
+                        &config.critic_hidden,
+                        &mut rng,
+                        device,
+                    )
+                })
+                .collect(),
+        };
+        DiffSrNetworks {
+            model_ema: model.clone(),
+            model,
+            actor,
+            critics,
+        }
+    }
+
+    fn build(
+        config: DiffSrConfig,
+        info: AgentInfo,
+        device: &Device,
+        networks: Option<DiffSrNetworks>,
+    ) -> Result<Self> {
+        config.validate()?;
+        let scaler = ActionScaler::for_space(Self::ID, &info.action_space)?;
+        if info.observation_space.is_discrete() {
+            return Err(Error::UnsupportedSpace {
+                algorithm: Self::ID.into(),
+                what: format!("the discrete observation space {}", info.observation_space),
+            });
+        }
+        let (obs_dim, act_dim) = (
+            info.observation_space.flat_dim(),
+            info.action_space.flat_dim(),
+        );
+        let device = device.clone().inner();
+        let autodiff = device.clone().autodiff();
+        let n = match networks {
+            Some(n) => n,
+            None => Self::init_networks(&config, obs_dim, act_dim, &autodiff),
+        };
+        let adam = AdamConfig::new().with_epsilon(1e-8);
+        Ok(Self {
+            schedule: NoiseSchedule::vp(config.noise_levels),
+            model_ema: n.model_ema.valid(),
+            model: n.model,
+            actor_target: hard_update(&n.actor),
+            acting: n.actor.valid(),
+            actor: n.actor,
+            critics_target: hard_update(&n.critics),
+            critics: n.critics,
+            repr_optimizer: adam.init(),
+            actor_optimizer: adam.init(),
+            critic_optimizer: adam.init(),
+            replay: ReplayBuffer::new(
+                config.buffer_size,
+                obs_dim,
+                act_dim,
+                config.seed.wrapping_add(1),
+            ),
+            noise: ActionNoise::new(&config.action_noise, act_dim, config.seed.wrapping_add(2)),
+            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
+            config,
+            info,
+            scaler,
+            obs_dim,
+            act_dim,
+            device,
+            autodiff,
+            updates: 0,
+        })
+    }
+
+    /// The config.
+    pub fn config(&self) -> &DiffSrConfig {
+        &self.config
+    }
+
+    /// The representation trained by score matching.
+    pub fn model(&self) -> &ScoreModel {
+        &self.model
+    }
+
+    /// The critics.
+    pub fn critics(&self) -> &FourierCritics {
+        &self.critics
+    }
+
+    /// The noise schedule.
+    pub fn schedule(&self) -> &NoiseSchedule {
+        &self.schedule
+    }
+
+    /// The replay buffer.
+    pub fn replay(&self) -> &ReplayBuffer {
+        &self.replay
+    }
+
+    fn tensor(&self, values: &[f32], cols: usize, autodiff: bool) -> Tensor<2> {
+        let device = if autodiff {
+            &self.autodiff
+        } else {
+            &self.device
+        };
+        Tensor::from_data(
+            TensorData::new(values.to_vec(), [values.len() / cols, cols]),
+            device,
+        )
+    }
+
+    fn normals(&mut self, n: usize) -> Vec<f32> {
+        (0..n)
+            .map(|_| standard_normal(&mut self.rng) as f32)
+            .collect()
+    }
+
+    /// The actor's scaled action for one observation.
+    pub fn policy(&self, observation: &[f32]) -> Result<Vec<f32>> {
+        check_observation(observation, self.obs_dim)?;
+        let x = self.tensor(observation, self.obs_dim, false);
+        Ok(to_vec(self.acting.forward(x)))
+    }
+
+    /// `ψ(s, a)` of the EMA representation for one observation and env action.
+    pub fn features(&self, observation: &[f32], action: &[f32]) -> Result<Vec<f32>> {
+        check_observation(observation, self.obs_dim)?;
+        let x = self.tensor(observation, self.obs_dim, false);
+        let a = self.tensor(&self.scaler.scale(action), self.act_dim, false);
+        Ok(to_vec(self.model_ema.features(x, a)))
+    }
+
+    /// The critics' values for one observation and env action.
+    pub fn q_values(&self, observation: &[f32], action: &[f32]) -> Result<Vec<f32>> {
+        let psi = self.features(observation, action)?;
+        let psi = self.tensor(&psi, self.config.feature_dim, false);
+        Ok(self
+            .critics
+            .valid()
+            .forward(psi)
+            .into_iter()
+            .flat_map(to_vec)
+            .collect())
+    }
+
+    /// The score objective's inputs for a batch, with one noise level per row drawn uniformly
+    /// from the schedule (on the autodiff device).
+    pub fn score_batch(&mut self, batch: &ReplayBatch) -> ScoreBatch {
+        let b = batch.size;
+        let dim = self.config.level_dim;
+        let t: Vec<usize> = (0..b)
+            .map(|_| self.rng.random_range(0..self.schedule.len()))
+            .collect();
+        let levels: Vec<f32> = t.iter().map(|&i| self.schedule.levels[i] as f32).collect();
+        let features: Vec<f32> = t.iter().flat_map(|&i| level_features(i + 1, dim)).collect();
+        let noise = self.normals(b * self.obs_dim);
+        ScoreBatch {
+            states: self.tensor(&batch.observations, self.obs_dim, true),
+            actions: self.tensor(&batch.actions, self.act_dim, true),
+            next_states: self.tensor(&batch.next_observations, self.obs_dim, true),
+            rewards: self.tensor(&batch.rewards, 1, true),
+            levels: self.tensor(&levels, 1, true),
+            level_features: self.tensor(&features, level_features(0, dim).len(), true),
+            noise: self.tensor(&noise, self.obs_dim, true),
+        }
+    }
+
+    /// One score-matching step on a batch, then the EMA update; returns (score loss, reward
+    /// error).
+    pub fn representation_step(&mut self, batch: &ReplayBatch) -> (f64, f64) {
+        let inputs = self.score_batch(batch);
+        let terms = self.model.loss(&inputs, self.config.reward_coef);
+        let values = (
+            terms.per_sample.mean().into_scalar::<f32>() as f64,
+            terms.reward.into_scalar::<f32>() as f64,
+        );
+        let grads = GradientsParams::from_grads(terms.loss.backward(), &self.model);
+        let model = std::mem::replace(&mut self.model, self.model_ema.clone());
+        self.model = self
+            .repr_optimizer
+            .step(self.config.score_learning_rate, model, grads);
+        let ema = std::mem::replace(&mut self.model_ema, self.model.valid());
+        self.model_ema = polyak_update(ema, &self.model, self.config.feature_tau);
+        values
+    }
+
+    /// TD3's step on the EMA representation; returns the losses.
+    pub fn actor_critic_step(&mut self, batch: &ReplayBatch) -> Vec<Loss> {
+        self.updates += 1;
+        let (b, m) = (batch.size, self.act_dim);
+        let next_obs = self.tensor(&batch.next_observations, self.obs_dim, false);
+        let smoothing: Vec<f32> = self
+            .normals(b * m)
+            .into_iter()
+            .map(|e| e * self.config.target_policy_noise as f32)
+            .collect();
+        let next_action = smoothed_target_action(
+            self.actor_target.forward(next_obs.clone()),
+            self.tensor(&smoothing, m, false),
+            self.config.target_noise_clip,
+        );
+        let next_q = self
+            .critics_target
+            .forward(self.model_ema.features(next_obs, next_action));
+        let y = critic_target(
+            self.tensor(&batch.rewards, 1, false),
+            self.tensor(&batch.terminated, 1, false),
+            next_q,
+            self.config.gamma,
+        )
+        .autodiff();
+        let psi = self
+            .model_ema
+            .features(
+                self.tensor(&batch.observations, self.obs_dim, false),
+                self.tensor(&batch.actions, m, false),
+            )
+            .autodiff();
+        let critic_loss = self
+            .critics
+            .forward(psi)
+            .into_iter()
+            .map(|q| (q - y.clone()).powi_scalar(2).mean())
+            .reduce(|a, b| a + b)
+            .expect("two critics");
+        let mut losses = vec![("critic", critic_loss.clone().into_scalar::<f32>() as f64)];
+        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critics);
+        let critics = std::mem::replace(&mut self.critics, self.critics_target.clone());
+        self.critics = self
+            .critic_optimizer
+            .step(self.config.learning_rate, critics, grads);
+
+        if self.updates.is_multiple_of(self.config.policy_delay) {
+            let obs = self.tensor(&batch.observations, self.obs_dim, true);
+            let frozen_model = frozen_autodiff(&self.model_ema);
+            let frozen_critics = self.critics.clone().no_grad();
+            let psi = frozen_model.features(obs.clone(), self.actor.forward(obs));
+            let actor_loss = frozen_critics.nets[0].forward(psi).mean().neg();
+            losses.push(("actor", actor_loss.clone().into_scalar::<f32>() as f64));
+            let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
+            let actor = std::mem::replace(&mut self.actor, self.actor_target.clone());
+            self.actor = self
+                .actor_optimizer
+                .step(self.config.learning_rate, actor, grads);
+            let tau = self.config.tau;
+            let ct = std::mem::replace(&mut self.critics_target, self.critics.valid());
+            self.critics_target = polyak_update(ct, &self.critics, tau);
+            let at = std::mem::replace(&mut self.actor_target, self.acting.clone());
+            self.actor_target = polyak_update(at, &self.actor, tau);
+        }
+        self.acting = self.actor.valid();
+        losses
+    }
+
+    fn networks(&self) -> DiffSrNetworks {
+        DiffSrNetworks {
+            model: self.model.clone(),
+            model_ema: frozen_autodiff(&self.model_ema),
+            actor: self.actor.clone(),
+            critics: self.critics.clone(),
+        }
+    }
+
+    /// Rebuilds a saved agent.
+    pub fn load(path: &Path, device: &Device) -> Result<Self> {
+        let ckpt = Checkpoint::read(path)?;
+        let (info, config): (AgentInfo, DiffSrConfig) = AgentInfo::read(&ckpt, Self::ID)?;
+        config.validate()?;
+        let autodiff = device.clone().inner().autodiff();
+        let skeleton = Self::init_networks(
+            &config,
+            info.observation_space.flat_dim(),
+            info.action_space.flat_dim(),
+            &autodiff,
+        );
+        let networks = ckpt.load_into(skeleton)?;
+        Self::build(config, info, device, Some(networks))
+    }
+}
+
+impl Agent for DiffSr {
+    fn info(&self) -> &AgentInfo {
+        &self.info
+    }
+
+    fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
+        let mut scaled = self.policy(observation)?;
+        if !deterministic {
+            for (a, n) in scaled.iter_mut().zip(self.noise.sample(self.act_dim)) {
+                *a = (*a + n as f32).clamp(-1.0, 1.0);
+            }
+        }
+        Ok(Action::Continuous(self.scaler.unscale(&scaled)))
+    }
+
+    fn inspect(&mut self, observation: &[f32]) -> Result<ActInfo> {
+        let action = self.scaler.unscale(&self.policy(observation)?);
+        Ok(ActInfo {
+            mean: Some(action.clone()),
+            action,
+            q_values: None,
+        })
+    }
+
+    fn explore(&mut self, observation: &[f32]) -> Result<Action> {
+        if self.info.steps < self.config.learning_starts {
+            check_observation(observation, self.obs_dim)?;
+            let scaled: Vec<f32> = (0..self.act_dim)
+                .map(|_| self.rng.random_range(-1.0..=1.0))
+                .collect();
+            return Ok(Action::Continuous(self.scaler.unscale(&scaled)));
+        }
+        self.act(observation, false)
+    }
+
+    fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
+        let Action::Continuous(action) = e.action else {
+            return Err(Error::UnsupportedSpace {
+                algorithm: Self::ID.into(),
+                what: "a discrete action".into(),
+            });
+        };
+        check_observation(e.observation, self.obs_dim)?;
+        check_observation(e.next_observation, self.obs_dim)?;
+        let scaled = self.scaler.scale(action);
+        self.replay.push(Transition {
+            observation: e.observation,
+            action: &scaled,
+            reward: e.reward as f32,
+            next_observation: e.next_observation,
+            terminated: e.terminated,
+            truncated: e.truncated,
+        });
+        self.info.steps += 1;
+        if e.terminated || e.truncated {
+            self.noise.reset();
+        }
+        if self.info.steps <= self.config.learning_starts {
+            return Ok(Vec::new());
+        }
+        let mut losses = Vec::new();
+        let mut batch = None;
+        for _ in 0..self.config.repr_updates_per_step {
+            let b = self.replay.sample(self.config.batch_size);
+            let (score, reward) = self.representation_step(&b);
+            losses.extend([("score", score), ("reward", reward)]);
+            batch = Some(b);
+        }
+        let batch = batch.unwrap_or_else(|| self.replay.sample(self.config.batch_size));
+        losses.extend(self.actor_critic_step(&batch));
+        Ok(losses)
+    }
+
+    fn loss_names(&self) -> Vec<&'static str> {
+        Self::LOSSES.to_vec()
+    }
+
+    fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
+        let metadata = self.info.metadata(&self.config);
+        Ok(checkpoint::write(
+            &self.networks(),
+            &metadata,
+            path,
+            layout,
+        )?)
+    }
+}
