@@ -316,3 +316,14 @@ fn checkpoints_round_trip_bit_exactly_and_seeds_repeat() {
         "discrete actions are refused"
     );
 }
+
+#[test]
+fn the_shipped_model_swings_up_the_pendulum() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("models")
+        .join("diffsr-Pendulum-v1.safetensors");
+    let mut agent = DiffSr::load(&path, &Backend::Flex.device()).unwrap();
+    let mut env = make("Pendulum-v1").unwrap();
+    let result = cinder::train::evaluate(&mut agent, env.as_mut(), 10, 0, true).unwrap();
+    assert!(result.mean >= -200.0, "{}", result.mean);
+}
