@@ -1,5 +1,6 @@
 //! μLV-Rep: the diagonal-Gaussian KL, what the prior and encoder may see, the ELBO on a
-//! synthetic linear-Gaussian POMDP, checkpoints, determinism and LV-Rep (L = 1).
+//! synthetic linear-Gaussian POMDP, checkpoints, determinism, LV-Rep (L = 1) and the shipped
+//! model.
 
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
@@ -13,6 +14,7 @@ use cinder::nn::{Activation, WindowEncoderConfig, to_vec};
 use cinder::repr::elbo::{
     DiagGaussian, LatentModel, LatentModelConfig, SequenceTensors, gaussian_kl,
 };
+use cinder::train::evaluate;
 use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 
@@ -329,6 +331,16 @@ fn checkpoints_round_trip_and_seeds_repeat() {
         .is_err(),
         "needs windows"
     );
+}
+
+#[test]
+fn the_shipped_model_swings_up_the_masked_pendulum() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("models/mulvrep-PendulumNoVel-v1.safetensors");
+    let mut agent = MuLvRep::load(&path, &Backend::Flex.device()).unwrap();
+    let mut env = windowed("PendulumNoVel-v1", agent.config().window_len);
+    let result = evaluate(&mut agent, env.as_mut(), 10, 0, true).unwrap();
+    assert!(result.mean >= -250.0, "{}", result.mean);
 }
 
 #[test]
