@@ -229,6 +229,7 @@ fn score_matching_reaches_the_gaussian_minimum_and_psi_encodes_the_mean() {
     let data = linear_gaussian(4096, &mut rng);
     let psi = to_vec(model.features(t2(&data.states, 2, &inner), t2(&data.actions, 1, &inner)));
     let r2 = linear_r2(&psi, 16, &data.means, 2);
+    eprintln!("R² of the linear read-out of ψ: {r2}");
     assert!(r2 >= 0.9, "R² of the linear read-out: {r2}");
 }
 
