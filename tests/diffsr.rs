@@ -316,6 +316,14 @@ fn checkpoints_round_trip_bit_exactly_and_seeds_repeat() {
         DiffSr::new(quick(0), make("CartPole-v1").unwrap().as_ref(), &device).is_err(),
         "discrete actions are refused"
     );
+    let odd = DiffSrConfig {
+        level_dim: 15,
+        ..quick(0)
+    };
+    assert!(
+        DiffSr::new(odd, make("Pendulum-v1").unwrap().as_ref(), &device).is_err(),
+        "an odd number of level features is refused"
+    );
 }
 
 #[test]

@@ -161,6 +161,12 @@ impl DiffSrConfig {
                 message: "layer widths must be positive".into(),
             });
         }
+        if !self.level_dim.is_multiple_of(2) {
+            return Err(ConfigError::Invalid {
+                field: "level_dim".into(),
+                message: "must be even (cosine and sine features)".into(),
+            });
+        }
         positive("policy_delay", self.policy_delay as f64)?;
         positive("learning_rate", self.learning_rate)?;
         positive("score_learning_rate", self.score_learning_rate)?;
@@ -440,7 +446,7 @@ impl DiffSr {
             next_states: self.tensor(&batch.next_observations, self.obs_dim, true),
             rewards: self.tensor(&batch.rewards, 1, true),
             levels: self.tensor(&levels, 1, true),
-            level_features: self.tensor(&features, level_features(0, dim).len(), true),
+            level_features: self.tensor(&features, dim, true),
             noise: self.tensor(&noise, self.obs_dim, true),
         }
     }

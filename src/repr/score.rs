@@ -69,11 +69,11 @@ impl NoiseSchedule {
     }
 }
 
-/// Sinusoidal features of a noise-level index `t`, `[cos(t f_k), sin(t f_k)]` with
-/// `f_k = 10000^(−k/(n/2))` — how the score network is told the level.
+/// `dim` (even) sinusoidal features of a noise-level index `t`, `[cos(t f_k), sin(t f_k)]` with
+/// `f_k = 10000^(−k/(dim/2))` — how the score network is told the level.
 pub fn level_features(t: usize, dim: usize) -> Vec<f32> {
-    let half = (dim / 2).max(1);
-    let mut out = Vec::with_capacity(2 * half);
+    let half = dim / 2;
+    let mut out = Vec::with_capacity(dim);
     let angle = |k: usize| t as f64 * (1e-4f64).powf(k as f64 / half as f64);
     out.extend((0..half).map(|k| angle(k).cos() as f32));
     out.extend((0..half).map(|k| angle(k).sin() as f32));
