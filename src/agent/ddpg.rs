@@ -28,7 +28,7 @@ use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData, activation::tanh};
 use rand::rngs::Xoshiro256PlusPlus;
-use rand::{RngExt, SeedableRng};
+use rand::{Rng, RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
@@ -273,11 +273,76 @@ impl ActionScaler {
     }
 }
 
+/// How a deterministic continuous-action agent explores and acts: uniform random actions
+/// during the warm-up, then the policy's action in `[-1, 1]` plus Gaussian or
+/// Ornstein–Uhlenbeck noise, clipped to `[-1, 1]`, and scaled to the env's bounds. Shared by
+/// DDPG/TD3, μLV-Rep and Diff-SR.
+#[derive(Clone, Debug)]
+pub struct Exploration {
+    /// Env bounds ↔ `[-1, 1]`.
+    pub scaler: ActionScaler,
+    noise: ActionNoise,
+    act_dim: usize,
+}
+
+impl Exploration {
+    /// For actions of `act_dim` components with `noise` seeded by `seed`.
+    pub fn new(scaler: ActionScaler, noise: &NoiseConfig, act_dim: usize, seed: u64) -> Self {
+        Self {
+            scaler,
+            noise: ActionNoise::new(noise, act_dim, seed),
+            act_dim,
+        }
+    }
+
+    /// The env action for the policy's scaled action, with exploration noise unless
+    /// `deterministic`.
+    pub fn action(&mut self, mut scaled: Vec<f32>, deterministic: bool) -> Action {
+        if !deterministic {
+            for (a, n) in scaled.iter_mut().zip(self.noise.sample(self.act_dim)) {
+                *a = (*a + n as f32).clamp(-1.0, 1.0);
+            }
+        }
+        Action::Continuous(self.scaler.unscale(&scaled))
+    }
+
+    /// A uniformly random env action (the warm-up), drawn from `rng`.
+    pub fn uniform(&self, rng: &mut impl Rng) -> Action {
+        let scaled: Vec<f32> = (0..self.act_dim)
+            .map(|_| rng.random_range(-1.0..=1.0))
+            .collect();
+        Action::Continuous(self.scaler.unscale(&scaled))
+    }
+
+    /// What `inspect` reports for the policy's scaled action.
+    pub fn inspect(&self, scaled: &[f32]) -> ActInfo {
+        let action = self.scaler.unscale(scaled);
+        ActInfo {
+            mean: Some(action.clone()),
+            action,
+            q_values: None,
+        }
+    }
+
+    /// Restarts temporally correlated noise at an episode's end.
+    pub fn end_episode(&mut self) {
+        self.noise.reset();
+    }
+}
+
+/// The critics' regression loss `Σ_i mean (Q_i − y)²`.
+pub fn critic_regression_loss(q: Vec<Tensor<2>>, y: &Tensor<2>) -> Tensor<1> {
+    q.into_iter()
+        .map(|q| (q - y.clone()).powi_scalar(2).mean())
+        .reduce(|a, b| a + b)
+        .expect("at least one critic")
+}
+
 /// A DDPG or TD3 agent for a Box action space.
 pub struct ActorCritic {
     config: ActorCriticConfig,
     info: AgentInfo,
-    scaler: ActionScaler,
+    exploration: Exploration,
     obs_dim: usize,
     act_dim: usize,
     device: Device,
@@ -290,7 +355,6 @@ pub struct ActorCritic {
     actor_optimizer: ModuleOptimizer,
     critic_optimizer: ModuleOptimizer,
     replay: ReplayBuffer,
-    noise: ActionNoise,
     rng: Xoshiro256PlusPlus,
     updates: u64,
 }
@@ -350,7 +414,12 @@ impl ActorCritic {
             act_dim,
             config.seed.wrapping_add(1),
         );
-        let noise = ActionNoise::new(&config.action_noise, act_dim, config.seed.wrapping_add(2));
+        let exploration = Exploration::new(
+            scaler,
+            &config.action_noise,
+            act_dim,
+            config.seed.wrapping_add(2),
+        );
         Ok(Self {
             actor_target: hard_update(&networks.actor),
             critics_target: hard_update(&networks.critics),
@@ -362,13 +431,12 @@ impl ActorCritic {
             rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
             config,
             info,
-            scaler,
+            exploration,
             obs_dim,
             act_dim,
             device,
             autodiff,
             replay,
-            noise,
             updates: 0,
         })
     }
@@ -416,12 +484,12 @@ impl ActorCritic {
 
     /// Maps a scaled action in `[-1, 1]` to the env's bounds.
     pub fn unscale(&self, scaled: &[f32]) -> Vec<f32> {
-        self.scaler.unscale(scaled)
+        self.exploration.scaler.unscale(scaled)
     }
 
     /// Maps an env action to `[-1, 1]` (clipping to the bounds first).
     pub fn scale(&self, action: &[f32]) -> Vec<f32> {
-        self.scaler.scale(action)
+        self.exploration.scaler.scale(action)
     }
 
     /// The actor's scaled action for one observation.
@@ -494,13 +562,7 @@ impl ActorCritic {
 
         let obs = self.tensor(&batch.observations, self.obs_dim, true);
         let actions = self.tensor(&batch.actions, self.act_dim, true);
-        let loss = self
-            .critics
-            .forward(obs, actions)
-            .into_iter()
-            .map(|q| (q - y.clone()).powi_scalar(2).mean())
-            .reduce(|a, b| a + b)
-            .expect("at least one critic");
+        let loss = critic_regression_loss(self.critics.forward(obs, actions), &y);
         let value = loss.clone().into_scalar::<f32>() as f64;
         let grads = GradientsParams::from_grads(loss.backward(), &self.critics);
         let critics = std::mem::replace(&mut self.critics, self.critics_target.clone());
@@ -592,31 +654,18 @@ impl Agent for ActorCritic {
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
-        let mut scaled = self.policy(observation)?;
-        if !deterministic {
-            for (a, n) in scaled.iter_mut().zip(self.noise.sample(self.act_dim)) {
-                *a = (*a + n as f32).clamp(-1.0, 1.0);
-            }
-        }
-        Ok(Action::Continuous(self.unscale(&scaled)))
+        let scaled = self.policy(observation)?;
+        Ok(self.exploration.action(scaled, deterministic))
     }
 
     fn inspect(&mut self, observation: &[f32]) -> Result<ActInfo> {
-        let action = self.unscale(&self.policy(observation)?);
-        Ok(ActInfo {
-            mean: Some(action.clone()),
-            action,
-            q_values: None,
-        })
+        Ok(self.exploration.inspect(&self.policy(observation)?))
     }
 
     fn explore(&mut self, observation: &[f32]) -> Result<Action> {
         if self.info.steps < self.config.learning_starts {
             check_observation(observation, self.obs_dim)?;
-            let scaled: Vec<f32> = (0..self.act_dim)
-                .map(|_| self.rng.random_range(-1.0..=1.0))
-                .collect();
-            return Ok(Action::Continuous(self.unscale(&scaled)));
+            return Ok(self.exploration.uniform(&mut self.rng));
         }
         self.act(observation, false)
     }
@@ -641,7 +690,7 @@ impl Agent for ActorCritic {
         });
         self.info.steps += 1;
         if e.terminated || e.truncated {
-            self.noise.reset();
+            self.exploration.end_episode();
         }
         let mut losses = Vec::new();
         if self.info.steps.is_multiple_of(self.config.train_freq)

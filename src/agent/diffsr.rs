@@ -29,7 +29,9 @@ use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use super::ddpg::{ActionScaler, Actor, critic_target, smoothed_target_action};
+use super::ddpg::{
+    ActionScaler, Actor, Exploration, critic_regression_loss, critic_target, smoothed_target_action,
+};
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{ReplayBatch, ReplayBuffer, Transition};
 use crate::checkpoint::{self, Checkpoint, Layout};
@@ -40,7 +42,7 @@ use crate::nn::{Activation, MlpConfig, frozen_autodiff, hard_update, polyak_upda
 use crate::repr::score::{
     FourierHead, NoiseSchedule, ScoreBatch, ScoreModel, ScoreModelConfig, level_features,
 };
-use crate::train::noise::{ActionNoise, NoiseConfig};
+use crate::train::noise::NoiseConfig;
 
 /// Diff-SR hyperparameters. The defaults are the values settled on for Pendulum-v1 (see
 /// docs/diffsr.md).
@@ -235,7 +237,7 @@ pub struct DiffSrNetworks {
 pub struct DiffSr {
     config: DiffSrConfig,
     info: AgentInfo,
-    scaler: ActionScaler,
+    exploration: Exploration,
     schedule: NoiseSchedule,
     obs_dim: usize,
     act_dim: usize,
@@ -252,7 +254,6 @@ pub struct DiffSr {
     actor_optimizer: ModuleOptimizer,
     critic_optimizer: ModuleOptimizer,
     replay: ReplayBuffer,
-    noise: ActionNoise,
     rng: Xoshiro256PlusPlus,
     updates: u64,
 }
@@ -345,11 +346,15 @@ impl DiffSr {
                 act_dim,
                 config.seed.wrapping_add(1),
             ),
-            noise: ActionNoise::new(&config.action_noise, act_dim, config.seed.wrapping_add(2)),
+            exploration: Exploration::new(
+                scaler,
+                &config.action_noise,
+                act_dim,
+                config.seed.wrapping_add(2),
+            ),
             rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
             config,
             info,
-            scaler,
             obs_dim,
             act_dim,
             device,
@@ -412,7 +417,7 @@ impl DiffSr {
     pub fn features(&self, observation: &[f32], action: &[f32]) -> Result<Vec<f32>> {
         check_observation(observation, self.obs_dim)?;
         let x = self.tensor(observation, self.obs_dim, false);
-        let a = self.tensor(&self.scaler.scale(action), self.act_dim, false);
+        let a = self.tensor(&self.exploration.scaler.scale(action), self.act_dim, false);
         Ok(to_vec(self.model_ema.features(x, a)))
     }
 
@@ -502,13 +507,7 @@ impl DiffSr {
                 self.tensor(&batch.actions, m, false),
             )
             .autodiff();
-        let critic_loss = self
-            .critics
-            .forward(psi)
-            .into_iter()
-            .map(|q| (q - y.clone()).powi_scalar(2).mean())
-            .reduce(|a, b| a + b)
-            .expect("two critics");
+        let critic_loss = critic_regression_loss(self.critics.forward(psi), &y);
         let mut losses = vec![("critic", critic_loss.clone().into_scalar::<f32>() as f64)];
         let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critics);
         let critics = std::mem::replace(&mut self.critics, self.critics_target.clone());
@@ -570,31 +569,18 @@ impl Agent for DiffSr {
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
-        let mut scaled = self.policy(observation)?;
-        if !deterministic {
-            for (a, n) in scaled.iter_mut().zip(self.noise.sample(self.act_dim)) {
-                *a = (*a + n as f32).clamp(-1.0, 1.0);
-            }
-        }
-        Ok(Action::Continuous(self.scaler.unscale(&scaled)))
+        let scaled = self.policy(observation)?;
+        Ok(self.exploration.action(scaled, deterministic))
     }
 
     fn inspect(&mut self, observation: &[f32]) -> Result<ActInfo> {
-        let action = self.scaler.unscale(&self.policy(observation)?);
-        Ok(ActInfo {
-            mean: Some(action.clone()),
-            action,
-            q_values: None,
-        })
+        Ok(self.exploration.inspect(&self.policy(observation)?))
     }
 
     fn explore(&mut self, observation: &[f32]) -> Result<Action> {
         if self.info.steps < self.config.learning_starts {
             check_observation(observation, self.obs_dim)?;
-            let scaled: Vec<f32> = (0..self.act_dim)
-                .map(|_| self.rng.random_range(-1.0..=1.0))
-                .collect();
-            return Ok(Action::Continuous(self.scaler.unscale(&scaled)));
+            return Ok(self.exploration.uniform(&mut self.rng));
         }
         self.act(observation, false)
     }
@@ -608,7 +594,7 @@ impl Agent for DiffSr {
         };
         check_observation(e.observation, self.obs_dim)?;
         check_observation(e.next_observation, self.obs_dim)?;
-        let scaled = self.scaler.scale(action);
+        let scaled = self.exploration.scaler.scale(action);
         self.replay.push(Transition {
             observation: e.observation,
             action: &scaled,
@@ -619,7 +605,7 @@ impl Agent for DiffSr {
         });
         self.info.steps += 1;
         if e.terminated || e.truncated {
-            self.noise.reset();
+            self.exploration.end_episode();
         }
         if self.info.steps <= self.config.learning_starts {
             return Ok(Vec::new());

@@ -25,11 +25,13 @@ use std::path::Path;
 use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
+use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
-use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use super::ddpg::{ActionScaler, Actor, critic_target, smoothed_target_action};
+use super::ddpg::{
+    ActionScaler, Actor, Exploration, critic_regression_loss, critic_target, smoothed_target_action,
+};
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{SequenceBatch, SequenceBuffer};
 use crate::checkpoint::{self, Checkpoint, Layout};
@@ -42,7 +44,7 @@ use crate::nn::{
     to_vec,
 };
 use crate::repr::elbo::{DiagGaussian, LatentModel, LatentModelConfig, SequenceTensors};
-use crate::train::noise::{ActionNoise, NoiseConfig};
+use crate::train::noise::NoiseConfig;
 
 /// μLV-Rep hyperparameters. The defaults are the values tuned on PendulumNoVel-v1 (see
 /// docs/mulvrep.md); the starting point was K = 20, β = 1, lr 3e-4, batch 256.
@@ -270,7 +272,7 @@ pub struct MuLvRep {
     config: MuLvRepConfig,
     info: AgentInfo,
     layout: HistoryLayout,
-    scaler: ActionScaler,
+    exploration: Exploration,
     device: Device,
     autodiff: Device,
     model: LatentModel,
@@ -284,7 +286,6 @@ pub struct MuLvRep {
     actor_optimizer: ModuleOptimizer,
     critic_optimizer: ModuleOptimizer,
     buffer: SequenceBuffer,
-    noise: ActionNoise,
     rng: Xoshiro256PlusPlus,
     updates: u64,
 }
@@ -411,7 +412,8 @@ impl MuLvRep {
             actor_optimizer: adam.init(),
             critic_optimizer: adam.init(),
             buffer,
-            noise: ActionNoise::new(
+            exploration: Exploration::new(
+                scaler,
                 &config.action_noise,
                 layout.act_dim,
                 config.seed.wrapping_add(2),
@@ -420,7 +422,6 @@ impl MuLvRep {
             config,
             info,
             layout,
-            scaler,
             device,
             autodiff,
             updates: 0,
@@ -476,7 +477,11 @@ impl MuLvRep {
     pub fn q_values(&self, window: &[f32], action: &[f32]) -> Result<Vec<f32>> {
         check_observation(window, self.layout.flat_dim())?;
         let x = self.tensor(window, self.layout.flat_dim(), false);
-        let a = self.tensor(&self.scaler.scale(action), self.layout.act_dim, false);
+        let a = self.tensor(
+            &self.exploration.scaler.scale(action),
+            self.layout.act_dim,
+            false,
+        );
         let prior = self.model_ema.prior(self.model_ema.embed(x), a);
         Ok(self
             .critics
@@ -492,7 +497,7 @@ impl MuLvRep {
         batch
             .actions
             .chunks(self.layout.act_dim)
-            .flat_map(|a| self.scaler.scale(a))
+            .flat_map(|a| self.exploration.scaler.scale(a))
             .collect()
     }
 
@@ -567,13 +572,7 @@ impl MuLvRep {
             mean: prior.mean.autodiff(),
             log_std: prior.log_std.autodiff(),
         };
-        let critic_loss = self
-            .critics
-            .forward(&prior)
-            .into_iter()
-            .map(|q| (q - y.clone()).powi_scalar(2).mean())
-            .reduce(|a, b| a + b)
-            .expect("two critics");
+        let critic_loss = critic_regression_loss(self.critics.forward(&prior), &y);
         let mut losses = vec![("critic", critic_loss.clone().into_scalar::<f32>() as f64)];
         let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critics);
         let critics = std::mem::replace(&mut self.critics, self.critics_target.clone());
@@ -631,34 +630,18 @@ impl Agent for MuLvRep {
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
-        let mut scaled = self.policy(observation)?;
-        if !deterministic {
-            for (a, n) in scaled
-                .iter_mut()
-                .zip(self.noise.sample(self.layout.act_dim))
-            {
-                *a = (*a + n as f32).clamp(-1.0, 1.0);
-            }
-        }
-        Ok(Action::Continuous(self.scaler.unscale(&scaled)))
+        let scaled = self.policy(observation)?;
+        Ok(self.exploration.action(scaled, deterministic))
     }
 
     fn inspect(&mut self, observation: &[f32]) -> Result<ActInfo> {
-        let action = self.scaler.unscale(&self.policy(observation)?);
-        Ok(ActInfo {
-            mean: Some(action.clone()),
-            action,
-            q_values: None,
-        })
+        Ok(self.exploration.inspect(&self.policy(observation)?))
     }
 
     fn explore(&mut self, observation: &[f32]) -> Result<Action> {
         if self.info.steps < self.config.learning_starts {
             check_observation(observation, self.layout.flat_dim())?;
-            let scaled: Vec<f32> = (0..self.layout.act_dim)
-                .map(|_| self.rng.random_range(-1.0..=1.0))
-                .collect();
-            return Ok(Action::Continuous(self.scaler.unscale(&scaled)));
+            return Ok(self.exploration.uniform(&mut self.rng));
         }
         self.act(observation, false)
     }
@@ -686,7 +669,7 @@ impl Agent for MuLvRep {
         );
         self.info.steps += 1;
         if e.terminated || e.truncated {
-            self.noise.reset();
+            self.exploration.end_episode();
         }
         if self.info.steps <= self.config.learning_starts {
             return Ok(Vec::new());
