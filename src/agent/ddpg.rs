@@ -330,6 +330,73 @@ impl Exploration {
     }
 }
 
+/// The trained networks of a deterministic actor-critic agent over critics of any form `C`:
+/// the actor, its Polyak target and the no-autodiff copy that acts, the critics and their
+/// targets, and one Adam optimiser each. DDPG/TD3, μLV-Rep and Diff-SR differ only in what
+/// their critics read, so they share these steps.
+pub struct ActorAndCritics<C: Module> {
+    /// The actor being trained.
+    pub actor: Actor,
+    /// Its Polyak target.
+    pub actor_target: Actor,
+    /// A copy of the actor off the autodiff graph, refreshed after updates, for acting.
+    pub acting: Actor,
+    /// The critics being trained.
+    pub critics: C,
+    /// Their Polyak targets.
+    pub critics_target: C,
+    actor_optimizer: ModuleOptimizer,
+    critic_optimizer: ModuleOptimizer,
+}
+
+impl<C: Module> ActorAndCritics<C> {
+    /// Targets start as copies; the optimisers are Adam with `epsilon`.
+    pub fn new(actor: Actor, critics: C, epsilon: f64) -> Self {
+        let adam = AdamConfig::new().with_epsilon(epsilon as f32);
+        Self {
+            actor_target: hard_update(&actor),
+            acting: actor.valid(),
+            actor,
+            critics_target: hard_update(&critics),
+            critics,
+            actor_optimizer: adam.init(),
+            critic_optimizer: adam.init(),
+        }
+    }
+
+    /// One Adam step of the critics on `loss`; returns its value.
+    pub fn step_critics(&mut self, loss: Tensor<1>, learning_rate: f64) -> f64 {
+        let value = loss.clone().into_scalar::<f32>() as f64;
+        let grads = GradientsParams::from_grads(loss.backward(), &self.critics);
+        let critics = std::mem::replace(&mut self.critics, self.critics_target.clone());
+        self.critics = self.critic_optimizer.step(learning_rate, critics, grads);
+        value
+    }
+
+    /// One Adam step of the actor on `loss` (only the actor's parameters move); returns its
+    /// value.
+    pub fn step_actor(&mut self, loss: Tensor<1>, learning_rate: f64) -> f64 {
+        let value = loss.clone().into_scalar::<f32>() as f64;
+        let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
+        let actor = std::mem::replace(&mut self.actor, self.actor_target.clone());
+        self.actor = self.actor_optimizer.step(learning_rate, actor, grads);
+        value
+    }
+
+    /// The Polyak updates `θ⁻ ← (1 − τ) θ⁻ + τ θ` of both targets.
+    pub fn update_targets(&mut self, tau: f64) {
+        let critics_target = std::mem::replace(&mut self.critics_target, self.critics.valid());
+        self.critics_target = polyak_update(critics_target, &self.critics, tau);
+        let actor_target = std::mem::replace(&mut self.actor_target, self.acting.clone());
+        self.actor_target = polyak_update(actor_target, &self.actor, tau);
+    }
+
+    /// Refreshes the acting copy after the actor moved.
+    pub fn refresh_acting(&mut self) {
+        self.acting = self.actor.valid();
+    }
+}
+
 /// The critics' regression loss `Σ_i mean (Q_i − y)²`.
 pub fn critic_regression_loss(q: Vec<Tensor<2>>, y: &Tensor<2>) -> Tensor<1> {
     q.into_iter()
@@ -347,13 +414,7 @@ pub struct ActorCritic {
     act_dim: usize,
     device: Device,
     autodiff: Device,
-    actor: Actor,
-    critics: Critics,
-    actor_target: Actor,
-    critics_target: Critics,
-    acting: Actor,
-    actor_optimizer: ModuleOptimizer,
-    critic_optimizer: ModuleOptimizer,
+    heads: ActorAndCritics<Critics>,
     replay: ReplayBuffer,
     rng: Xoshiro256PlusPlus,
     updates: u64,
@@ -407,7 +468,6 @@ impl ActorCritic {
             Some(n) => n,
             None => Self::init_networks(&config, obs_dim, act_dim, &autodiff),
         };
-        let adam = AdamConfig::new().with_epsilon(config.adam_epsilon as f32);
         let replay = ReplayBuffer::new(
             config.buffer_size,
             obs_dim,
@@ -421,13 +481,7 @@ impl ActorCritic {
             config.seed.wrapping_add(2),
         );
         Ok(Self {
-            actor_target: hard_update(&networks.actor),
-            critics_target: hard_update(&networks.critics),
-            acting: networks.actor.valid(),
-            actor: networks.actor,
-            critics: networks.critics,
-            actor_optimizer: adam.init(),
-            critic_optimizer: adam.init(),
+            heads: ActorAndCritics::new(networks.actor, networks.critics, config.adam_epsilon),
             rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
             config,
             info,
@@ -469,12 +523,12 @@ impl ActorCritic {
 
     /// The actor.
     pub fn actor(&self) -> &Actor {
-        &self.actor
+        &self.heads.actor
     }
 
     /// The critics.
     pub fn critics(&self) -> &Critics {
-        &self.critics
+        &self.heads.critics
     }
 
     /// The replay buffer.
@@ -499,7 +553,7 @@ impl ActorCritic {
             TensorData::new(observation.to_vec(), [1, self.obs_dim]),
             &self.device,
         );
-        Ok(to_vec(self.acting.forward(x)))
+        Ok(to_vec(self.heads.acting.forward(x)))
     }
 
     /// The critics' values `Q_i(x, a)` for one observation and env action.
@@ -514,6 +568,7 @@ impl ActorCritic {
             &self.device,
         );
         Ok(self
+            .heads
             .critics
             .valid()
             .forward(x, a)
@@ -547,11 +602,11 @@ impl ActorCritic {
             vec![0.0; b * self.act_dim]
         };
         let next_action = smoothed_target_action(
-            self.actor_target.forward(next_obs.clone()),
+            self.heads.actor_target.forward(next_obs.clone()),
             self.tensor(&smoothing, self.act_dim, false),
             self.config.target_noise_clip,
         );
-        let next_q = self.critics_target.forward(next_obs, next_action);
+        let next_q = self.heads.critics_target.forward(next_obs, next_action);
         let y = critic_target(
             self.tensor(&batch.rewards, 1, false),
             self.tensor(&batch.terminated, 1, false),
@@ -562,32 +617,20 @@ impl ActorCritic {
 
         let obs = self.tensor(&batch.observations, self.obs_dim, true);
         let actions = self.tensor(&batch.actions, self.act_dim, true);
-        let loss = critic_regression_loss(self.critics.forward(obs, actions), &y);
-        let value = loss.clone().into_scalar::<f32>() as f64;
-        let grads = GradientsParams::from_grads(loss.backward(), &self.critics);
-        let critics = std::mem::replace(&mut self.critics, self.critics_target.clone());
-        self.critics = self
-            .critic_optimizer
-            .step(self.config.learning_rate, critics, grads);
-        value
+        let loss = critic_regression_loss(self.heads.critics.forward(obs, actions), &y);
+        self.heads.step_critics(loss, self.config.learning_rate)
     }
 
     /// The actor update on one batch: minimises `−mean Q_1(x, μ(x))` through a `no_grad`
     /// copy of the critic, so only the actor's parameters move. Returns the loss.
     pub fn actor_step(&mut self, batch: &ReplayBatch) -> f64 {
         let obs = self.tensor(&batch.observations, self.obs_dim, true);
-        let frozen = self.critics.clone().no_grad();
+        let frozen = self.heads.critics.clone().no_grad();
         let loss = frozen
-            .first(obs.clone(), self.actor.forward(obs))
+            .first(obs.clone(), self.heads.actor.forward(obs))
             .mean()
             .neg();
-        let value = loss.clone().into_scalar::<f32>() as f64;
-        let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
-        let actor = std::mem::replace(&mut self.actor, self.actor_target.clone());
-        self.actor = self
-            .actor_optimizer
-            .step(self.config.learning_rate, actor, grads);
-        value
+        self.heads.step_actor(loss, self.config.learning_rate)
     }
 
     /// One gradient step: the critic update, and every `policy_delay` updates the actor update
@@ -597,19 +640,15 @@ impl ActorCritic {
         let mut losses = vec![("critic", self.critic_step(batch))];
         if self.updates.is_multiple_of(self.config.policy_delay) {
             losses.push(("actor", self.actor_step(batch)));
-            let tau = self.config.tau;
-            let critics_target = std::mem::replace(&mut self.critics_target, self.critics.valid());
-            self.critics_target = polyak_update(critics_target, &self.critics, tau);
-            let actor_target = std::mem::replace(&mut self.actor_target, self.acting.clone());
-            self.actor_target = polyak_update(actor_target, &self.actor, tau);
+            self.heads.update_targets(self.config.tau);
         }
         losses
     }
 
     fn networks(&self) -> ActorCriticNetworks {
         ActorCriticNetworks {
-            actor: self.actor.clone(),
-            critics: self.critics.clone(),
+            actor: self.heads.actor.clone(),
+            critics: self.heads.critics.clone(),
         }
     }
 
@@ -700,7 +739,7 @@ impl Agent for ActorCritic {
                 let batch = self.replay.sample(self.config.batch_size);
                 losses.extend(self.gradient_step(&batch));
             }
-            self.acting = self.actor.valid();
+            self.heads.refresh_acting();
         }
         Ok(losses)
     }

@@ -30,7 +30,8 @@ use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::ddpg::{
-    ActionScaler, Actor, Exploration, critic_regression_loss, critic_target, smoothed_target_action,
+    ActionScaler, Actor, ActorAndCritics, Exploration, critic_regression_loss, critic_target,
+    smoothed_target_action,
 };
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{ReplayBatch, ReplayBuffer, Transition};
@@ -38,7 +39,7 @@ use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, in_range, positive};
 use crate::env::{Action, Env, standard_normal};
 use crate::error::{Error, Result, check_observation};
-use crate::nn::{Activation, MlpConfig, frozen_autodiff, hard_update, polyak_update, to_vec};
+use crate::nn::{Activation, MlpConfig, frozen_autodiff, polyak_update, to_vec};
 use crate::repr::score::{
     FourierHead, NoiseSchedule, ScoreBatch, ScoreModel, ScoreModelConfig, level_features,
 };
@@ -245,14 +246,8 @@ pub struct DiffSr {
     autodiff: Device,
     model: ScoreModel,
     model_ema: ScoreModel,
-    actor: Actor,
-    actor_target: Actor,
-    acting: Actor,
-    critics: FourierCritics,
-    critics_target: FourierCritics,
+    heads: ActorAndCritics<FourierCritics>,
     repr_optimizer: ModuleOptimizer,
-    actor_optimizer: ModuleOptimizer,
-    critic_optimizer: ModuleOptimizer,
     replay: ReplayBuffer,
     rng: Xoshiro256PlusPlus,
     updates: u64,
@@ -327,19 +322,12 @@ impl DiffSr {
             Some(n) => n,
             None => Self::init_networks(&config, obs_dim, act_dim, &autodiff),
         };
-        let adam = AdamConfig::new().with_epsilon(1e-8);
         Ok(Self {
             schedule: NoiseSchedule::vp(config.noise_levels),
             model_ema: n.model_ema.valid(),
             model: n.model,
-            actor_target: hard_update(&n.actor),
-            acting: n.actor.valid(),
-            actor: n.actor,
-            critics_target: hard_update(&n.critics),
-            critics: n.critics,
-            repr_optimizer: adam.init(),
-            actor_optimizer: adam.init(),
-            critic_optimizer: adam.init(),
+            heads: ActorAndCritics::new(n.actor, n.critics, 1e-8),
+            repr_optimizer: AdamConfig::new().with_epsilon(1e-8).init(),
             replay: ReplayBuffer::new(
                 config.buffer_size,
                 obs_dim,
@@ -375,7 +363,7 @@ impl DiffSr {
 
     /// The critics.
     pub fn critics(&self) -> &FourierCritics {
-        &self.critics
+        &self.heads.critics
     }
 
     /// The noise schedule.
@@ -410,7 +398,7 @@ impl DiffSr {
     pub fn policy(&self, observation: &[f32]) -> Result<Vec<f32>> {
         check_observation(observation, self.obs_dim)?;
         let x = self.tensor(observation, self.obs_dim, false);
-        Ok(to_vec(self.acting.forward(x)))
+        Ok(to_vec(self.heads.acting.forward(x)))
     }
 
     /// `ψ(s, a)` of the EMA representation for one observation and env action.
@@ -426,6 +414,7 @@ impl DiffSr {
         let psi = self.features(observation, action)?;
         let psi = self.tensor(&psi, self.config.feature_dim, false);
         Ok(self
+            .heads
             .critics
             .valid()
             .forward(psi)
@@ -486,11 +475,12 @@ impl DiffSr {
             .map(|e| e * self.config.target_policy_noise as f32)
             .collect();
         let next_action = smoothed_target_action(
-            self.actor_target.forward(next_obs.clone()),
+            self.heads.actor_target.forward(next_obs.clone()),
             self.tensor(&smoothing, m, false),
             self.config.target_noise_clip,
         );
         let next_q = self
+            .heads
             .critics_target
             .forward(self.model_ema.features(next_obs, next_action));
         let y = critic_target(
@@ -507,33 +497,23 @@ impl DiffSr {
                 self.tensor(&batch.actions, m, false),
             )
             .autodiff();
-        let critic_loss = critic_regression_loss(self.critics.forward(psi), &y);
-        let mut losses = vec![("critic", critic_loss.clone().into_scalar::<f32>() as f64)];
-        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critics);
-        let critics = std::mem::replace(&mut self.critics, self.critics_target.clone());
-        self.critics = self
-            .critic_optimizer
-            .step(self.config.learning_rate, critics, grads);
+        let critic_loss = critic_regression_loss(self.heads.critics.forward(psi), &y);
+        let critic_loss = self
+            .heads
+            .step_critics(critic_loss, self.config.learning_rate);
+        let mut losses = vec![("critic", critic_loss)];
 
         if self.updates.is_multiple_of(self.config.policy_delay) {
             let obs = self.tensor(&batch.observations, self.obs_dim, true);
             let frozen_model = frozen_autodiff(&self.model_ema);
-            let frozen_critics = self.critics.clone().no_grad();
-            let psi = frozen_model.features(obs.clone(), self.actor.forward(obs));
+            let frozen_critics = self.heads.critics.clone().no_grad();
+            let psi = frozen_model.features(obs.clone(), self.heads.actor.forward(obs));
             let actor_loss = frozen_critics.nets[0].forward(psi).mean().neg();
-            losses.push(("actor", actor_loss.clone().into_scalar::<f32>() as f64));
-            let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
-            let actor = std::mem::replace(&mut self.actor, self.actor_target.clone());
-            self.actor = self
-                .actor_optimizer
-                .step(self.config.learning_rate, actor, grads);
-            let tau = self.config.tau;
-            let ct = std::mem::replace(&mut self.critics_target, self.critics.valid());
-            self.critics_target = polyak_update(ct, &self.critics, tau);
-            let at = std::mem::replace(&mut self.actor_target, self.acting.clone());
-            self.actor_target = polyak_update(at, &self.actor, tau);
+            let actor_loss = self.heads.step_actor(actor_loss, self.config.learning_rate);
+            losses.push(("actor", actor_loss));
+            self.heads.update_targets(self.config.tau);
         }
-        self.acting = self.actor.valid();
+        self.heads.refresh_acting();
         losses
     }
 
@@ -541,8 +521,8 @@ impl DiffSr {
         DiffSrNetworks {
             model: self.model.clone(),
             model_ema: frozen_autodiff(&self.model_ema),
-            actor: self.actor.clone(),
-            critics: self.critics.clone(),
+            actor: self.heads.actor.clone(),
+            critics: self.heads.critics.clone(),
         }
     }
 

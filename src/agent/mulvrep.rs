@@ -30,7 +30,8 @@ use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
 use super::ddpg::{
-    ActionScaler, Actor, Exploration, critic_regression_loss, critic_target, smoothed_target_action,
+    ActionScaler, Actor, ActorAndCritics, Exploration, critic_regression_loss, critic_target,
+    smoothed_target_action,
 };
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{SequenceBatch, SequenceBuffer};
@@ -40,8 +41,7 @@ use crate::env::wrappers::HistoryLayout;
 use crate::env::{Action, Env, Space, standard_normal};
 use crate::error::{Error, Result, check_observation};
 use crate::nn::{
-    Activation, Mlp, MlpConfig, WindowEncoderConfig, frozen_autodiff, hard_update, polyak_update,
-    to_vec,
+    Activation, Mlp, MlpConfig, WindowEncoderConfig, frozen_autodiff, polyak_update, to_vec,
 };
 use crate::repr::elbo::{DiagGaussian, LatentModel, LatentModelConfig, SequenceTensors};
 use crate::train::noise::NoiseConfig;
@@ -277,14 +277,8 @@ pub struct MuLvRep {
     autodiff: Device,
     model: LatentModel,
     model_ema: LatentModel,
-    actor: Actor,
-    actor_target: Actor,
-    acting: Actor,
-    critics: LatentCritics,
-    critics_target: LatentCritics,
+    heads: ActorAndCritics<LatentCritics>,
     repr_optimizer: ModuleOptimizer,
-    actor_optimizer: ModuleOptimizer,
-    critic_optimizer: ModuleOptimizer,
     buffer: SequenceBuffer,
     rng: Xoshiro256PlusPlus,
     updates: u64,
@@ -389,7 +383,6 @@ impl MuLvRep {
             Some(n) => n,
             None => Self::init_networks(&config, layout, &autodiff),
         };
-        let adam = AdamConfig::new().with_epsilon(1e-8);
         let buffer = SequenceBuffer::new(
             config.buffer_size,
             config.window_len,
@@ -403,14 +396,8 @@ impl MuLvRep {
         Ok(Self {
             model_ema: n.model_ema.valid(),
             model: n.model,
-            actor_target: hard_update(&n.actor),
-            acting: n.actor.valid(),
-            actor: n.actor,
-            critics_target: hard_update(&n.critics),
-            critics: n.critics,
-            repr_optimizer: adam.init(),
-            actor_optimizer: adam.init(),
-            critic_optimizer: adam.init(),
+            heads: ActorAndCritics::new(n.actor, n.critics, 1e-8),
+            repr_optimizer: AdamConfig::new().with_epsilon(1e-8).init(),
             buffer,
             exploration: Exploration::new(
                 scaler,
@@ -470,7 +457,7 @@ impl MuLvRep {
     pub fn policy(&self, window: &[f32]) -> Result<Vec<f32>> {
         check_observation(window, self.layout.flat_dim())?;
         let x = self.tensor(window, self.layout.flat_dim(), false);
-        Ok(to_vec(self.acting.forward(self.model_ema.embed(x))))
+        Ok(to_vec(self.heads.acting.forward(self.model_ema.embed(x))))
     }
 
     /// The critics' values for one window and env action.
@@ -484,6 +471,7 @@ impl MuLvRep {
         );
         let prior = self.model_ema.prior(self.model_ema.embed(x), a);
         Ok(self
+            .heads
             .critics
             .valid()
             .forward(&prior)
@@ -552,11 +540,12 @@ impl MuLvRep {
             .map(|e| e * self.config.target_policy_noise as f32)
             .collect();
         let next_action = smoothed_target_action(
-            self.actor_target.forward(h_next.clone()),
+            self.heads.actor_target.forward(h_next.clone()),
             self.tensor(&smoothing, m, false),
             self.config.target_noise_clip,
         );
         let next_q = self
+            .heads
             .critics_target
             .forward(&self.model_ema.prior(h_next, next_action));
         let y = critic_target(
@@ -572,33 +561,23 @@ impl MuLvRep {
             mean: prior.mean.autodiff(),
             log_std: prior.log_std.autodiff(),
         };
-        let critic_loss = critic_regression_loss(self.critics.forward(&prior), &y);
-        let mut losses = vec![("critic", critic_loss.clone().into_scalar::<f32>() as f64)];
-        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critics);
-        let critics = std::mem::replace(&mut self.critics, self.critics_target.clone());
-        self.critics = self
-            .critic_optimizer
-            .step(self.config.learning_rate, critics, grads);
+        let critic_loss = critic_regression_loss(self.heads.critics.forward(&prior), &y);
+        let critic_loss = self
+            .heads
+            .step_critics(critic_loss, self.config.learning_rate);
+        let mut losses = vec![("critic", critic_loss)];
 
         if self.updates.is_multiple_of(self.config.policy_delay) {
             let h = h.autodiff();
             let frozen_model = frozen_autodiff(&self.model_ema);
-            let frozen_critics = self.critics.clone().no_grad();
-            let prior = frozen_model.prior(h.clone(), self.actor.forward(h));
+            let frozen_critics = self.heads.critics.clone().no_grad();
+            let prior = frozen_model.prior(h.clone(), self.heads.actor.forward(h));
             let actor_loss = frozen_critics.first(&prior).mean().neg();
-            losses.push(("actor", actor_loss.clone().into_scalar::<f32>() as f64));
-            let grads = GradientsParams::from_grads(actor_loss.backward(), &self.actor);
-            let actor = std::mem::replace(&mut self.actor, self.actor_target.clone());
-            self.actor = self
-                .actor_optimizer
-                .step(self.config.learning_rate, actor, grads);
-            let tau = self.config.tau;
-            let ct = std::mem::replace(&mut self.critics_target, self.critics.valid());
-            self.critics_target = polyak_update(ct, &self.critics, tau);
-            let at = std::mem::replace(&mut self.actor_target, self.acting.clone());
-            self.actor_target = polyak_update(at, &self.actor, tau);
+            let actor_loss = self.heads.step_actor(actor_loss, self.config.learning_rate);
+            losses.push(("actor", actor_loss));
+            self.heads.update_targets(self.config.tau);
         }
-        self.acting = self.actor.valid();
+        self.heads.refresh_acting();
         losses
     }
 
@@ -606,8 +585,8 @@ impl MuLvRep {
         MuLvRepNetworks {
             model: self.model.clone(),
             model_ema: frozen_autodiff(&self.model_ema),
-            actor: self.actor.clone(),
-            critics: self.critics.clone(),
+            actor: self.heads.actor.clone(),
+            critics: self.heads.critics.clone(),
         }
     }
 
