@@ -1,8 +1,7 @@
 //! DDPG and TD3: update isolation, the critic target against hand computation, exploration
 //! noise statistics, learning, determinism and the shipped models.
 
-use burn::module::{Module, ModuleVisitor, Param};
-use burn::tensor::{Device, Tensor, TensorData};
+mod common;
 use cinder::Error;
 use cinder::agent::ddpg::{critic_target, smoothed_target_action};
 use cinder::agent::{ActorCritic, ActorCriticConfig, Agent, Ddpg, Td3};
@@ -11,25 +10,7 @@ use cinder::env::make;
 use cinder::nn::to_vec;
 use cinder::train::evaluate;
 use cinder::train::noise::{GaussianNoise, NoiseConfig, OrnsteinUhlenbeckNoise};
-
-fn t2(values: &[f32], cols: usize, device: &Device) -> Tensor<2> {
-    Tensor::from_data(
-        TensorData::new(values.to_vec(), [values.len() / cols, cols]),
-        device,
-    )
-}
-
-struct Values(Vec<Vec<f32>>);
-impl ModuleVisitor for Values {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        self.0.push(to_vec(param.val()));
-    }
-}
-fn values<M: Module>(m: &M) -> Vec<Vec<f32>> {
-    let mut v = Values(Vec::new());
-    m.visit(&mut v);
-    v.0
-}
+use common::{t2, values};
 
 #[test]
 fn critic_target_takes_the_twin_minimum_and_respects_termination() {

@@ -1,9 +1,10 @@
 //! Diff-SR: the score-matching objective against its closed-form minimum on a linear-Gaussian
 //! transition, what ψ learns, update isolation, checkpoints and determinism.
 
-use burn::module::{Module, ModuleVisitor, Param};
+mod common;
+use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::Device;
 use cinder::agent::{Agent, DiffSr, DiffSrConfig};
 use cinder::config::Backend;
 use cinder::env::{make, standard_normal};
@@ -11,27 +12,9 @@ use cinder::nn::{Activation, to_vec};
 use cinder::repr::score::{
     NoiseSchedule, ScoreBatch, ScoreModel, ScoreModelConfig, gaussian_minimum, level_features,
 };
+use common::{t2, values};
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
-
-fn t2(values: &[f32], cols: usize, device: &Device) -> Tensor<2> {
-    Tensor::from_data(
-        TensorData::new(values.to_vec(), [values.len() / cols, cols]),
-        device,
-    )
-}
-
-struct Values(Vec<Vec<f32>>);
-impl ModuleVisitor for Values {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        self.0.push(to_vec(param.val()));
-    }
-}
-fn values<M: Module>(m: &M) -> Vec<Vec<f32>> {
-    let mut v = Values(Vec::new());
-    m.visit(&mut v);
-    v.0
-}
 
 #[test]
 fn the_vp_schedule_is_increasing_and_ends_near_pure_noise() {

@@ -1,7 +1,8 @@
 //! DQN: the TD target and loss against hand computation, update isolation, learning,
 //! determinism, both backends, and the shipped model.
 
-use burn::tensor::{Device, Tensor, TensorData};
+mod common;
+use burn::tensor::Device;
 use cinder::Error;
 use cinder::agent::dqn::{TdLoss, next_state_value, td_loss, td_target};
 use cinder::agent::{Agent, Dqn, DqnConfig};
@@ -9,13 +10,7 @@ use cinder::config::Backend;
 use cinder::env::make;
 use cinder::nn::to_vec;
 use cinder::train::{TrainConfig, Trainer, evaluate};
-
-fn t2(values: &[f32], cols: usize, device: &Device) -> Tensor<2> {
-    Tensor::from_data(
-        TensorData::new(values.to_vec(), [values.len() / cols, cols]),
-        device,
-    )
-}
+use common::t2;
 
 #[test]
 fn td_target_bootstraps_through_truncation_not_termination() {

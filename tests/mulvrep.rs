@@ -2,9 +2,10 @@
 //! synthetic linear-Gaussian POMDP, checkpoints, determinism, LV-Rep (L = 1) and the shipped
 //! model.
 
+mod common;
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::Device;
 use cinder::agent::{Agent, MuLvRep, MuLvRepConfig};
 use cinder::buffer::SequenceBuffer;
 use cinder::config::Backend;
@@ -15,15 +16,9 @@ use cinder::repr::elbo::{
     DiagGaussian, LatentModel, LatentModelConfig, SequenceTensors, gaussian_kl,
 };
 use cinder::train::evaluate;
+use common::t2;
 use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
-
-fn t2(values: &[f32], cols: usize, device: &Device) -> Tensor<2> {
-    Tensor::from_data(
-        TensorData::new(values.to_vec(), [values.len() / cols, cols]),
-        device,
-    )
-}
 
 #[test]
 fn diagonal_gaussian_kl_matches_the_closed_form_and_monte_carlo() {
