@@ -32,7 +32,7 @@ use rand::{Rng, RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
-use crate::buffer::{ReplayBatch, ReplayBuffer, Transition};
+use crate::buffer::{ReplayBatch, ReplayBuffer, Transition, tensor2};
 use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, in_range, merge_onto, positive};
 use crate::env::{Action, Env, Space, standard_normal};
@@ -583,10 +583,7 @@ impl ActorCritic {
         } else {
             &self.device
         };
-        Tensor::from_data(
-            TensorData::new(values.to_vec(), [values.len() / cols, cols]),
-            device,
-        )
+        tensor2(values.to_vec(), values.len() / cols, cols, device)
     }
 
     /// The critic update on one batch (scaled actions); returns the loss

@@ -24,7 +24,7 @@ use std::path::Path;
 
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -34,10 +34,10 @@ use super::ddpg::{
     smoothed_target_action,
 };
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
-use crate::buffer::{ReplayBatch, ReplayBuffer, Transition};
+use crate::buffer::{ReplayBatch, ReplayBuffer, Transition, tensor2};
 use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, in_range, positive};
-use crate::env::{Action, Env, standard_normal};
+use crate::env::{Action, Env, standard_normals};
 use crate::error::{Error, Result, check_observation};
 use crate::nn::{Activation, MlpConfig, frozen_autodiff, polyak_update, to_vec};
 use crate::repr::score::{
@@ -382,16 +382,7 @@ impl DiffSr {
         } else {
             &self.device
         };
-        Tensor::from_data(
-            TensorData::new(values.to_vec(), [values.len() / cols, cols]),
-            device,
-        )
-    }
-
-    fn normals(&mut self, n: usize) -> Vec<f32> {
-        (0..n)
-            .map(|_| standard_normal(&mut self.rng) as f32)
-            .collect()
+        tensor2(values.to_vec(), values.len() / cols, cols, device)
     }
 
     /// The actor's scaled action for one observation.
@@ -433,7 +424,7 @@ impl DiffSr {
             .collect();
         let levels: Vec<f32> = t.iter().map(|&i| self.schedule.levels[i] as f32).collect();
         let features: Vec<f32> = t.iter().flat_map(|&i| level_features(i + 1, dim)).collect();
-        let noise = self.normals(b * self.obs_dim);
+        let noise = standard_normals(&mut self.rng, b * self.obs_dim);
         ScoreBatch {
             states: self.tensor(&batch.observations, self.obs_dim, true),
             actions: self.tensor(&batch.actions, self.act_dim, true),
@@ -469,8 +460,7 @@ impl DiffSr {
         self.updates += 1;
         let (b, m) = (batch.size, self.act_dim);
         let next_obs = self.tensor(&batch.next_observations, self.obs_dim, false);
-        let smoothing: Vec<f32> = self
-            .normals(b * m)
+        let smoothing: Vec<f32> = standard_normals(&mut self.rng, b * m)
             .into_iter()
             .map(|e| e * self.config.target_policy_noise as f32)
             .collect();

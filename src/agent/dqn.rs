@@ -27,7 +27,7 @@ use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss, ObservationEncoder};
-use crate::buffer::{ReplayBatch, ReplayBuffer, Transition};
+use crate::buffer::{ReplayBatch, ReplayBuffer, Transition, tensor2};
 use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, in_range, positive};
 use crate::env::{Action, Env, Space};
@@ -425,10 +425,7 @@ impl Dqn {
         } else {
             &self.device
         };
-        Tensor::from_data(
-            TensorData::new(values.to_vec(), [values.len() / cols, cols]),
-            device,
-        )
+        tensor2(values.to_vec(), values.len() / cols, cols, device)
     }
 
     /// One gradient step on `batch` given the next-state values `V(x')` (`[batch, 1]`);

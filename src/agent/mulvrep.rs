@@ -34,11 +34,11 @@ use super::ddpg::{
     smoothed_target_action,
 };
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
-use crate::buffer::{SequenceBatch, SequenceBuffer};
+use crate::buffer::{SequenceBatch, SequenceBuffer, tensor2};
 use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, in_range, positive};
 use crate::env::wrappers::HistoryLayout;
-use crate::env::{Action, Env, Space, standard_normal};
+use crate::env::{Action, Env, Space, standard_normals};
 use crate::error::{Error, Result, check_observation};
 use crate::nn::{
     Activation, Mlp, MlpConfig, WindowEncoderConfig, frozen_autodiff, polyak_update, to_vec,
@@ -349,9 +349,7 @@ impl MuLvRep {
             .init(&mut rng, device),
         };
         let w = MlpConfig::new(config.latent_dim, &config.critic_arch, 1, Activation::Relu);
-        let noise: Vec<f32> = (0..config.num_noise * config.latent_dim)
-            .map(|_| standard_normal(&mut rng) as f32)
-            .collect();
+        let noise = standard_normals(&mut rng, config.num_noise * config.latent_dim);
         let critics = LatentCritics {
             nets: (0..2).map(|_| w.init(&mut rng, device)).collect(),
             noise: Param::from_tensor(Tensor::from_data(
@@ -441,16 +439,7 @@ impl MuLvRep {
         } else {
             &self.device
         };
-        Tensor::from_data(
-            TensorData::new(values.to_vec(), [values.len() / cols, cols]),
-            device,
-        )
-    }
-
-    fn normals(&mut self, n: usize) -> Vec<f32> {
-        (0..n)
-            .map(|_| standard_normal(&mut self.rng) as f32)
-            .collect()
+        tensor2(values.to_vec(), values.len() / cols, cols, device)
     }
 
     /// The actor's scaled action for one window.
@@ -506,7 +495,7 @@ impl MuLvRep {
     /// One ELBO step on a batch; returns (loss, reconstruction, KL).
     pub fn representation_step(&mut self, batch: &SequenceBatch) -> (f64, f64, f64) {
         let tensors = self.batch_tensors(batch, true);
-        let eps = self.normals(batch.size * self.config.latent_dim);
+        let eps = standard_normals(&mut self.rng, batch.size * self.config.latent_dim);
         let eps = self.tensor(&eps, self.config.latent_dim, true);
         let terms = self.model.elbo(&tensors, eps);
         let values = (
@@ -534,8 +523,7 @@ impl MuLvRep {
         let h = self.model_ema.embed(windows);
         let h_next = self.model_ema.embed(next_windows);
 
-        let smoothing: Vec<f32> = self
-            .normals(b * m)
+        let smoothing: Vec<f32> = standard_normals(&mut self.rng, b * m)
             .into_iter()
             .map(|e| e * self.config.target_policy_noise as f32)
             .collect();

@@ -157,6 +157,11 @@ pub fn standard_normal(rng: &mut impl rand::Rng) -> f64 {
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
+/// `n` standard-normal draws as `f32` (network noise, smoothing noise), in draw order.
+pub fn standard_normals(rng: &mut impl rand::Rng, n: usize) -> Vec<f32> {
+    (0..n).map(|_| standard_normal(rng) as f32).collect()
+}
+
 impl fmt::Display for Space {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
