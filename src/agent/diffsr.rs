@@ -394,16 +394,19 @@ impl DiffSr {
 
     /// `ψ(s, a)` of the EMA representation for one observation and env action.
     pub fn features(&self, observation: &[f32], action: &[f32]) -> Result<Vec<f32>> {
+        Ok(to_vec(self.ema_features(observation, action)?))
+    }
+
+    fn ema_features(&self, observation: &[f32], action: &[f32]) -> Result<Tensor<2>> {
         check_observation(observation, self.obs_dim)?;
         let x = self.tensor(observation, self.obs_dim, false);
         let a = self.tensor(&self.exploration.scaler.scale(action), self.act_dim, false);
-        Ok(to_vec(self.model_ema.features(x, a)))
+        Ok(self.model_ema.features(x, a))
     }
 
     /// The critics' values for one observation and env action.
     pub fn q_values(&self, observation: &[f32], action: &[f32]) -> Result<Vec<f32>> {
-        let psi = self.features(observation, action)?;
-        let psi = self.tensor(&psi, self.config.feature_dim, false);
+        let psi = self.ema_features(observation, action)?;
         Ok(self
             .heads
             .critics
