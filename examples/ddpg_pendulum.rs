@@ -22,6 +22,7 @@ fn main() -> cinder::Result<()> {
         eval_freq: 2_000,
         eval_episodes: 10,
         progress: true,
+        ..TrainConfig::default()
     };
     let report = Trainer::new(train)
         .run_dir("runs/example-ddpg")

@@ -25,6 +25,7 @@ fn main() -> cinder::Result<()> {
         eval_freq: 5_000,
         eval_episodes: 10,
         progress: true,
+        ..TrainConfig::default()
     };
     let report = Trainer::new(train)
         .run_dir("runs/example-dqn")

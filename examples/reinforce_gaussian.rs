@@ -20,6 +20,7 @@ fn main() -> cinder::Result<()> {
         eval_freq: 10_000,
         eval_episodes: 10,
         progress: true,
+        ..TrainConfig::default()
     };
     Trainer::new(train)
         .run_dir("runs/example-reinforce-gaussian")

@@ -204,7 +204,38 @@ impl Checkpoint {
             path: path.to_path_buf(),
             message: e.to_string(),
         };
-        SafeTensors::deserialize(&bytes).map_err(corrupt)?;
+        let tensors = SafeTensors::deserialize(&bytes).map_err(corrupt)?;
+        // Every network cinder writes is f32; another dtype would be reinterpreted (or trip an
+        // assertion in the backend) when loaded.
+        if let Some((name, view)) = tensors
+            .tensors()
+            .into_iter()
+            .find(|(_, v)| v.dtype() != safetensors::Dtype::F32)
+        {
+            return Err(CheckpointError::Architecture {
+                path: path.to_path_buf(),
+                message: format!(
+                    "tensor `{name}` is stored as {:?}; cinder checkpoints hold F32 tensors \
+                     (in NumPy: .astype(np.float32))",
+                    view.dtype()
+                ),
+            });
+        }
+        // NaN or infinite weights (a diverged run) would act silently with NaN outputs.
+        if let Some(name) = tensors.tensors().into_iter().find_map(|(name, v)| {
+            let finite = v
+                .data()
+                .chunks_exact(4)
+                .all(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]).is_finite());
+            (!finite).then_some(name)
+        }) {
+            return Err(CheckpointError::Architecture {
+                path: path.to_path_buf(),
+                message: format!(
+                    "tensor `{name}` holds NaN or infinite values (the run diverged?)"
+                ),
+            });
+        }
         let (_, header) = SafeTensors::read_metadata(&bytes).map_err(corrupt)?;
         let entries: BTreeMap<String, String> = header
             .metadata()

@@ -207,6 +207,86 @@ pub fn positive(field: &str, value: f64) -> Result<(), ConfigError> {
     }
 }
 
+/// The most parameters one network may have: 2²⁸ f32 values (1 GiB).
+pub const MAX_PARAMETERS: usize = 1 << 28;
+/// The most f32 values a replay buffer may hold when full: 2³² (16 GiB).
+pub const MAX_BUFFER_VALUES: usize = 1 << 32;
+/// The largest minibatch.
+pub const MAX_BATCH: usize = 1 << 16;
+
+/// Checks that an MLP `input → hidden… → output` has at most [`MAX_PARAMETERS`] parameters and
+/// no zero width (a size read from a file must not exhaust memory).
+pub fn network_size(
+    field: &str,
+    input: usize,
+    hidden: &[usize],
+    output: usize,
+) -> Result<(), ConfigError> {
+    let invalid = |message: String| ConfigError::Invalid {
+        field: field.into(),
+        message,
+    };
+    if hidden.contains(&0) {
+        return Err(invalid("layer widths must be positive".into()));
+    }
+    let mut widths = vec![input];
+    widths.extend(hidden);
+    widths.push(output);
+    let params = widths.windows(2).try_fold(0usize, |total, w| {
+        w[0].checked_add(1)
+            .and_then(|fan_in| fan_in.checked_mul(w[1]))
+            .and_then(|layer| total.checked_add(layer))
+    });
+    match params {
+        Some(n) if n <= MAX_PARAMETERS => Ok(()),
+        _ => Err(invalid(format!(
+            "{widths:?} has more than the {MAX_PARAMETERS} parameters one network may have"
+        ))),
+    }
+}
+
+/// Checks a replay capacity of `capacity` rows of `row_values` f32 values against
+/// [`MAX_BUFFER_VALUES`], and that a minibatch of `batch_size` fits it.
+pub fn buffer_size(
+    capacity: usize,
+    row_values: usize,
+    batch_size: usize,
+) -> Result<(), ConfigError> {
+    if capacity
+        .checked_mul(row_values)
+        .is_none_or(|n| n > MAX_BUFFER_VALUES)
+    {
+        return Err(ConfigError::Invalid {
+            field: "buffer_size".into(),
+            message: format!(
+                "{capacity} transitions of {row_values} values exceed the {MAX_BUFFER_VALUES} \
+                 values (16 GiB) a replay buffer may hold"
+            ),
+        });
+    }
+    if batch_size > capacity || batch_size > MAX_BATCH {
+        return Err(ConfigError::Invalid {
+            field: "batch_size".into(),
+            message: format!(
+                "{batch_size} must be at most buffer_size ({capacity}) and at most {MAX_BATCH}"
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// Checks `0 < value ≤ 1` (an averaging coefficient such as τ).
+pub fn fraction(field: &str, value: f64) -> Result<(), ConfigError> {
+    if value > 0.0 && value <= 1.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid {
+            field: field.into(),
+            message: format!("must be in (0, 1], got {value}"),
+        })
+    }
+}
+
 /// Checks `low ≤ value ≤ high`.
 pub fn in_range(field: &str, value: f64, low: f64, high: f64) -> Result<(), ConfigError> {
     if (low..=high).contains(&value) {
@@ -242,4 +322,17 @@ pub fn merge_onto<T: Serialize + DeserializeOwned>(
         base.insert(key.clone(), value.clone());
     }
     parse_table(&base, source_name)
+}
+
+/// Parses a comma-separated list of numbers (as `cinder act --obs 0.1,0.2` takes); `field`
+/// names the option in errors.
+pub fn parse_floats(text: &str, field: &str) -> Result<Vec<f32>, ConfigError> {
+    text.split(',')
+        .map(|s| {
+            s.trim().parse::<f32>().map_err(|_| ConfigError::Invalid {
+                field: field.into(),
+                message: format!("`{s}` is not a number"),
+            })
+        })
+        .collect()
 }

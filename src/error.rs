@@ -61,6 +61,26 @@ pub enum Error {
     /// A plot could not be drawn.
     #[error("plot: {0}")]
     Plot(String),
+    /// The agent does not implement resumable checkpoints.
+    #[error("`{algorithm}` agents cannot be checkpointed for resuming")]
+    ResumeUnsupported {
+        /// Algorithm id.
+        algorithm: String,
+    },
+    /// A run could not be checkpointed or resumed.
+    #[error("cannot resume: {0}")]
+    Resume(String),
+    /// Training was stopped by a signal after writing a checkpoint.
+    #[error("interrupted at step {step}{}", match .run_dir {
+        Some(dir) => format!("; resume with `cinder train --resume {}`", dir.display()),
+        None => String::new(),
+    })]
+    Interrupted {
+        /// The last env step taken.
+        step: u64,
+        /// The run directory holding the checkpoint, if the run had one.
+        run_dir: Option<std::path::PathBuf>,
+    },
 }
 
 /// `Result` with the crate's [`Error`].

@@ -3,6 +3,8 @@
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use serde_json::json;
@@ -11,6 +13,7 @@ use cinder::agent::{self, ALGORITHMS};
 use cinder::config::{Backend, Preset};
 use cinder::env::{self, golden, make_from_spec};
 use cinder::plot::{self, CurveKind, PlotOptions};
+use cinder::train::resume::RunSettings;
 use cinder::train::{TrainConfig, Trainer, evaluate};
 use cinder::{Error, checkpoint};
 
@@ -48,9 +51,9 @@ enum Command {
         /// Run directory (default: runs/<algo>-<env>-s<seed>).
         #[arg(long)]
         out: Option<PathBuf>,
-        /// CPU backend.
-        #[arg(long, default_value = "flex")]
-        backend: String,
+        /// CPU backend (default flex).
+        #[arg(long)]
+        backend: Option<String>,
         /// Evaluate every N steps (overrides the preset; 0 = only at the end).
         #[arg(long)]
         eval_freq: Option<u64>,
@@ -61,6 +64,24 @@ enum Command {
         /// Hide the progress bar.
         #[arg(long)]
         no_progress: bool,
+        /// Write a resumable checkpoint every N env steps (0: only when stopped by Ctrl-C or
+        /// SIGTERM; default 10000, or the preset's).
+        #[arg(long)]
+        checkpoint_freq: Option<u64>,
+        /// Include the replay buffer in checkpoints (replay.safetensors): a resumed run is then
+        /// bit-identical to an uninterrupted one.
+        #[arg(long)]
+        save_replay: bool,
+        /// Replace an earlier run in the run directory.
+        #[arg(long)]
+        overwrite: bool,
+        /// Continue the run in this directory from its last checkpoint; its settings are in the
+        /// directory, so no other option is needed.
+        #[arg(long, conflicts_with_all = [
+            "algo", "env", "preset", "steps", "seed", "out", "backend", "eval_freq", "window",
+            "checkpoint_freq", "save_replay", "overwrite",
+        ])]
+        resume: Option<PathBuf>,
     },
     /// Evaluate a checkpoint on its env; prints one JSON line.
     Eval {
@@ -187,7 +208,7 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e}");
-            ExitCode::from(2)
+            ExitCode::from(EXIT_ERROR)
         }
     }
 }
@@ -232,88 +253,104 @@ fn run(command: Command) -> Result<ExitCode, Error> {
             eval_freq,
             window,
             no_progress,
+            checkpoint_freq,
+            save_replay,
+            overwrite,
+            resume,
         } => {
-            let device = backend(&backend_name)?.device();
-            let preset = match preset {
-                Some(path) => {
-                    let mut p = Preset::from_file(&path)?;
-                    if let Some(a) = algo.filter(|a| *a != p.algo) {
-                        return Err(cinder::config::ConfigError::Invalid {
-                            field: "algo".into(),
-                            message: format!("--algo {a} contradicts the preset's algo {}", p.algo),
-                        }
-                        .into());
-                    }
-                    if let Some(e) = env {
-                        p.env = e;
-                    }
-                    p
-                }
+            let settings = match &resume {
+                Some(dir) => RunSettings::read(dir)?,
                 None => {
-                    let algo = algo.unwrap_or_else(|| "dqn".into());
-                    let env = env.unwrap_or_else(|| "CartPole-v1".into());
-                    match Preset::embedded(&algo, &env) {
-                        Ok(p) => p,
-                        Err(cinder::config::ConfigError::NoPreset { .. }) => {
-                            eprintln!("note: no preset for {algo} on {env}; using the defaults");
-                            Preset {
-                                algo: algo.clone(),
-                                env: env.clone(),
-                                train: TrainConfig::default(),
-                                agent: toml::Table::new(),
-                            }
-                        }
-                        Err(e) => return Err(e.into()),
-                    }
+                    let options = TrainOptions {
+                        algo,
+                        env,
+                        preset,
+                        steps,
+                        seed,
+                        backend: backend_name.unwrap_or_else(|| "flex".into()),
+                        eval_freq,
+                        window,
+                        checkpoint_freq,
+                        save_replay,
+                    };
+                    resolve_run(options)?
                 }
             };
-            let mut train = preset.train.clone();
-            if let Some(s) = steps {
-                train.total_steps = s;
-            }
-            if let Some(f) = eval_freq {
-                train.eval_freq = f;
-            }
-            train.progress = !no_progress;
-            let mut environment = env::make(&preset.env)?;
-            let needed = agent::required_window(&preset.algo, &preset.agent)?;
-            if let (Some(given), Some(needed)) = (window, needed)
-                && given != needed
-            {
-                return Err(cinder::config::ConfigError::Invalid {
-                    field: "window".into(),
-                    message: format!(
-                        "{} is configured for windows of {needed}, not {given}",
-                        preset.algo
-                    ),
-                }
-                .into());
-            }
-            if let Some(len) = window.or(needed) {
+            let out = match &resume {
+                Some(dir) => dir.clone(),
+                None => out.unwrap_or_else(|| {
+                    PathBuf::from("runs").join(format!(
+                        "{}-{}-s{}",
+                        settings.algo, settings.env, settings.seed
+                    ))
+                }),
+            };
+            let device = backend(&settings.backend)?.device();
+            let mut environment = env::make(&settings.env)?;
+            if let Some(len) = settings.window {
                 environment = Box::new(env::wrappers::HistoryWindow::new(environment, len)?);
             }
             let mut agent = agent::build(
-                &preset.algo,
-                &preset.agent,
-                seed,
+                &settings.algo,
+                &settings.agent,
+                Some(settings.seed),
                 environment.as_ref(),
                 &device,
             )?;
-            let seed = agent.seed();
-            let out = out.unwrap_or_else(|| {
-                PathBuf::from("runs").join(format!("{}-{}-s{seed}", preset.algo, preset.env))
-            });
-            let report = Trainer::new(train)
-                .run_dir(&out)
-                .run(agent.as_mut(), environment.as_mut())?;
+            if resume.is_none() {
+                let existing = cinder::train::resume::run_files(&out);
+                if !existing.is_empty() {
+                    if !overwrite {
+                        return Err(cinder::config::ConfigError::Invalid {
+                            field: "out".into(),
+                            message: format!(
+                                "{} already holds a run ({}); pass --overwrite to replace it or \
+                                 `--resume {}` to continue it",
+                                out.display(),
+                                existing
+                                    .iter()
+                                    .filter_map(|p| p.file_name())
+                                    .map(|n| n.to_string_lossy().into_owned())
+                                    .collect::<Vec<_>>()
+                                    .join(", "),
+                                out.display()
+                            ),
+                        }
+                        .into());
+                    }
+                    cinder::train::resume::remove_run_files(&out)?;
+                }
+                settings.write(&out)?;
+            }
+            let mut train = settings.train.clone();
+            train.progress = !no_progress;
+            let stop = stop_on_signals();
+            let mut trainer = Trainer::new(train).run_dir(&out);
+            if let Some(flag) = stop {
+                trainer = trainer.stop_flag(flag);
+            }
+            let outcome = match resume {
+                Some(_) => trainer.resume(agent.as_mut(), environment.as_mut()),
+                None => trainer.run(agent.as_mut(), environment.as_mut()),
+            };
+            let report = match outcome {
+                Ok(report) => report,
+                Err(e @ Error::Interrupted { .. }) => {
+                    // Keep the current policy beside the resumable checkpoint.
+                    agent.save(&out.join(cinder::train::FINAL_CHECKPOINT))?;
+                    eprintln!("{e}");
+                    return Ok(ExitCode::from(EXIT_INTERRUPTED));
+                }
+                Err(e) => return Err(e),
+            };
             let eval = report.final_eval.as_ref();
             println!(
                 "{}",
                 json!({
-                    "algo": preset.algo,
-                    "env": preset.env,
-                    "seed": seed,
-                    "backend": backend_name,
+                    "algo": settings.algo,
+                    "env": settings.env,
+                    "seed": settings.seed,
+                    "backend": settings.backend,
                     "steps": report.steps,
                     "episodes": report.episodes,
                     "wall_time_s": report.wall_time_s,
@@ -335,6 +372,13 @@ fn run(command: Command) -> Result<ExitCode, Error> {
             stochastic,
             backend: backend_name,
         } => {
+            if !(1..=MAX_EVAL_EPISODES).contains(&episodes) {
+                return Err(cinder::config::ConfigError::Invalid {
+                    field: "episodes".into(),
+                    message: format!("{episodes} is not in 1..={MAX_EVAL_EPISODES}"),
+                }
+                .into());
+            }
             let device = backend(&backend_name)?.device();
             let mut agent = agent::load(&checkpoint, &device)?;
             let spec = checkpoint::Checkpoint::read(&checkpoint)?
@@ -370,7 +414,7 @@ fn run(command: Command) -> Result<ExitCode, Error> {
         } => {
             let device = backend(&backend_name)?.device();
             let mut agent = agent::load(&checkpoint, &device)?;
-            let observation = parse_floats(&obs)?;
+            let observation = cinder::config::parse_floats(&obs, "obs")?;
             let info = agent.inspect(&observation)?;
             println!("{}", serde_json::to_string(&info).expect("serialisable"));
             Ok(ExitCode::SUCCESS)
@@ -380,6 +424,21 @@ fn run(command: Command) -> Result<ExitCode, Error> {
             torch_layout,
             output,
         } => {
+            let same_file = match (checkpoint.canonicalize(), output.canonicalize()) {
+                (Ok(a), Ok(b)) => a == b,
+                _ => false,
+            };
+            if same_file && torch_layout {
+                return Err(cinder::config::ConfigError::Invalid {
+                    field: "output".into(),
+                    message: format!(
+                        "{} is the checkpoint itself: a PyTorch-layout export cannot be loaded \
+                         back by cinder, so it must not replace the original; choose another -o",
+                        output.display()
+                    ),
+                }
+                .into());
+            }
             let agent = agent::load(&checkpoint, &Backend::default().device())?;
             if torch_layout {
                 agent.save_torch_layout(&output)?;
@@ -418,23 +477,25 @@ fn run(command: Command) -> Result<ExitCode, Error> {
             Ok(ExitCode::SUCCESS)
         }
         Command::CheckEnv { traces } => {
-            let mut ok = true;
+            let (mut mismatch, mut unreadable) = (false, false);
             for path in &traces {
                 match golden::check_file(path) {
                     Ok(report) => {
-                        ok &= report.passed();
+                        mismatch |= !report.passed();
                         println!("{}", serde_json::to_string(&report).expect("serialisable"));
                     }
                     Err(e) => {
-                        ok = false;
+                        unreadable = true;
                         println!("{}", json!({ "file": path, "error": e.to_string() }));
                     }
                 }
             }
-            Ok(if ok {
-                ExitCode::SUCCESS
+            Ok(if unreadable {
+                ExitCode::from(EXIT_UNREADABLE_TRACE)
+            } else if mismatch {
+                ExitCode::from(EXIT_MISMATCH)
             } else {
-                ExitCode::from(1)
+                ExitCode::SUCCESS
             })
         }
         Command::Plot {
@@ -528,22 +589,158 @@ fn run(command: Command) -> Result<ExitCode, Error> {
     }
 }
 
+/// The `train` options that choose a run (everything but where it goes).
+struct TrainOptions {
+    algo: Option<String>,
+    env: Option<String>,
+    preset: Option<PathBuf>,
+    steps: Option<u64>,
+    seed: Option<u64>,
+    backend: String,
+    eval_freq: Option<u64>,
+    window: Option<usize>,
+    checkpoint_freq: Option<u64>,
+    save_replay: bool,
+}
+
+/// Default checkpoint interval of `cinder train`, in env steps.
+const DEFAULT_CHECKPOINT_FREQ: u64 = 10_000;
+
+/// The run's settings from the preset (given, embedded or defaults) and the overrides.
+fn resolve_run(o: TrainOptions) -> Result<RunSettings, Error> {
+    backend(&o.backend)?;
+    let preset = match o.preset {
+        Some(path) => {
+            let mut p = Preset::from_file(&path)?;
+            if let Some(a) = o.algo.filter(|a| *a != p.algo) {
+                return Err(cinder::config::ConfigError::Invalid {
+                    field: "algo".into(),
+                    message: format!("--algo {a} contradicts the preset's algo {}", p.algo),
+                }
+                .into());
+            }
+            if let Some(e) = o.env {
+                p.env = e;
+            }
+            p
+        }
+        None => {
+            let algo = o.algo.unwrap_or_else(|| "dqn".into());
+            let env = o.env.unwrap_or_else(|| "CartPole-v1".into());
+            match Preset::embedded(&algo, &env) {
+                Ok(p) => p,
+                Err(cinder::config::ConfigError::NoPreset { .. }) => {
+                    eprintln!("note: no preset for {algo} on {env}; using the defaults");
+                    Preset {
+                        algo: algo.clone(),
+                        env: env.clone(),
+                        train: TrainConfig {
+                            checkpoint_freq: DEFAULT_CHECKPOINT_FREQ,
+                            ..TrainConfig::default()
+                        },
+                        agent: toml::Table::new(),
+                    }
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
+    };
+    let mut train = preset.train.clone();
+    if let Some(s) = o.steps {
+        train.total_steps = s;
+    }
+    if train.total_steps == 0 {
+        return Err(cinder::config::ConfigError::Invalid {
+            field: "steps".into(),
+            message: "a run needs at least one env step".into(),
+        }
+        .into());
+    }
+    if let Some(f) = o.eval_freq {
+        train.eval_freq = f;
+    }
+    train.checkpoint_freq = o.checkpoint_freq.unwrap_or(if train.checkpoint_freq > 0 {
+        train.checkpoint_freq
+    } else {
+        DEFAULT_CHECKPOINT_FREQ
+    });
+    train.save_replay |= o.save_replay;
+    let needed = agent::required_window(&preset.algo, &preset.agent)?;
+    if let (Some(given), Some(needed)) = (o.window, needed)
+        && given != needed
+    {
+        return Err(cinder::config::ConfigError::Invalid {
+            field: "window".into(),
+            message: format!(
+                "{} is configured for windows of {needed}, not {given}",
+                preset.algo
+            ),
+        }
+        .into());
+    }
+    let seed = match o.seed {
+        Some(s) => s,
+        None => match preset.agent.get("seed") {
+            Some(toml::Value::Integer(s)) => {
+                u64::try_from(*s).map_err(|_| cinder::config::ConfigError::Invalid {
+                    field: "seed".into(),
+                    message: format!("{s} is negative"),
+                })?
+            }
+            Some(other) => {
+                return Err(cinder::config::ConfigError::Invalid {
+                    field: "seed".into(),
+                    message: format!("{other} is not an integer"),
+                }
+                .into());
+            }
+            None => 0,
+        },
+    };
+    Ok(RunSettings {
+        algo: preset.algo,
+        env: preset.env,
+        window: o.window.or(needed),
+        backend: o.backend,
+        seed,
+        train,
+        agent: preset.agent,
+    })
+}
+
+/// The most episodes `cinder eval` runs (each episode's return is kept in memory).
+const MAX_EVAL_EPISODES: usize = 10_000_000;
+
+/// Exit status of a command that failed (clap's usage errors are 2).
+const EXIT_ERROR: u8 = 1;
+/// Exit status of `check-env` when a trace does not match.
+const EXIT_MISMATCH: u8 = 1;
+/// Exit status of `check-env` when a trace file could not be read or parsed.
+const EXIT_UNREADABLE_TRACE: u8 = 3;
+/// Exit status after Ctrl-C or SIGTERM (the shell's 128 + SIGINT).
+const EXIT_INTERRUPTED: u8 = 130;
+
+/// A flag that SIGINT and SIGTERM set, so training stops after the current step with a
+/// checkpoint; a second signal exits at once (the last complete checkpoint stays intact, as
+/// every write is atomic). `None` if the handlers could not be installed.
+fn stop_on_signals() -> Option<Arc<AtomicBool>> {
+    let flag = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        // Registered first, so it sees the flag as the previous signal left it.
+        signal_hook::flag::register_conditional_shutdown(
+            signal,
+            i32::from(EXIT_INTERRUPTED),
+            Arc::clone(&flag),
+        )
+        .ok()?;
+        signal_hook::flag::register(signal, Arc::clone(&flag)).ok()?;
+    }
+    Some(flag)
+}
+
 fn run_name(path: &Path) -> String {
     path.parent()
         .and_then(|p| p.file_name())
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| path.display().to_string())
-}
-
-fn parse_floats(text: &str) -> Result<Vec<f32>, Error> {
-    text.split(',')
-        .map(|s| {
-            s.trim().parse::<f32>().map_err(|_| {
-                Error::Config(cinder::config::ConfigError::Invalid {
-                    field: "obs".into(),
-                    message: format!("`{s}` is not a number"),
-                })
-            })
-        })
-        .collect()
 }

@@ -171,8 +171,10 @@ fn actions_are_scaled_to_the_box_bounds() {
 
 #[test]
 fn short_runs_clearly_beat_random_and_repeat_exactly() {
-    // Seeds 0-3 reach -170..-177 (DDPG, 6k steps) and -181..-290 (TD3, 8k) here.
-    for (algo, steps) in [("ddpg", 6_000), ("td3", 8_000)] {
+    // DDPG at 6k steps: -170..-174 on seeds 0-5. TD3 at 8k: -181..-201 on seeds 0 and 2-5,
+    // but seed 1 (this test's) is still at -918 with the AVX-512 GEMM kernels (another
+    // summation order than AVX2's); at 10k it reaches -175, so TD3 gets 10k here.
+    for (algo, steps) in [("ddpg", 6_000), ("td3", 10_000)] {
         let mut env = make("Pendulum-v1").unwrap();
         let mut agent = pendulum_agent(algo, quick(algo, 1));
         agent.learn(env.as_mut(), steps).unwrap();

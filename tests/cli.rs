@@ -83,7 +83,7 @@ fn check_env_fails_on_a_tampered_trace() {
     std::fs::write(&path, "{}").unwrap();
     assert_eq!(
         cinder(&["check-env", path.to_str().unwrap()]).status.code(),
-        Some(1)
+        Some(3)
     );
 }
 
@@ -131,7 +131,7 @@ fn random_agent_trains_evaluates_and_acts_end_to_end() {
     let a = act["action"][0].as_f64().unwrap();
     assert!((-2.0..=2.0).contains(&a));
     let out = cinder(&["act", ckpt.to_str().unwrap(), "--obs", "1,0"]);
-    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("expects 3"));
 }
 
@@ -200,7 +200,7 @@ fn unknown_ids_list_the_valid_ones() {
         "10",
         "--no-progress",
     ]);
-    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains("unknown algorithm `ppo`") && err.contains("dqn") && err.contains("random"),
@@ -215,7 +215,7 @@ fn unknown_ids_list_the_valid_ones() {
         "--steps",
         "10",
     ]);
-    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains("Hopper-v5") && err.contains("CartPole-v1"),
@@ -224,7 +224,7 @@ fn unknown_ids_list_the_valid_ones() {
     let out = cinder(&["train", "--backend", "cuda", "--steps", "10"]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("flex or ndarray"));
     let out = cinder(&["eval", "/nonexistent.safetensors"]);
-    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(out.status.code(), Some(1));
 }
 
 #[test]
@@ -307,7 +307,7 @@ fn plot_draws_svg_and_png() {
         "-o",
         d.join("x.gif").to_str().unwrap(),
     ]);
-    assert_eq!(out.status.code(), Some(2));
+    assert_eq!(out.status.code(), Some(1));
 }
 
 #[test]
@@ -340,4 +340,151 @@ fn qlearning_trains_and_evaluates_taxi_from_the_cli() {
     assert!(eval["mean"].as_f64().unwrap() > 7.0, "{eval}");
     let act = json_line(&cinder(&["act", ckpt.to_str().unwrap(), "--obs", "328"]));
     assert_eq!(act["q_values"].as_array().unwrap().len(), 6);
+}
+
+/// Starts `cinder train` into `out` and waits until `ready(out)` holds (or panics after 120 s).
+fn start_training(args: &[&str], ready: impl Fn() -> bool) -> std::process::Child {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_cinder"))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    while !ready() {
+        if let Ok(Some(status)) = child.try_wait() {
+            panic!("training ended before the signal: {status}");
+        }
+        assert!(
+            start.elapsed().as_secs() < 120,
+            "training never became ready"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child
+}
+
+fn signal(child: &std::process::Child, name: &str) {
+    let status = Command::new("kill")
+        .args([format!("-{name}"), child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+}
+
+fn latest_step(run: &std::path::Path) -> u64 {
+    let text = std::fs::read_to_string(run.join("resume.json")).unwrap();
+    serde_json::from_str::<serde_json::Value>(&text).unwrap()["step"]
+        .as_u64()
+        .unwrap()
+}
+
+#[test]
+fn sigint_checkpoints_and_resume_finishes_the_run() {
+    let d = tmp("sigint");
+    let run = d.join("run");
+    let metrics = run.join("metrics.csv");
+    let has_rows = || std::fs::read_to_string(&metrics).is_ok_and(|t| t.lines().count() > 20);
+    let args = [
+        "train",
+        "--steps",
+        "30000",
+        "--out",
+        run.to_str().unwrap(),
+        "--no-progress",
+        "--checkpoint-freq",
+        "0",
+    ];
+    let child = start_training(&args, has_rows);
+    signal(&child, "INT");
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(130));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--resume") && err.contains("interrupted at step"),
+        "{err}"
+    );
+    let stopped_at = latest_step(&run);
+    assert!((1..30000).contains(&stopped_at), "{stopped_at}");
+    assert!(run.join("model.safetensors").exists());
+
+    // Training into the same directory again is refused: it would overwrite the run.
+    let again = cinder(&args);
+    assert_eq!(again.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&again.stderr).contains("--overwrite"));
+
+    let out = cinder(&["train", "--resume", run.to_str().unwrap(), "--no-progress"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(json_line(&out)["steps"], 30000);
+    let steps: Vec<u64> = std::fs::read_to_string(&metrics)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
+        .collect();
+    assert!(
+        steps.windows(2).all(|w| w[0] <= w[1]),
+        "metrics rows out of order"
+    );
+    assert_eq!(*steps.last().unwrap(), 30000);
+}
+
+#[test]
+fn a_second_sigint_exits_at_once_and_leaves_the_last_checkpoint_readable() {
+    let d = tmp("sigint2");
+    let run = d.join("run");
+    let has_checkpoint = || run.join("resume.json").exists();
+    let args = [
+        "train",
+        "--steps",
+        "50000",
+        "--out",
+        run.to_str().unwrap(),
+        "--no-progress",
+        "--checkpoint-freq",
+        "2000",
+        "--save-replay",
+    ];
+    let child = start_training(&args, has_checkpoint);
+    signal(&child, "INT");
+    signal(&child, "INT");
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(130));
+    let out = cinder(&["train", "--resume", run.to_str().unwrap(), "--no-progress"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn sigterm_stops_like_sigint() {
+    let d = tmp("sigterm");
+    let run = d.join("run");
+    let metrics = run.join("metrics.csv");
+    let has_rows = || std::fs::read_to_string(&metrics).is_ok_and(|t| t.lines().count() > 5);
+    let child = start_training(
+        &[
+            "train",
+            "--algo",
+            "td3",
+            "--env",
+            "Pendulum-v1",
+            "--steps",
+            "20000",
+            "--out",
+            run.to_str().unwrap(),
+            "--no-progress",
+        ],
+        has_rows,
+    );
+    signal(&child, "TERM");
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(130));
+    assert!(latest_step(&run) < 20000);
 }

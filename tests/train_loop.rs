@@ -70,7 +70,7 @@ fn metrics_and_checkpoints_land_in_the_run_directory() {
         total_steps: 3000,
         eval_freq: 1000,
         eval_episodes: 3,
-        progress: false,
+        ..TrainConfig::default()
     };
     let report = Trainer::new(config)
         .run_dir(&dir)

@@ -34,10 +34,13 @@ use serde::{Deserialize, Serialize};
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer, Transition};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, Preset, in_range, merge_onto, positive};
+use crate::config::{
+    ConfigError, Preset, buffer_size, fraction, in_range, merge_onto, network_size, positive,
+};
 use crate::env::{Action, Env, Space, standard_normal};
 use crate::error::{Error, Result, check_observation};
 use crate::nn::{Activation, FusedAdam, Mlp, MlpConfig, hard_update, polyak_update, to_vec};
+use crate::train::TrainingState;
 use crate::train::noise::{ActionNoise, NoiseConfig};
 
 /// Hyperparameters of DDPG and TD3 (one struct: TD3 is DDPG plus three options).
@@ -135,7 +138,7 @@ impl ActorCriticConfig {
         positive("train_freq", self.train_freq as f64)?;
         positive("policy_delay", self.policy_delay as f64)?;
         in_range("n_critics", self.n_critics as f64, 1.0, 8.0)?;
-        in_range("tau", self.tau, f64::MIN_POSITIVE, 1.0)?;
+        fraction("tau", self.tau)?;
         in_range("gamma", self.gamma, 0.0, 1.0)?;
         in_range(
             "target_policy_noise",
@@ -156,6 +159,14 @@ impl ActorCriticConfig {
             });
         }
         Ok(())
+    }
+
+    /// Checks that the networks and replay buffer for these observation and action sizes fit
+    /// in memory (sizes may come from a file).
+    pub fn check_sizes(&self, obs_dim: usize, act_dim: usize) -> Result<(), ConfigError> {
+        network_size("actor_arch", obs_dim, &self.actor_arch, 2 * act_dim)?;
+        network_size("critic_arch", obs_dim + act_dim, &self.critic_arch, 1)?;
+        buffer_size(self.buffer_size, 2 * obs_dim + act_dim + 3, self.batch_size)
     }
 }
 
@@ -347,6 +358,17 @@ impl Exploration {
         self.noise.reset();
     }
 
+    /// Adds the noise process (its random stream and, for Ornstein–Uhlenbeck, its state).
+    pub fn save_state(&self, state: &mut TrainingState) {
+        state.put_value("exploration.noise", &self.noise);
+    }
+
+    /// Restores what [`save_state`](Self::save_state) wrote.
+    pub fn load_state(&mut self, state: &TrainingState) -> Result<()> {
+        self.noise = state.value("exploration.noise")?;
+        Ok(())
+    }
+
     /// Checks a transition of `algorithm`'s agent (a continuous action, observations of
     /// `obs_dim` finite numbers), stores it in `replay` with its action scaled to `[-1, 1]`,
     /// and restarts the noise if the episode ended.
@@ -445,6 +467,30 @@ impl<C: Module> ActorAndCritics<C> {
     pub fn refresh_acting(&mut self) {
         self.acting = self.actor.valid();
     }
+
+    /// Adds the actor, critics, both targets and both optimisers' moments.
+    pub fn save_state(&self, state: &mut TrainingState) -> Result<()> {
+        state.put_module("actor", &self.actor)?;
+        state.put_module("actor_target", &self.actor_target)?;
+        state.put_module("critics", &self.critics)?;
+        state.put_module("critics_target", &self.critics_target)?;
+        state.put_optimizer("actor_optimizer", &self.actor_optimizer)?;
+        state.put_optimizer("critic_optimizer", &self.critic_optimizer)
+    }
+
+    /// Restores what [`save_state`](Self::save_state) wrote, into heads of the same
+    /// architecture.
+    pub fn load_state(&mut self, state: &TrainingState) -> Result<()> {
+        self.actor = state.module("actor", self.actor.clone())?;
+        self.actor_target = state.module("actor_target", self.actor_target.clone())?;
+        self.critics = state.module("critics", self.critics.clone())?;
+        self.critics_target = state.module("critics_target", self.critics_target.clone())?;
+        self.actor_optimizer = state.optimizer("actor_optimizer", self.actor_optimizer.clone())?;
+        self.critic_optimizer =
+            state.optimizer("critic_optimizer", self.critic_optimizer.clone())?;
+        self.refresh_acting();
+        Ok(())
+    }
 }
 
 /// The critics' regression loss `Σ_i mean (Q_i − y)²`.
@@ -501,6 +547,7 @@ impl ActorCritic {
     ) -> Result<Self> {
         config.validate()?;
         let (scaler, obs_dim, act_dim) = continuous_spaces(&info)?;
+        config.check_sizes(obs_dim, act_dim)?;
         let devices = Devices::new(device);
         let networks = match networks {
             Some(n) => n,
@@ -683,6 +730,7 @@ impl ActorCritic {
             info.observation_space.flat_dim(),
             info.action_space.flat_dim(),
         );
+        config.check_sizes(obs_dim, act_dim)?;
         let skeleton = Self::init_networks(&config, obs_dim, act_dim, &autodiff);
         let networks = ckpt.load_into(skeleton)?;
         Self::build(config, info, device, Some(networks))
@@ -758,5 +806,23 @@ impl Agent for ActorCritic {
             path,
             layout,
         )?)
+    }
+
+    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
+        state.put_value("agent.steps", &self.info.steps);
+        state.put_value("agent.updates", &self.updates);
+        state.put_value("agent.rng", &self.rng);
+        self.exploration.save_state(state);
+        self.replay.save_state(state, "replay");
+        self.heads.save_state(state)
+    }
+
+    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
+        self.info.steps = state.value("agent.steps")?;
+        self.updates = state.value("agent.updates")?;
+        self.rng = state.value("agent.rng")?;
+        self.exploration.load_state(state)?;
+        self.replay.load_state(state, "replay")?;
+        self.heads.load_state(state)
     }
 }

@@ -36,13 +36,14 @@ use super::ddpg::{
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, Preset, in_range, positive};
+use crate::config::{ConfigError, Preset, fraction, in_range, positive};
 use crate::env::{Action, Env, standard_normals};
 use crate::error::{Result, check_observation};
 use crate::nn::{Activation, FusedAdam, MlpConfig, frozen_autodiff, polyak_update, to_vec};
 use crate::repr::score::{
     FourierHead, NoiseSchedule, ScoreBatch, ScoreModel, ScoreModelConfig, level_features,
 };
+use crate::train::TrainingState;
 use crate::train::noise::NoiseConfig;
 
 /// Diff-SR hyperparameters. The defaults are the values settled on for Pendulum-v1 (see
@@ -174,8 +175,8 @@ impl DiffSrConfig {
         positive("learning_rate", self.learning_rate)?;
         positive("score_learning_rate", self.score_learning_rate)?;
         in_range("gamma", self.gamma, 0.0, 1.0)?;
-        in_range("tau", self.tau, f64::MIN_POSITIVE, 1.0)?;
-        in_range("feature_tau", self.feature_tau, f64::MIN_POSITIVE, 1.0)?;
+        fraction("tau", self.tau)?;
+        fraction("feature_tau", self.feature_tau)?;
         in_range("reward_coef", self.reward_coef, 0.0, f64::INFINITY)?;
         in_range(
             "target_policy_noise",
@@ -575,5 +576,29 @@ impl Agent for DiffSr {
             path,
             layout,
         )?)
+    }
+
+    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
+        state.put_value("agent.steps", &self.info.steps);
+        state.put_value("agent.updates", &self.updates);
+        state.put_value("agent.rng", &self.rng);
+        state.put_module("model", &self.model)?;
+        state.put_module("model_ema", &self.model_ema)?;
+        state.put_optimizer("repr_optimizer", &self.repr_optimizer)?;
+        self.exploration.save_state(state);
+        self.replay.save_state(state, "replay");
+        self.heads.save_state(state)
+    }
+
+    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
+        self.info.steps = state.value("agent.steps")?;
+        self.updates = state.value("agent.updates")?;
+        self.rng = state.value("agent.rng")?;
+        self.model = state.module("model", self.model.clone())?;
+        self.model_ema = state.module("model_ema", self.model_ema.clone())?;
+        self.repr_optimizer = state.optimizer("repr_optimizer", self.repr_optimizer.clone())?;
+        self.exploration.load_state(state)?;
+        self.replay.load_state(state, "replay")?;
+        self.heads.load_state(state)
     }
 }

@@ -29,13 +29,13 @@ use serde::{Deserialize, Serialize};
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss, ObservationEncoder};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer, Transition, int_column};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, Preset, in_range, positive};
+use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, network_size, positive};
 use crate::env::{Action, Env, Space};
 use crate::error::{Error, Result};
 use crate::nn::{
     Activation, FusedAdam, Mlp, MlpConfig, clip_grad_norm, hard_update, polyak_update, to_vec,
 };
-use crate::train::LinearSchedule;
+use crate::train::{LinearSchedule, TrainingState};
 
 /// The TD loss `ℓ`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -132,7 +132,7 @@ impl DqnConfig {
         positive("batch_size", self.batch_size as f64)?;
         positive("train_freq", self.train_freq as f64)?;
         positive("target_update_interval", self.target_update_interval as f64)?;
-        in_range("tau", self.tau, f64::MIN_POSITIVE, 1.0)?;
+        fraction("tau", self.tau)?;
         in_range("gamma", self.gamma, 0.0, 1.0)?;
         in_range("exploration_fraction", self.exploration_fraction, 0.0, 1.0)?;
         in_range(
@@ -155,6 +155,13 @@ impl DqnConfig {
             });
         }
         Ok(())
+    }
+
+    /// Checks that the Q-network and replay buffer for these input and action counts fit in
+    /// memory (sizes may come from a file).
+    pub fn check_sizes(&self, input: usize, n_actions: usize) -> Result<(), ConfigError> {
+        network_size("net_arch", input, &self.net_arch, n_actions)?;
+        buffer_size(self.buffer_size, 2 * input + 4, self.batch_size)
     }
 }
 
@@ -267,6 +274,7 @@ impl Dqn {
         config.validate()?;
         let n_actions = Self::n_actions(&info.action_space)?;
         let encoder = ObservationEncoder::new(&info.observation_space);
+        config.check_sizes(encoder.dim(), n_actions)?;
         let devices = Devices::new(device);
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
         let q_net = match q_net {
@@ -457,6 +465,7 @@ impl Dqn {
         let encoder = ObservationEncoder::new(&info.observation_space);
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
         let n_actions = Self::n_actions(&info.action_space)?;
+        config.check_sizes(encoder.dim(), n_actions)?;
         let skeleton = QNetworks {
             q_net: Self::network_config(&config, encoder.dim(), n_actions)
                 .init(&mut rng, &autodiff),
@@ -557,5 +566,29 @@ impl Agent for Dqn {
             path,
             layout,
         )?)
+    }
+
+    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
+        state.put_value("agent.steps", &self.info.steps);
+        state.put_value("agent.total_steps", &self.total_steps);
+        state.put_value("agent.epsilon", &self.epsilon);
+        state.put_value("agent.rng", &self.rng);
+        state.put_module("q_net", &self.q_net)?;
+        state.put_module("target", &self.target)?;
+        state.put_optimizer("optimizer", &self.optimizer)?;
+        self.replay.save_state(state, "replay");
+        Ok(())
+    }
+
+    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
+        self.info.steps = state.value("agent.steps")?;
+        self.total_steps = state.value("agent.total_steps")?;
+        self.epsilon = state.value("agent.epsilon")?;
+        self.rng = state.value("agent.rng")?;
+        self.q_net = state.module("q_net", self.q_net.clone())?;
+        self.target = state.module("target", self.target.clone())?;
+        self.optimizer = state.optimizer("optimizer", self.optimizer.clone())?;
+        self.acting = self.q_net.valid();
+        self.replay.load_state(state, "replay")
     }
 }

@@ -29,10 +29,10 @@ pub use td3::Td3;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-use crate::checkpoint::{Checkpoint, Layout, Metadata, keys};
+use crate::checkpoint::{Checkpoint, CheckpointError, Layout, Metadata, keys};
 use crate::env::{Action, Env, EnvSpec, Space};
 use crate::error::{Error, Result, check_observation};
-use crate::train::{TrainConfig, TrainReport, Trainer};
+use crate::train::{TrainConfig, TrainReport, Trainer, TrainingState};
 
 /// One transition, as the training loop hands it to [`Agent::observe`].
 #[derive(Clone, Copy, Debug)]
@@ -126,6 +126,18 @@ impl AgentInfo {
             seed: meta.get_json(keys::SEED)?,
             steps: meta.get_json(keys::STEP)?,
         };
+        for (key, space) in [
+            (keys::OBSERVATION_SPACE, &info.observation_space),
+            (keys::ACTION_SPACE, &info.action_space),
+        ] {
+            space
+                .check()
+                .map_err(|message| CheckpointError::BadMetadata {
+                    path: meta.path().to_path_buf(),
+                    key: key.into(),
+                    message,
+                })?;
+        }
         Ok((info, meta.get_json(keys::CONFIG)?))
     }
 }
@@ -194,6 +206,25 @@ pub trait Agent: Send {
 
     /// Writes the agent as a checkpoint in `layout`.
     fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()>;
+
+    /// Adds everything training needs to continue exactly to `state`: networks, target
+    /// networks, optimiser moments, random streams, counters, and the replay buffer when
+    /// [`TrainingState::includes_replay`]. Agents that cannot resume say so.
+    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
+        let _ = state;
+        Err(Error::ResumeUnsupported {
+            algorithm: self.algorithm().into(),
+        })
+    }
+
+    /// Restores what [`save_training_state`](Agent::save_training_state) wrote, into an agent
+    /// built with the same config and spaces.
+    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
+        let _ = state;
+        Err(Error::ResumeUnsupported {
+            algorithm: self.algorithm().into(),
+        })
+    }
 
     /// Writes the agent as a checkpoint that rebuilds it on its own.
     fn save(&self, path: &Path) -> Result<()> {

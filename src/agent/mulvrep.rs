@@ -38,7 +38,7 @@ use super::ddpg::{
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, SequenceBatch, SequenceBuffer};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, Preset, in_range, positive};
+use crate::config::{ConfigError, Preset, fraction, in_range, positive};
 use crate::env::wrappers::HistoryLayout;
 use crate::env::{Action, Env, Space, standard_normals};
 use crate::error::{Error, Result, check_observation};
@@ -47,6 +47,7 @@ use crate::nn::{
     to_vec,
 };
 use crate::repr::elbo::{DiagGaussian, LatentModel, LatentModelConfig, SequenceTensors};
+use crate::train::TrainingState;
 use crate::train::noise::NoiseConfig;
 
 /// μLV-Rep hyperparameters. The defaults are the values tuned on PendulumNoVel-v1 (see
@@ -193,8 +194,8 @@ impl MuLvRepConfig {
         positive("repr_learning_rate", self.repr_learning_rate)?;
         in_range("dropout", self.dropout, 0.0, 1.0)?;
         in_range("gamma", self.gamma, 0.0, 1.0)?;
-        in_range("tau", self.tau, f64::MIN_POSITIVE, 1.0)?;
-        in_range("feature_tau", self.feature_tau, f64::MIN_POSITIVE, 1.0)?;
+        fraction("tau", self.tau)?;
+        fraction("feature_tau", self.feature_tau)?;
         in_range("kl_coef", self.kl_coef, 0.0, f64::INFINITY)?;
         if let Some(a) = self.kl_balance {
             in_range("kl_balance", a, 0.0, 1.0)?;
@@ -691,5 +692,29 @@ impl Agent for MuLvRep {
             path,
             layout,
         )?)
+    }
+
+    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
+        state.put_value("agent.steps", &self.info.steps);
+        state.put_value("agent.updates", &self.updates);
+        state.put_value("agent.rng", &self.rng);
+        state.put_module("model", &self.model)?;
+        state.put_module("model_ema", &self.model_ema)?;
+        state.put_optimizer("repr_optimizer", &self.repr_optimizer)?;
+        self.exploration.save_state(state);
+        self.buffer.save_state(state, "sequences");
+        self.heads.save_state(state)
+    }
+
+    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
+        self.info.steps = state.value("agent.steps")?;
+        self.updates = state.value("agent.updates")?;
+        self.rng = state.value("agent.rng")?;
+        self.model = state.module("model", self.model.clone())?;
+        self.model_ema = state.module("model_ema", self.model_ema.clone())?;
+        self.repr_optimizer = state.optimizer("repr_optimizer", self.repr_optimizer.clone())?;
+        self.exploration.load_state(state)?;
+        self.buffer.load_state(state, "sequences")?;
+        self.heads.load_state(state)
     }
 }

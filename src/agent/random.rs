@@ -11,6 +11,7 @@ use super::{Agent, AgentInfo, Experience, Loss};
 use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::env::{Action, Env};
 use crate::error::{Result, check_observation};
+use crate::train::TrainingState;
 
 /// The random agent's config.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -71,5 +72,17 @@ impl Agent for RandomAgent {
     fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
         let metadata = self.info.metadata(&self.config);
         Ok(checkpoint::write_metadata_only(&metadata, path, layout)?)
+    }
+
+    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
+        state.put_value("agent.steps", &self.info.steps);
+        state.put_value("agent.rng", &self.rng);
+        Ok(())
+    }
+
+    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
+        self.info.steps = state.value("agent.steps")?;
+        self.rng = state.value("agent.rng")?;
+        Ok(())
     }
 }

@@ -44,41 +44,50 @@ pub fn build(
     device: &Device,
 ) -> Result<Box<dyn Agent>> {
     let source = format!("[agent] config of {algo}");
-    let mut table = config.clone();
-    if let Some(seed) = seed {
-        table.insert("seed".into(), toml::Value::Integer(seed as i64));
-    }
+    let table = config.clone();
+    // The seed is set on the parsed config, not in the table: TOML integers are i64, seeds
+    // are u64.
+    let seeded = |own: u64| seed.unwrap_or(own);
     match algo {
         Dqn::ID => {
-            let config: DqnConfig = parse_table(&table, &source)?;
+            let mut config: DqnConfig = parse_table(&table, &source)?;
+            config.seed = seeded(config.seed);
             Ok(Box::new(Dqn::new(config, env, device)?))
         }
         Ddpg::ID | Td3::ID => {
-            let config = merge_onto(&ActorCriticConfig::defaults(algo), &table, &source)?;
+            let mut config: ActorCriticConfig =
+                merge_onto(&ActorCriticConfig::defaults(algo), &table, &source)?;
+            config.seed = seeded(config.seed);
             Ok(Box::new(ActorCritic::new(algo, config, env, device)?))
         }
         DiffSr::ID => {
-            let config: DiffSrConfig = parse_table(&table, &source)?;
+            let mut config: DiffSrConfig = parse_table(&table, &source)?;
+            config.seed = seeded(config.seed);
             Ok(Box::new(DiffSr::new(config, env, device)?))
         }
         MuLvRep::ID => {
-            let config: MuLvRepConfig = parse_table(&table, &source)?;
+            let mut config: MuLvRepConfig = parse_table(&table, &source)?;
+            config.seed = seeded(config.seed);
             Ok(Box::new(MuLvRep::new(config, env, device)?))
         }
         QLearning::ID => {
-            let config: QLearningConfig = parse_table(&table, &source)?;
+            let mut config: QLearningConfig = parse_table(&table, &source)?;
+            config.seed = seeded(config.seed);
             Ok(Box::new(QLearning::new(config, env, device)?))
         }
         Reinforce::ID => {
-            let config: ReinforceConfig = parse_table(&table, &source)?;
+            let mut config: ReinforceConfig = parse_table(&table, &source)?;
+            config.seed = seeded(config.seed);
             Ok(Box::new(Reinforce::new(config, env, device)?))
         }
         Sac::ID => {
-            let config: SacConfig = parse_table(&table, &source)?;
+            let mut config: SacConfig = parse_table(&table, &source)?;
+            config.seed = seeded(config.seed);
             Ok(Box::new(Sac::new(config, env, device)?))
         }
         RandomAgent::ID => {
-            let config: RandomConfig = parse_table(&table, &source)?;
+            let mut config: RandomConfig = parse_table(&table, &source)?;
+            config.seed = seeded(config.seed);
             Ok(Box::new(RandomAgent::new(config, env)))
         }
         other => Err(unknown(other).into()),

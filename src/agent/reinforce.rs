@@ -43,6 +43,7 @@ use crate::config::{ConfigError, Preset, in_range, positive};
 use crate::env::{Action, Env, Space, standard_normal};
 use crate::error::{Error, Result};
 use crate::nn::{Activation, FusedAdam, Mlp, MlpConfig, clip_grad_norm, to_vec};
+use crate::train::TrainingState;
 
 /// The return each log-probability is weighted by.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -645,5 +646,37 @@ impl Agent for Reinforce {
             path,
             layout,
         )?)
+    }
+    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
+        state.put_value("agent.steps", &self.info.steps);
+        state.put_value("agent.rng", &self.rng);
+        state.put_value("agent.pending", &self.pending);
+        // On-policy: at most one batch of episodes, small enough for JSON.
+        state.put_value("agent.episodes", &self.buffer);
+        state.put_module("policy", &self.policy)?;
+        state.put_optimizer("policy_optimizer", &self.policy_optimizer)?;
+        if let Some(value) = &self.value {
+            state.put_module("value", value)?;
+            state.put_optimizer("value_optimizer", &self.value_optimizer)?;
+        }
+        Ok(())
+    }
+
+    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
+        self.info.steps = state.value("agent.steps")?;
+        self.rng = state.value("agent.rng")?;
+        self.pending = state.value("agent.pending")?;
+        self.buffer = state.value("agent.episodes")?;
+        self.policy = state.module("policy", self.policy.clone())?;
+        self.policy_optimizer =
+            state.optimizer("policy_optimizer", self.policy_optimizer.clone())?;
+        if let Some(value) = self.value.take() {
+            self.value = Some(state.module("value", value)?);
+            self.value_optimizer =
+                state.optimizer("value_optimizer", self.value_optimizer.clone())?;
+        }
+        self.acting = self.policy.valid();
+        self.acting_value = self.value.as_ref().map(Module::valid);
+        Ok(())
     }
 }

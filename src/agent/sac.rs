@@ -34,10 +34,11 @@ use super::ddpg::{Critics, Exploration, continuous_spaces, critic_regression_los
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, Preset, in_range, positive};
+use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, network_size, positive};
 use crate::env::{Action, Env, standard_normal, standard_normals};
 use crate::error::{Result, check_observation};
 use crate::nn::{Activation, FusedAdam, Mlp, MlpConfig, hard_update, polyak_update, to_vec};
+use crate::train::TrainingState;
 use crate::train::noise::NoiseConfig;
 
 /// Lower clamp of `log σ` (SB3's `LOG_STD_MIN`).
@@ -130,7 +131,7 @@ impl SacConfig {
         positive("target_update_interval", self.target_update_interval as f64)?;
         positive("ent_coef_init", self.ent_coef_init)?;
         in_range("n_critics", self.n_critics as f64, 1.0, 8.0)?;
-        in_range("tau", self.tau, f64::MIN_POSITIVE, 1.0)?;
+        fraction("tau", self.tau)?;
         in_range("gamma", self.gamma, 0.0, 1.0)?;
         if let Some(h) = self.target_entropy
             && !h.is_finite()
@@ -147,6 +148,14 @@ impl SacConfig {
             });
         }
         Ok(())
+    }
+
+    /// Checks that the networks and replay buffer for these observation and action sizes fit
+    /// in memory (sizes may come from a file).
+    pub fn check_sizes(&self, obs_dim: usize, act_dim: usize) -> Result<(), ConfigError> {
+        network_size("actor_arch", obs_dim, &self.actor_arch, 2 * act_dim)?;
+        network_size("critic_arch", obs_dim + act_dim, &self.critic_arch, 1)?;
+        buffer_size(self.buffer_size, 2 * obs_dim + act_dim + 3, self.batch_size)
     }
 
     /// The target entropy H̄ for `act_dim` action components.
@@ -297,6 +306,7 @@ impl Sac {
     ) -> Result<Self> {
         config.validate()?;
         let (scaler, obs_dim, act_dim) = continuous_spaces(&info)?;
+        config.check_sizes(obs_dim, act_dim)?;
         let devices = Devices::new(device);
         let networks = match networks {
             Some(n) => n,
@@ -572,6 +582,7 @@ impl Sac {
             info.observation_space.flat_dim(),
             info.action_space.flat_dim(),
         );
+        config.check_sizes(obs_dim, act_dim)?;
         let skeleton = Self::init_networks(&config, obs_dim, act_dim, &autodiff);
         let networks = ckpt.load_into(skeleton)?;
         Self::build(config, info, device, Some(networks))
@@ -631,5 +642,37 @@ impl Agent for Sac {
             path,
             layout,
         )?)
+    }
+
+    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
+        state.put_value("agent.steps", &self.info.steps);
+        state.put_value("agent.updates", &self.updates);
+        state.put_value("agent.rng", &self.rng);
+        state.put_module("actor", &self.actor)?;
+        state.put_module("critics", &self.critics)?;
+        state.put_module("critics_target", &self.critics_target)?;
+        state.put_module("temperature", &self.temperature)?;
+        state.put_optimizer("actor_optimizer", &self.actor_optimizer)?;
+        state.put_optimizer("critic_optimizer", &self.critic_optimizer)?;
+        state.put_optimizer("temperature_optimizer", &self.temperature_optimizer)?;
+        self.replay.save_state(state, "replay");
+        Ok(())
+    }
+
+    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
+        self.info.steps = state.value("agent.steps")?;
+        self.updates = state.value("agent.updates")?;
+        self.rng = state.value("agent.rng")?;
+        self.actor = state.module("actor", self.actor.clone())?;
+        self.critics = state.module("critics", self.critics.clone())?;
+        self.critics_target = state.module("critics_target", self.critics_target.clone())?;
+        self.temperature = state.module("temperature", self.temperature.clone())?;
+        self.actor_optimizer = state.optimizer("actor_optimizer", self.actor_optimizer.clone())?;
+        self.critic_optimizer =
+            state.optimizer("critic_optimizer", self.critic_optimizer.clone())?;
+        self.temperature_optimizer =
+            state.optimizer("temperature_optimizer", self.temperature_optimizer.clone())?;
+        self.acting = self.actor.valid();
+        self.replay.load_state(state, "replay")
     }
 }

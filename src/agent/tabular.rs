@@ -24,6 +24,7 @@ use crate::env::{Action, Env};
 use crate::error::{Error, Result};
 use crate::nn::to_vec;
 use crate::train::LinearSchedule;
+use crate::train::TrainingState;
 
 /// A table `Q[state][action]`.
 pub type QTable = Vec<Vec<f64>>;
@@ -382,5 +383,32 @@ impl Agent for QLearning {
     fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
         let metadata = self.info.metadata(&self.config);
         Ok(checkpoint::write(&self.module(), &metadata, path, layout)?)
+    }
+
+    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
+        state.put_value("agent.steps", &self.info.steps);
+        state.put_value("agent.total_steps", &self.total_steps);
+        state.put_value("agent.epsilon", &self.epsilon);
+        state.put_value("agent.alpha", &self.alpha);
+        state.put_value("agent.rng", &self.rng);
+        // f64 values as JSON round-trip exactly; the table is small.
+        state.put_value("agent.q", &self.q);
+        Ok(())
+    }
+
+    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
+        let q: QTable = state.value("agent.q")?;
+        if q.len() != self.q.len() || q.iter().zip(&self.q).any(|(a, b)| a.len() != b.len()) {
+            return Err(Error::Resume(
+                "the saved Q-table does not fit the env's spaces".into(),
+            ));
+        }
+        self.q = q;
+        self.info.steps = state.value("agent.steps")?;
+        self.total_steps = state.value("agent.total_steps")?;
+        self.epsilon = state.value("agent.epsilon")?;
+        self.alpha = state.value("agent.alpha")?;
+        self.rng = state.value("agent.rng")?;
+        Ok(())
     }
 }

@@ -1,5 +1,7 @@
+use serde::{Deserialize, Serialize};
+
 /// One step of an on-policy episode.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeStep {
     /// Observation the action was chosen in.
     pub observation: Vec<f32>,
@@ -11,7 +13,7 @@ pub struct EpisodeStep {
 }
 
 /// A finished episode.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Episode {
     /// Its steps in order.
     pub steps: Vec<EpisodeStep>,
@@ -35,7 +37,7 @@ impl Episode {
 }
 
 /// Collects whole episodes for on-policy updates (REINFORCE and kin).
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct EpisodeBuffer {
     episodes: Vec<Episode>,
     current: Vec<EpisodeStep>,

@@ -1,6 +1,10 @@
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 
+use crate::error::{Error, Result};
+use crate::train::TrainingState;
+use crate::train::resume::REPLAY_PREFIX;
+
 /// One stored transition `(s, a, r, s', terminated, truncated)`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Transition<'a> {
@@ -63,12 +67,14 @@ impl ReplayBuffer {
             capacity,
             obs_dim,
             act_dim,
-            observations: vec![0.0; capacity * obs_dim],
-            actions: vec![0.0; capacity * act_dim],
-            rewards: vec![0.0; capacity],
-            next_observations: vec![0.0; capacity * obs_dim],
-            terminated: vec![false; capacity],
-            truncated: vec![false; capacity],
+            // Storage grows as transitions arrive: an agent loaded to act or evaluate never
+            // allocates its training buffer.
+            observations: Vec::new(),
+            actions: Vec::new(),
+            rewards: Vec::new(),
+            next_observations: Vec::new(),
+            terminated: Vec::new(),
+            truncated: Vec::new(),
             len: 0,
             next: 0,
             rng: Xoshiro256PlusPlus::seed_from_u64(seed),
@@ -112,12 +118,22 @@ impl ReplayBuffer {
         assert_eq!(t.action.len(), self.act_dim, "action length");
         let i = self.next;
         let (o, a) = (self.obs_dim, self.act_dim);
-        self.observations[i * o..(i + 1) * o].copy_from_slice(t.observation);
-        self.next_observations[i * o..(i + 1) * o].copy_from_slice(t.next_observation);
-        self.actions[i * a..(i + 1) * a].copy_from_slice(t.action);
-        self.rewards[i] = t.reward;
-        self.terminated[i] = t.terminated;
-        self.truncated[i] = t.truncated;
+        if self.len < self.capacity {
+            // Not yet full: slots fill in order, so slot `i` is the next row to append.
+            self.observations.extend_from_slice(t.observation);
+            self.next_observations.extend_from_slice(t.next_observation);
+            self.actions.extend_from_slice(t.action);
+            self.rewards.push(t.reward);
+            self.terminated.push(t.terminated);
+            self.truncated.push(t.truncated);
+        } else {
+            self.observations[i * o..(i + 1) * o].copy_from_slice(t.observation);
+            self.next_observations[i * o..(i + 1) * o].copy_from_slice(t.next_observation);
+            self.actions[i * a..(i + 1) * a].copy_from_slice(t.action);
+            self.rewards[i] = t.reward;
+            self.terminated[i] = t.terminated;
+            self.truncated[i] = t.truncated;
+        }
         self.next = (self.next + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
     }
@@ -177,5 +193,90 @@ impl ReplayBuffer {
     pub fn sample(&mut self, size: usize) -> ReplayBatch {
         let idx = self.sample_indices(size);
         self.gather(&idx)
+    }
+
+    /// Adds the buffer to `state` under `name`: its sampling stream always, its contents
+    /// (only the filled rows) when the state includes replay buffers.
+    pub fn save_state(&self, state: &mut TrainingState, name: &str) {
+        state.put_value(&format!("{name}.rng"), &self.rng);
+        if !state.includes_replay() {
+            return;
+        }
+        let (n, o, a) = (self.len, self.obs_dim, self.act_dim);
+        let key = |field: &str| format!("{REPLAY_PREFIX}{name}.{field}");
+        state.put_value(&key("cursor"), &(self.len, self.next, self.capacity));
+        state.put_f32(
+            &key("observations"),
+            vec![n, o],
+            self.observations[..n * o].to_vec(),
+        );
+        state.put_f32(&key("actions"), vec![n, a], self.actions[..n * a].to_vec());
+        state.put_f32(&key("rewards"), vec![n], self.rewards[..n].to_vec());
+        state.put_f32(
+            &key("next_observations"),
+            vec![n, o],
+            self.next_observations[..n * o].to_vec(),
+        );
+        let flags = |v: &[bool]| v[..n].iter().map(|&b| f32::from(u8::from(b))).collect();
+        state.put_f32(&key("terminated"), vec![n], flags(&self.terminated));
+        state.put_f32(&key("truncated"), vec![n], flags(&self.truncated));
+    }
+
+    /// Restores what [`save_state`](Self::save_state) wrote into a buffer of the same
+    /// dimensions. Without saved contents the buffer starts empty (with the saved sampling
+    /// stream).
+    pub fn load_state(&mut self, state: &TrainingState, name: &str) -> Result<()> {
+        self.rng = state.value(&format!("{name}.rng"))?;
+        let key = |field: &str| format!("{REPLAY_PREFIX}{name}.{field}");
+        if !state.contains(&key("cursor")) {
+            *self = Self {
+                rng: self.rng.clone(),
+                ..Self::new(self.capacity, self.obs_dim, self.act_dim, 0)
+            };
+            return Ok(());
+        }
+        let (len, next, capacity): (usize, usize, usize) = state.value(&key("cursor"))?;
+        let consistent = len == capacity || next == len;
+        if capacity != self.capacity || len > capacity || next >= capacity || !consistent {
+            return Err(Error::Resume(format!(
+                "replay buffer `{name}`: saved cursor ({len}, {next}) of capacity {capacity} \
+                 does not fit a buffer of capacity {}",
+                self.capacity
+            )));
+        }
+        let (o, a) = (self.obs_dim, self.act_dim);
+        let fields: [(&str, usize, &mut Vec<f32>); 4] = [
+            ("observations", o, &mut self.observations),
+            ("actions", a, &mut self.actions),
+            ("rewards", 1, &mut self.rewards),
+            ("next_observations", o, &mut self.next_observations),
+        ];
+        for (field, width, storage) in fields {
+            let (_, data) = state.f32(&key(field))?;
+            if data.len() != len * width {
+                return Err(Error::Resume(format!(
+                    "replay buffer `{name}`: `{field}` holds {} values, {len} rows of {width} \
+                     were expected",
+                    data.len()
+                )));
+            }
+            *storage = data.to_vec();
+        }
+        for (field, storage) in [
+            ("terminated", &mut self.terminated),
+            ("truncated", &mut self.truncated),
+        ] {
+            let (_, data) = state.f32(&key(field))?;
+            if data.len() != len {
+                return Err(Error::Resume(format!(
+                    "replay buffer `{name}`: `{field}` holds {} flags, {len} were expected",
+                    data.len()
+                )));
+            }
+            *storage = data.iter().map(|&v| v != 0.0).collect();
+        }
+        self.len = len;
+        self.next = next;
+        Ok(())
     }
 }

@@ -3,6 +3,9 @@ use rand::{RngExt, SeedableRng};
 
 use crate::env::wrappers::{HistoryLayout, encode_action};
 use crate::env::{Action, Space};
+use crate::error::{Error, Result};
+use crate::train::TrainingState;
+use crate::train::resume::REPLAY_PREFIX;
 
 /// A sampled batch of windows, row-major on the host.
 #[derive(Clone, Debug, PartialEq)]
@@ -70,14 +73,15 @@ impl SequenceBuffer {
             layout,
             flat_act_dim,
             action_space: action_space.clone(),
-            observations: vec![0.0; capacity * layout.obs_dim],
-            previous_action_tokens: vec![0.0; capacity * layout.act_dim],
-            action_tokens: vec![0.0; capacity * layout.act_dim],
-            actions: vec![0.0; capacity * flat_act_dim],
-            rewards: vec![0.0; capacity],
-            next_observations: vec![0.0; capacity * layout.obs_dim],
-            terminated: vec![false; capacity],
-            episode: vec![0; capacity],
+            // Storage grows as steps arrive (an agent loaded to act never allocates it).
+            observations: Vec::new(),
+            previous_action_tokens: Vec::new(),
+            action_tokens: Vec::new(),
+            actions: Vec::new(),
+            rewards: Vec::new(),
+            next_observations: Vec::new(),
+            terminated: Vec::new(),
+            episode: Vec::new(),
             pushed: 0,
             current_episode: 0,
             episode_running: false,
@@ -130,6 +134,19 @@ impl SequenceBuffer {
             vec![0.0; a]
         };
         let i = self.slot(self.pushed);
+        let f = self.flat_act_dim;
+        if (self.pushed as usize) < self.capacity {
+            // Not yet full: slot `i` is the next row to append.
+            let rows = i + 1;
+            self.observations.resize(rows * o, 0.0);
+            self.next_observations.resize(rows * o, 0.0);
+            self.previous_action_tokens.resize(rows * a, 0.0);
+            self.action_tokens.resize(rows * a, 0.0);
+            self.actions.resize(rows * f, 0.0);
+            self.rewards.resize(rows, 0.0);
+            self.terminated.resize(rows, false);
+            self.episode.resize(rows, 0);
+        }
         self.observations[i * o..(i + 1) * o].copy_from_slice(observation);
         self.next_observations[i * o..(i + 1) * o].copy_from_slice(next_observation);
         self.previous_action_tokens[i * a..(i + 1) * a].copy_from_slice(&previous_token);
@@ -139,8 +156,8 @@ impl SequenceBuffer {
             &mut self.action_tokens[i * a..(i + 1) * a],
         );
         let flat = action.to_vec();
-        assert_eq!(flat.len(), self.flat_act_dim, "action length");
-        self.actions[i * self.flat_act_dim..(i + 1) * self.flat_act_dim].copy_from_slice(&flat);
+        assert_eq!(flat.len(), f, "action length");
+        self.actions[i * f..(i + 1) * f].copy_from_slice(&flat);
         self.rewards[i] = reward;
         self.terminated[i] = terminated;
         self.episode[i] = self.current_episode;
@@ -245,5 +262,126 @@ impl SequenceBuffer {
             }
         }
         batch
+    }
+
+    /// Adds the buffer to `state` under `name`: its sampling stream always, its contents
+    /// (the filled slots) when the state includes replay buffers.
+    pub fn save_state(&self, state: &mut TrainingState, name: &str) {
+        state.put_value(&format!("{name}.rng"), &self.rng);
+        if !state.includes_replay() {
+            return;
+        }
+        let n = self.len();
+        let (o, a, f) = (self.layout.obs_dim, self.layout.act_dim, self.flat_act_dim);
+        let key = |field: &str| format!("{REPLAY_PREFIX}{name}.{field}");
+        state.put_value(
+            &key("cursor"),
+            &(
+                self.pushed,
+                self.current_episode,
+                self.episode_running,
+                self.capacity,
+            ),
+        );
+        state.put_f32(
+            &key("observations"),
+            vec![n, o],
+            self.observations[..n * o].to_vec(),
+        );
+        state.put_f32(
+            &key("previous_action_tokens"),
+            vec![n, a],
+            self.previous_action_tokens[..n * a].to_vec(),
+        );
+        state.put_f32(
+            &key("action_tokens"),
+            vec![n, a],
+            self.action_tokens[..n * a].to_vec(),
+        );
+        state.put_f32(&key("actions"), vec![n, f], self.actions[..n * f].to_vec());
+        state.put_f32(&key("rewards"), vec![n], self.rewards[..n].to_vec());
+        state.put_f32(
+            &key("next_observations"),
+            vec![n, o],
+            self.next_observations[..n * o].to_vec(),
+        );
+        let terminated = self.terminated[..n].iter().map(|&b| f32::from(u8::from(b)));
+        state.put_f32(&key("terminated"), vec![n], terminated.collect());
+        let episodes = self.episode[..n]
+            .iter()
+            .flat_map(|e| e.to_le_bytes())
+            .collect();
+        state.put_bytes(&key("episode"), episodes);
+    }
+
+    /// Restores what [`save_state`](Self::save_state) wrote into a buffer of the same layout
+    /// and capacity. Without saved contents the buffer starts empty (with the saved sampling
+    /// stream); the first stored step then opens a new episode.
+    pub fn load_state(&mut self, state: &TrainingState, name: &str) -> Result<()> {
+        self.rng = state.value(&format!("{name}.rng"))?;
+        let key = |field: &str| format!("{REPLAY_PREFIX}{name}.{field}");
+        if !state.contains(&key("cursor")) {
+            self.observations.clear();
+            self.previous_action_tokens.clear();
+            self.action_tokens.clear();
+            self.actions.clear();
+            self.rewards.clear();
+            self.next_observations.clear();
+            self.terminated.clear();
+            self.episode.clear();
+            self.pushed = 0;
+            self.current_episode = 0;
+            self.episode_running = false;
+            return Ok(());
+        }
+        let (pushed, current_episode, episode_running, capacity): (u64, u64, bool, usize) =
+            state.value(&key("cursor"))?;
+        if capacity != self.capacity {
+            return Err(Error::Resume(format!(
+                "sequence buffer `{name}` was saved with capacity {capacity}, not {}",
+                self.capacity
+            )));
+        }
+        let n = (pushed as usize).min(capacity);
+        let (o, a, f) = (self.layout.obs_dim, self.layout.act_dim, self.flat_act_dim);
+        let fields: [(&str, usize, &mut Vec<f32>); 6] = [
+            ("observations", o, &mut self.observations),
+            (
+                "previous_action_tokens",
+                a,
+                &mut self.previous_action_tokens,
+            ),
+            ("action_tokens", a, &mut self.action_tokens),
+            ("actions", f, &mut self.actions),
+            ("rewards", 1, &mut self.rewards),
+            ("next_observations", o, &mut self.next_observations),
+        ];
+        for (field, width, storage) in fields {
+            let (_, data) = state.f32(&key(field))?;
+            if data.len() != n * width {
+                return Err(Error::Resume(format!(
+                    "sequence buffer `{name}`: `{field}` holds {} values, {n} rows of {width} \
+                     were expected",
+                    data.len()
+                )));
+            }
+            *storage = data.to_vec();
+        }
+        let (_, terminated) = state.f32(&key("terminated"))?;
+        let episodes = state.stored_bytes(&key("episode"))?;
+        if terminated.len() != n || episodes.len() != n * 8 {
+            return Err(Error::Resume(format!(
+                "sequence buffer `{name}`: flags or episode ids do not have {n} rows"
+            )));
+        }
+        self.terminated = terminated.iter().map(|&v| v != 0.0).collect();
+        self.episode = episodes
+            .chunks_exact(8)
+            .map(|c| u64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
+            .collect();
+        self.pushed = pushed;
+        self.current_episode = current_episode;
+        self.episode_running = episode_running;
+        Ok(())
     }
 }

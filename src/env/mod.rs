@@ -21,7 +21,7 @@ use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
 pub use registry::{EnvInfo, env_ids, make, make_from_spec, make_tabular, make_with, registered};
-pub use space::{Action, Space, standard_normal, standard_normals};
+pub use space::{Action, MAX_SPACE_SIZE, Space, standard_normal, standard_normals};
 
 /// What one call to [`Env::step`] returns.
 #[derive(Clone, Debug, PartialEq)]

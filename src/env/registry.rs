@@ -336,12 +336,22 @@ pub fn make_with(id: &str, kwargs: &Kwargs) -> Result<Box<dyn Env>, EnvError> {
     Ok(Box::new(TimeLimit::new(inner, e.max_episode_steps)))
 }
 
+/// The longest time limit an env spec may ask for (a spec read from a file could otherwise ask
+/// for episodes that never end).
+pub const MAX_EPISODE_STEPS: usize = 100_000_000;
+
 /// Makes an env from a recorded [`EnvSpec`] (as stored in checkpoints), honouring a time limit
 /// that differs from the registered one and re-applying a history window.
 pub fn make_from_spec(spec: &EnvSpec) -> Result<Box<dyn Env>, EnvError> {
     let e = entry(&spec.id)?;
     let inner = (e.build)(e.id, &spec.kwargs)?;
     let limit = spec.max_episode_steps.unwrap_or(e.max_episode_steps);
+    if !(1..=MAX_EPISODE_STEPS).contains(&limit) {
+        return Err(EnvError::InvalidArgument {
+            env: spec.id.clone(),
+            message: format!("max_episode_steps {limit} is not in 1..={MAX_EPISODE_STEPS}"),
+        });
+    }
     let env: Box<dyn Env> = Box::new(TimeLimit::new(inner, limit));
     match spec.history_window {
         Some(len) => Ok(Box::new(HistoryWindow::new(env, len)?)),

@@ -7,6 +7,11 @@ use serde::{Deserialize, Serialize};
 
 use super::EnvError;
 
+/// The most choices of a `Discrete` space or values in a `Box` that a space read from a file
+/// may have (2²⁴: every index is exact in f32, and no table or layer built from it can exhaust
+/// memory by itself).
+pub const MAX_SPACE_SIZE: usize = 1 << 24;
+
 /// A Gymnasium-style space.
 ///
 /// Observations are always `f32` vectors: a `Discrete(n)` observation space yields one-element
@@ -47,6 +52,45 @@ impl Space {
         match self {
             Space::Discrete(_) => 1,
             Space::Box { shape, .. } => shape.iter().product(),
+        }
+    }
+
+    /// Checks that the space is well formed, as one read from a file may not be: `Discrete(n)`
+    /// with `1 ≤ n ≤` [`MAX_SPACE_SIZE`]; a `Box` whose shape's product is at most
+    /// [`MAX_SPACE_SIZE`], with one `low ≤ high` pair per component. Returns what is wrong.
+    pub fn check(&self) -> Result<(), String> {
+        match self {
+            Space::Discrete(n) if !(1..=MAX_SPACE_SIZE).contains(n) => Err(format!(
+                "Discrete({n}) must have between 1 and {MAX_SPACE_SIZE} choices"
+            )),
+            Space::Discrete(_) => Ok(()),
+            Space::Box { low, high, shape } => {
+                let size = shape
+                    .iter()
+                    .try_fold(1usize, |acc, &d| acc.checked_mul(d))
+                    .filter(|&n| (1..=MAX_SPACE_SIZE).contains(&n))
+                    .ok_or_else(|| {
+                        format!("a Box of shape {shape:?} must hold 1 to {MAX_SPACE_SIZE} values")
+                    })?;
+                if low.len() != size || high.len() != size {
+                    return Err(format!(
+                        "a Box of shape {shape:?} needs {size} bounds, has {} low and {} high",
+                        low.len(),
+                        high.len()
+                    ));
+                }
+                match low
+                    .iter()
+                    .zip(high)
+                    .position(|(l, h)| l.is_nan() || h.is_nan() || l > h)
+                {
+                    Some(i) => Err(format!(
+                        "Box component {i} has low {} above high {} (or a NaN bound)",
+                        low[i], high[i]
+                    )),
+                    None => Ok(()),
+                }
+            }
         }
     }
 

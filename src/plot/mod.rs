@@ -122,8 +122,31 @@ impl Default for PlotOptions {
 
 /// Draws the curves to `out` (`.svg` or `.png`).
 pub fn plot(series: &[Series], out: &Path, options: &PlotOptions) -> Result<()> {
+    if let Some((y, _)) = &options.reference
+        && !y.is_finite()
+    {
+        return Err(Error::Plot(format!(
+            "the reference line must be finite, not {y}"
+        )));
+    }
+    // NaN or infinite returns (a diverged run) cannot be drawn; they are left out.
+    let series: Vec<Series> = series
+        .iter()
+        .map(|s| Series {
+            label: s.label.clone(),
+            points: s
+                .points
+                .iter()
+                .copied()
+                .filter(|p| p.1.is_finite())
+                .collect(),
+        })
+        .collect();
+    let series = series.as_slice();
     if series.is_empty() || series.iter().all(|s| s.points.is_empty()) {
-        return Err(Error::Plot("nothing to plot".into()));
+        return Err(Error::Plot(
+            "nothing to plot: no finite returns in the given metrics".into(),
+        ));
     }
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|source| Error::Io {

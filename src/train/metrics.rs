@@ -44,6 +44,7 @@ pub struct MetricsRow {
 pub struct MetricsWriter {
     out: BufWriter<File>,
     path: PathBuf,
+    bytes: u64,
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
@@ -63,11 +64,45 @@ impl MetricsWriter {
         let mut out = BufWriter::new(file);
         let mut header: Vec<String> = COLUMNS.iter().map(|c| c.to_string()).collect();
         header.extend(loss_names.iter().map(|n| format!("loss_{n}")));
-        writeln!(out, "{}", header.join(",")).map_err(io(path))?;
+        let line = format!("{}\n", header.join(","));
+        out.write_all(line.as_bytes()).map_err(io(path))?;
+        out.flush().map_err(io(path))?;
         Ok(Self {
             out,
             path: path.to_path_buf(),
+            bytes: line.len() as u64,
         })
+    }
+
+    /// Continues `path` after its first `bytes` bytes (what a checkpoint recorded), dropping
+    /// rows a stopped run wrote after its last checkpoint.
+    pub fn append(path: &Path, bytes: u64) -> Result<Self> {
+        let file = std::fs::OpenOptions::new()
+            .write(true)
+            .open(path)
+            .map_err(io(path))?;
+        let len = file.metadata().map_err(io(path))?.len();
+        if len < bytes {
+            return Err(Error::Resume(format!(
+                "{} has {len} bytes but the checkpoint recorded {bytes}: it was truncated or \
+                 replaced",
+                path.display()
+            )));
+        }
+        file.set_len(bytes).map_err(io(path))?;
+        let mut out = BufWriter::new(file);
+        use std::io::Seek;
+        out.seek(std::io::SeekFrom::End(0)).map_err(io(path))?;
+        Ok(Self {
+            out,
+            path: path.to_path_buf(),
+            bytes,
+        })
+    }
+
+    /// Bytes written to the file so far, header included.
+    pub fn bytes_written(&self) -> u64 {
+        self.bytes
     }
 
     /// Appends a row.
@@ -84,7 +119,11 @@ impl MetricsWriter {
             format!("{:.1}", row.steps_per_s),
         ];
         fields.extend(row.losses.iter().map(|l| opt(*l)));
-        writeln!(self.out, "{}", fields.join(",")).map_err(io(&self.path))?;
+        let line = format!("{}\n", fields.join(","));
+        self.out
+            .write_all(line.as_bytes())
+            .map_err(io(&self.path))?;
+        self.bytes += line.len() as u64;
         self.out.flush().map_err(io(&self.path))
     }
 }

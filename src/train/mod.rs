@@ -8,18 +8,23 @@
 
 mod metrics;
 pub mod noise;
+pub mod resume;
 mod schedule;
 
-use std::path::PathBuf;
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{Agent, Experience};
-use crate::env::{Env, make_from_spec};
+use crate::env::{Action, Env, make_from_spec};
 use crate::error::{Error, Result};
 pub use metrics::{COLUMNS, MetricsRow, MetricsTable, MetricsWriter};
+pub use resume::{LatestCheckpoint, TrainingState};
 pub use schedule::LinearSchedule;
 
 /// Training-loop settings (the `[train]` table of a preset).
@@ -34,6 +39,12 @@ pub struct TrainConfig {
     pub eval_episodes: usize,
     /// Draw a progress bar on stderr (hidden when stderr is not a terminal).
     pub progress: bool,
+    /// Write a resumable checkpoint every this many env steps (0: only when stopped by a
+    /// signal). Needs a run directory.
+    pub checkpoint_freq: u64,
+    /// Include the replay buffer in checkpoints (`replay.safetensors`), which makes a resumed
+    /// run bit-identical to an uninterrupted one; without it the buffer refills after a resume.
+    pub save_replay: bool,
 }
 
 impl Default for TrainConfig {
@@ -43,6 +54,8 @@ impl Default for TrainConfig {
             eval_freq: 0,
             eval_episodes: 10,
             progress: false,
+            checkpoint_freq: 0,
+            save_replay: false,
         }
     }
 }
@@ -144,6 +157,11 @@ pub const FINAL_CHECKPOINT: &str = "model.safetensors";
 /// File name of the best-evaluated checkpoint in a run directory.
 pub const BEST_CHECKPOINT: &str = "best.safetensors";
 
+/// File name of the agent written when a loss became non-finite, for inspection.
+pub const DIVERGED_CHECKPOINT: &str = "diverged.safetensors";
+/// File name of the metrics in a run directory.
+pub const METRICS_FILE: &str = "metrics.csv";
+
 /// Seed offset of the evaluation env, so evaluation starts never coincide with training ones.
 pub const EVAL_SEED_OFFSET: u64 = 1_000_000;
 
@@ -151,12 +169,95 @@ pub const EVAL_SEED_OFFSET: u64 = 1_000_000;
 pub struct Trainer<'a> {
     /// Loop settings.
     pub config: TrainConfig,
-    /// Where to write `metrics.csv`, the final checkpoint `model.safetensors` and the
-    /// best-evaluated one `best.safetensors` (nothing is written if `None`).
+    /// Where to write `metrics.csv`, the final checkpoint `model.safetensors`, the
+    /// best-evaluated one `best.safetensors` and resumable checkpoints (nothing is written if
+    /// `None`).
     pub run_dir: Option<PathBuf>,
     /// The evaluation env; if `None`, a fresh instance of the training env's registered id is
     /// made (evaluation is skipped for unregistered envs).
     pub eval_env: Option<&'a mut dyn Env>,
+    /// When set (by a signal handler, say), the loop finishes the current step, writes a
+    /// checkpoint and returns [`Error::Interrupted`].
+    pub stop: Option<Arc<AtomicBool>>,
+}
+
+/// Everything the loop itself carries from step to step, saved in checkpoints.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+struct LoopState {
+    step: u64,
+    total_steps: u64,
+    seed: u64,
+    episodes: u64,
+    episode_return: f64,
+    episode_len: u64,
+    recent: VecDeque<f64>,
+    loss_sums: Vec<f64>,
+    loss_counts: Vec<u64>,
+    last_eval: Option<EvalResult>,
+    best_eval: Option<EvalResult>,
+    eval_message: String,
+    elapsed_s: f64,
+    metrics_bytes: u64,
+    observation: Vec<f32>,
+    action_dim: usize,
+}
+
+const LOOP_KEY: &str = "loop";
+const ALGORITHM_KEY: &str = "agent.algorithm";
+const ACTIONS_KEY: &str = "loop.actions";
+
+/// Restores `env` to where the saved run left it by replaying its logged actions from
+/// `reset(Some(seed))`; fails if the replay does not end at the saved observation.
+fn replay_env(env: &mut dyn Env, state: &LoopState, actions: &[f32]) -> Result<Vec<f32>> {
+    let d = state.action_dim.max(1);
+    if actions.len() as u64 != state.step * d as u64 {
+        return Err(Error::Resume(format!(
+            "the action log holds {} values, {} steps of {d} were expected",
+            actions.len(),
+            state.step
+        )));
+    }
+    let mut obs = env.reset(Some(state.seed));
+    for chunk in actions.chunks_exact(d) {
+        let action = Action::from_slice(env.action_space(), chunk)?;
+        let outcome = env.step(&action)?;
+        obs = if outcome.done() {
+            env.reset(None)
+        } else {
+            outcome.observation
+        };
+    }
+    let same = obs.len() == state.observation.len()
+        && obs
+            .iter()
+            .zip(&state.observation)
+            .all(|(a, b)| a.to_bits() == b.to_bits());
+    if !same {
+        return Err(Error::Resume(format!(
+            "replaying {} logged actions did not bring {} back to the saved observation: the \
+             env is not deterministic given its seed and actions",
+            state.step,
+            env.spec().id
+        )));
+    }
+    Ok(obs)
+}
+
+/// Writes a resumable checkpoint of `agent` and the loop into `run_dir`.
+fn write_run_checkpoint<A: Agent + ?Sized>(
+    run_dir: &Path,
+    agent: &A,
+    loop_state: &LoopState,
+    actions: &[f32],
+    save_replay: bool,
+) -> Result<PathBuf> {
+    let mut state = TrainingState::new(save_replay);
+    agent.save_training_state(&mut state)?;
+    state.put_value(ALGORITHM_KEY, agent.algorithm());
+    state.put_value(LOOP_KEY, loop_state);
+    let d = loop_state.action_dim.max(1);
+    state.put_f32(ACTIONS_KEY, vec![actions.len() / d, d], actions.to_vec());
+    resume::write_checkpoint(run_dir, loop_state.step, &state)
 }
 
 impl<'a> Trainer<'a> {
@@ -166,6 +267,7 @@ impl<'a> Trainer<'a> {
             config,
             run_dir: None,
             eval_env: None,
+            stop: None,
         }
     }
 
@@ -175,12 +277,77 @@ impl<'a> Trainer<'a> {
         self
     }
 
+    /// Stops cleanly (checkpoint, then [`Error::Interrupted`]) once `flag` is set.
+    pub fn stop_flag(mut self, flag: Arc<AtomicBool>) -> Self {
+        self.stop = Some(flag);
+        self
+    }
+
     /// Trains `agent` on `env`.
     pub fn run<A: Agent + ?Sized>(self, agent: &mut A, env: &mut dyn Env) -> Result<TrainReport> {
+        self.run_from(agent, env, None)
+    }
+
+    /// Continues the run in the run directory from its latest checkpoint. `agent` and `env`
+    /// must be built as the run's were (same algorithm, config, seed and env); their state is
+    /// replaced by the checkpoint's, and the run goes on to `config.total_steps` with
+    /// `metrics.csv` appended to. With the replay buffer saved, the result is bit-identical to
+    /// a run that was never interrupted (wall-clock columns aside).
+    pub fn resume<A: Agent + ?Sized>(
+        self,
+        agent: &mut A,
+        env: &mut dyn Env,
+    ) -> Result<TrainReport> {
+        let run_dir = self.run_dir.clone().ok_or_else(|| {
+            Error::Resume("resuming needs the run directory (Trainer::run_dir)".into())
+        })?;
+        let latest = resume::latest_checkpoint(&run_dir)?.ok_or_else(|| {
+            Error::Resume(format!(
+                "{} has no checkpoint ({} is missing): the run wrote none before it stopped",
+                run_dir.display(),
+                resume::LATEST_FILE
+            ))
+        })?;
+        let state = resume::read_checkpoint(&run_dir, &latest)?;
+        let algorithm: String = state.value(ALGORITHM_KEY)?;
+        if algorithm != agent.algorithm() {
+            return Err(Error::Resume(format!(
+                "the checkpoint holds a `{algorithm}` run, not `{}`",
+                agent.algorithm()
+            )));
+        }
+        let loop_state: LoopState = state.value(LOOP_KEY)?;
+        if loop_state.total_steps != self.config.total_steps {
+            return Err(Error::Resume(format!(
+                "the run was for {} steps, the config asks for {}",
+                loop_state.total_steps, self.config.total_steps
+            )));
+        }
+        if loop_state.seed != agent.seed() {
+            return Err(Error::Resume(format!(
+                "the run's seed is {}, the agent's is {}",
+                loop_state.seed,
+                agent.seed()
+            )));
+        }
+        agent.load_training_state(&state)?;
+        let (_, actions) = state.f32(ACTIONS_KEY)?;
+        replay_env(env, &loop_state, actions)?;
+        let actions = actions.to_vec();
+        self.run_from(agent, env, Some((loop_state, actions)))
+    }
+
+    fn run_from<A: Agent + ?Sized>(
+        self,
+        agent: &mut A,
+        env: &mut dyn Env,
+        resumed: Option<(LoopState, Vec<f32>)>,
+    ) -> Result<TrainReport> {
         let Trainer {
             config,
             run_dir,
             eval_env,
+            stop,
         } = self;
         let mut own_eval_env = match eval_env {
             None => make_from_spec(&env.spec()).ok(),
@@ -191,11 +358,30 @@ impl<'a> Trainer<'a> {
             None => own_eval_env.as_deref_mut().map(|e| e as &mut dyn Env),
         };
         let loss_names = agent.loss_names();
+        let is_resumed = resumed.is_some();
+        let (mut st, mut actions) = match resumed {
+            Some(r) => r,
+            None => {
+                let seed = agent.seed();
+                let observation = env.reset(Some(seed));
+                let state = LoopState {
+                    total_steps: config.total_steps,
+                    seed,
+                    loss_sums: vec![0.0; loss_names.len()],
+                    loss_counts: vec![0; loss_names.len()],
+                    observation,
+                    action_dim: env.action_space().flat_dim(),
+                    ..LoopState::default()
+                };
+                (state, Vec::new())
+            }
+        };
         let mut metrics = match &run_dir {
-            Some(dir) => Some(MetricsWriter::create(
-                &dir.join("metrics.csv"),
-                &loss_names,
+            Some(dir) if is_resumed => Some(MetricsWriter::append(
+                &dir.join(METRICS_FILE),
+                st.metrics_bytes,
             )?),
+            Some(dir) => Some(MetricsWriter::create(&dir.join(METRICS_FILE), &loss_names)?),
             None => None,
         };
         let progress = if config.progress {
@@ -206,27 +392,24 @@ impl<'a> Trainer<'a> {
                 )
                 .expect("valid template"),
             );
+            bar.set_position(st.step);
             Some(bar)
         } else {
             None
         };
 
-        let seed = agent.seed();
-        agent.begin_training(config.total_steps);
+        let seed = st.seed;
+        agent.begin_training(config.total_steps - st.step.min(config.total_steps));
         let start = Instant::now();
-        let mut obs = env.reset(Some(seed));
-        let (mut episode_return, mut episode_len) = (0.0f64, 0u64);
-        let mut episodes = 0u64;
-        let mut recent: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
-        let mut loss_sums = vec![0.0f64; loss_names.len()];
-        let mut loss_counts = vec![0u64; loss_names.len()];
-        let mut last_eval: Option<EvalResult> = None;
-        let mut best_eval: Option<EvalResult> = None;
-        let mut eval_message = String::new();
+        let elapsed_before = st.elapsed_s;
+        let elapsed = |start: &Instant| elapsed_before + start.elapsed().as_secs_f64();
+        let mut obs = std::mem::take(&mut st.observation);
+        let mut resumable = true;
 
-        for step in 1..=config.total_steps {
+        for step in st.step + 1..=config.total_steps {
             let action = agent.explore(&obs)?;
             let outcome = env.step(&action)?;
+            actions.extend(action.to_vec());
             let losses = agent.observe(&Experience {
                 observation: &obs,
                 action: &action,
@@ -237,6 +420,9 @@ impl<'a> Trainer<'a> {
             })?;
             for (name, value) in losses {
                 if !value.is_finite() {
+                    if let Some(dir) = &run_dir {
+                        agent.save(&dir.join(DIVERGED_CHECKPOINT))?;
+                    }
                     return Err(Error::NonFiniteLoss {
                         name: name.to_string(),
                         value,
@@ -244,45 +430,46 @@ impl<'a> Trainer<'a> {
                     });
                 }
                 if let Some(i) = loss_names.iter().position(|n| *n == name) {
-                    loss_sums[i] += value;
-                    loss_counts[i] += 1;
+                    st.loss_sums[i] += value;
+                    st.loss_counts[i] += 1;
                 }
             }
-            episode_return += outcome.reward;
-            episode_len += 1;
+            st.episode_return += outcome.reward;
+            st.episode_len += 1;
             if outcome.done() {
-                episodes += 1;
-                recent.push_back(episode_return);
-                if recent.len() > 100 {
-                    recent.pop_front();
+                st.episodes += 1;
+                st.recent.push_back(st.episode_return);
+                if st.recent.len() > 100 {
+                    st.recent.pop_front();
                 }
-                let elapsed = start.elapsed().as_secs_f64();
+                let elapsed = elapsed(&start);
                 if let Some(m) = metrics.as_mut() {
                     m.write(&MetricsRow {
                         kind: "train",
                         step,
-                        episode: episodes,
-                        episode_return,
-                        length: episode_len as f64,
+                        episode: st.episodes,
+                        episode_return: st.episode_return,
+                        length: st.episode_len as f64,
                         eval_std: None,
                         time_s: elapsed,
                         steps_per_s: step as f64 / elapsed.max(1e-9),
-                        losses: loss_sums
+                        losses: st
+                            .loss_sums
                             .iter()
-                            .zip(&loss_counts)
+                            .zip(&st.loss_counts)
                             .map(|(s, &c)| (c > 0).then(|| s / c as f64))
                             .collect(),
                     })?;
                 }
-                loss_sums.iter_mut().for_each(|s| *s = 0.0);
-                loss_counts.iter_mut().for_each(|c| *c = 0);
+                st.loss_sums.iter_mut().for_each(|s| *s = 0.0);
+                st.loss_counts.iter_mut().for_each(|c| *c = 0);
                 if let Some(bar) = &progress {
-                    let mean = recent.iter().sum::<f64>() / recent.len() as f64;
-                    bar.set_message(format!("ep_ret_mean {mean:.1}{eval_message}"));
+                    let mean = st.recent.iter().sum::<f64>() / st.recent.len() as f64;
+                    bar.set_message(format!("ep_ret_mean {mean:.1}{}", st.eval_message));
                 }
                 obs = env.reset(None);
-                episode_return = 0.0;
-                episode_len = 0;
+                st.episode_return = 0.0;
+                st.episode_len = 0;
             } else {
                 obs = outcome.observation;
             }
@@ -300,12 +487,12 @@ impl<'a> Trainer<'a> {
                     seed.wrapping_add(EVAL_SEED_OFFSET),
                     true,
                 )?;
-                let elapsed = start.elapsed().as_secs_f64();
+                let elapsed = elapsed(&start);
                 if let Some(m) = metrics.as_mut() {
                     m.write(&MetricsRow {
                         kind: "eval",
                         step,
-                        episode: episodes,
+                        episode: st.episodes,
                         episode_return: result.mean,
                         length: result.mean_length(),
                         eval_std: Some(result.std),
@@ -314,42 +501,77 @@ impl<'a> Trainer<'a> {
                         losses: vec![None; loss_names.len()],
                     })?;
                 }
-                eval_message = format!(", eval {:.1} ± {:.1}", result.mean, result.std);
+                st.eval_message = format!(", eval {:.1} ± {:.1}", result.mean, result.std);
                 // Keep the best evaluated policy, as SB3's EvalCallback does (ties go to the
                 // later, more trained one).
-                if best_eval
+                if st
+                    .best_eval
                     .as_ref()
                     .is_none_or(|b: &EvalResult| result.mean >= b.mean)
                 {
                     if let Some(dir) = &run_dir {
                         agent.save(&dir.join(BEST_CHECKPOINT))?;
                     }
-                    best_eval = Some(result.clone());
+                    st.best_eval = Some(result.clone());
                 }
-                last_eval = Some(result);
+                st.last_eval = Some(result);
             }
             if let Some(bar) = &progress
                 && (step.is_multiple_of(256) || step == config.total_steps)
             {
                 bar.set_position(step);
             }
+            let stop_now = stop
+                .as_ref()
+                .is_some_and(|flag| flag.load(Ordering::SeqCst));
+            let checkpoint_due = config.checkpoint_freq > 0
+                && step.is_multiple_of(config.checkpoint_freq)
+                && step < config.total_steps;
+            if let Some(dir) = &run_dir
+                && (checkpoint_due || stop_now)
+                && resumable
+            {
+                st.step = step;
+                st.elapsed_s = elapsed(&start);
+                st.metrics_bytes = metrics.as_ref().map_or(0, MetricsWriter::bytes_written);
+                st.observation = obs.clone();
+                match write_run_checkpoint(dir, agent, &st, &actions, config.save_replay) {
+                    Ok(_) => {}
+                    Err(e @ Error::ResumeUnsupported { .. }) => {
+                        // Train on without checkpoints rather than lose the run.
+                        eprintln!("warning: {e}; the run goes on without them");
+                        resumable = false;
+                    }
+                    Err(e) => return Err(e),
+                }
+                st.observation = Vec::new();
+            }
+            if stop_now {
+                if let Some(bar) = &progress {
+                    bar.abandon();
+                }
+                return Err(Error::Interrupted {
+                    step,
+                    run_dir: run_dir.clone(),
+                });
+            }
         }
         if let Some(bar) = &progress {
             bar.finish();
         }
-        let wall = start.elapsed().as_secs_f64();
+        let wall = elapsed(&start);
         if let Some(dir) = &run_dir {
             agent.save(&dir.join(FINAL_CHECKPOINT))?;
         }
         Ok(TrainReport {
             steps: config.total_steps,
-            episodes,
+            episodes: st.episodes,
             wall_time_s: wall,
             steps_per_s: config.total_steps as f64 / wall.max(1e-9),
-            final_eval: last_eval,
-            best_eval,
-            last_returns_mean: (!recent.is_empty())
-                .then(|| recent.iter().sum::<f64>() / recent.len() as f64),
+            final_eval: st.last_eval,
+            best_eval: st.best_eval,
+            last_returns_mean: (!st.recent.is_empty())
+                .then(|| st.recent.iter().sum::<f64>() / st.recent.len() as f64),
         })
     }
 }

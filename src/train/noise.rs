@@ -39,7 +39,7 @@ fn default_dt() -> f64 {
 }
 
 /// Gaussian action noise: `ε ~ N(0, σ²)` per component.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct GaussianNoise {
     sigma: f64,
     rng: Xoshiro256PlusPlus,
@@ -65,7 +65,7 @@ impl GaussianNoise {
 /// Ornstein–Uhlenbeck noise, discretised as SB3 does:
 /// `x ← x + θ(μ − x)dt + σ√dt·ε`, `ε ~ N(0, 1)`, with μ = 0. Its stationary variance is
 /// `σ²dt / (1 − (1 − θdt)²) ≈ σ²/(2θ)`.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct OrnsteinUhlenbeckNoise {
     sigma: f64,
     theta: f64,
@@ -102,7 +102,7 @@ impl OrnsteinUhlenbeckNoise {
 }
 
 /// Noise chosen by a [`NoiseConfig`].
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub enum ActionNoise {
     /// No noise.
     None,

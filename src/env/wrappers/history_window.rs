@@ -91,13 +91,17 @@ pub struct HistoryWindow<E> {
     observation_space: Space,
 }
 
+/// The longest history window (far beyond what attention over windows is used for, and small
+/// enough that a window's buffers cannot exhaust memory).
+pub const MAX_WINDOW: usize = 4096;
+
 impl<E: Env> HistoryWindow<E> {
     /// Wraps `inner` with a window of `len ≥ 1` steps.
     pub fn new(inner: E, len: usize) -> Result<Self, EnvError> {
-        if len == 0 {
+        if !(1..=MAX_WINDOW).contains(&len) {
             return Err(EnvError::InvalidArgument {
                 env: inner.spec().id,
-                message: "history window length must be at least 1".into(),
+                message: format!("history window length {len} is not in 1..={MAX_WINDOW}"),
             });
         }
         let layout = HistoryLayout::new(len, inner.observation_space(), inner.action_space());
