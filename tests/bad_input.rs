@@ -1,0 +1,379 @@
+//! Bad input found by trying the shipped binary and models as a new user would: each class gets
+//! a clear typed error before anything large is allocated, never a panic or an abort.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use cinder::config::{Backend, ConfigError};
+use cinder::env::{EnvError, Space};
+use safetensors::SafeTensors;
+use safetensors::tensor::{Dtype, TensorView};
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("cinder-bad-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn model(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("models")
+        .join(name)
+}
+
+fn cinder(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cinder"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Rewrites a safetensors file: `tensor` maps each (name, dtype, shape, bytes) to a new one (or
+/// drops it), `meta` edits the metadata.
+fn rewrite(
+    from: &Path,
+    to: &Path,
+    tensor: impl Fn(&str, Dtype, Vec<usize>, Vec<u8>) -> Option<(Dtype, Vec<usize>, Vec<u8>)>,
+    meta: impl Fn(&mut HashMap<String, String>),
+) {
+    let bytes = std::fs::read(from).unwrap();
+    let st = SafeTensors::deserialize(&bytes).unwrap();
+    let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+    let mut metadata = header.metadata().clone().unwrap_or_default();
+    meta(&mut metadata);
+    let mut owned = Vec::new();
+    for (name, view) in st.tensors() {
+        if let Some(t) = tensor(
+            &name,
+            view.dtype(),
+            view.shape().to_vec(),
+            view.data().to_vec(),
+        ) {
+            owned.push((name, t));
+        }
+    }
+    let views: Vec<(String, TensorView<'_>)> = owned
+        .iter()
+        .map(|(n, (d, s, b))| (n.clone(), TensorView::new(*d, s.clone(), b).unwrap()))
+        .collect();
+    std::fs::write(to, safetensors::serialize(views, Some(metadata)).unwrap()).unwrap();
+}
+
+fn load_error(path: &Path) -> String {
+    match cinder::agent::load(path, &Backend::Flex.device()) {
+        Ok(_) => panic!("{} loaded", path.display()),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn a_tensor_of_another_dtype_is_refused() {
+    let d = dir("dtype");
+    let bad = d.join("f64.safetensors");
+    rewrite(
+        &model("dqn-CartPole-v1.safetensors"),
+        &bad,
+        |name, dtype, shape, bytes| {
+            if name == "q_net.layers.0.bias" {
+                let wide: Vec<u8> = bytes
+                    .chunks_exact(4)
+                    .flat_map(|c| {
+                        f64::from(f32::from_le_bytes([c[0], c[1], c[2], c[3]])).to_le_bytes()
+                    })
+                    .collect();
+                Some((Dtype::F64, shape, wide))
+            } else {
+                Some((dtype, shape, bytes))
+            }
+        },
+        |_| {},
+    );
+    let err = load_error(&bad);
+    assert!(
+        err.contains("q_net.layers.0.bias") && err.contains("F64"),
+        "{err}"
+    );
+    let out = cinder(&["act", bad.to_str().unwrap(), "--obs", "0,0,0,0"]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let out = cinder(&[
+        "export",
+        bad.to_str().unwrap(),
+        "-o",
+        d.join("x.safetensors").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        !d.join("x.safetensors").exists(),
+        "export wrote the mixed-dtype file"
+    );
+}
+
+#[test]
+fn nan_weights_are_refused() {
+    let d = dir("nan");
+    let bad = d.join("nan.safetensors");
+    rewrite(
+        &model("dqn-CartPole-v1.safetensors"),
+        &bad,
+        |name, dtype, shape, mut bytes| {
+            if name == "q_net.layers.2.weight" {
+                bytes[..4].copy_from_slice(&f32::NAN.to_le_bytes());
+            }
+            Some((dtype, shape, bytes))
+        },
+        |_| {},
+    );
+    let err = load_error(&bad);
+    assert!(
+        err.contains("q_net.layers.2.weight") && err.contains("NaN"),
+        "{err}"
+    );
+}
+
+#[test]
+fn metadata_that_asks_for_huge_or_empty_sizes_is_refused_before_allocating() {
+    let d = dir("sizes");
+    let cases: Vec<(&str, &str, Box<dyn Fn(&mut HashMap<String, String>)>)> = vec![
+        (
+            "net_arch",
+            "dqn-CartPole-v1.safetensors",
+            Box::new(|m| {
+                let c = m["cinder.config"]
+                    .replace("\"net_arch\":[256,256]", "\"net_arch\":[1000000,1000000]");
+                m.insert("cinder.config".into(), c);
+            }),
+        ),
+        (
+            "buffer_size",
+            "dqn-CartPole-v1.safetensors",
+            Box::new(|m| {
+                let c = m["cinder.config"]
+                    .replace("\"buffer_size\":100000", "\"buffer_size\":1000000000000000");
+                m.insert("cinder.config".into(), c);
+            }),
+        ),
+        (
+            "Discrete",
+            "dqn-CartPole-v1.safetensors",
+            Box::new(|m| {
+                m.insert(
+                    "cinder.action_space".into(),
+                    "{\"Discrete\":1000000000000}".into(),
+                );
+            }),
+        ),
+        (
+            "Discrete(0)",
+            "dqn-CartPole-v1.safetensors",
+            Box::new(|m| {
+                m.insert("cinder.action_space".into(), "{\"Discrete\":0}".into());
+            }),
+        ),
+        (
+            "window",
+            "mulvrep-PendulumNoVel-v1.safetensors",
+            Box::new(|m| {
+                let e = m["cinder.env"]
+                    .replace("\"history_window\":4", "\"history_window\":1000000000000");
+                m.insert("cinder.env".into(), e);
+            }),
+        ),
+        (
+            "max_episode_steps",
+            "sac-Pendulum-v1.safetensors",
+            Box::new(|m| {
+                let e = m["cinder.env"].replace(
+                    "\"max_episode_steps\":200",
+                    "\"max_episode_steps\":18446744073709551615",
+                );
+                m.insert("cinder.env".into(), e);
+            }),
+        ),
+        (
+            "low",
+            "sac-Pendulum-v1.safetensors",
+            Box::new(|m| {
+                let s = "{\"Box\":{\"low\":[3.0],\"high\":[-3.0],\"shape\":[1]}}";
+                m.insert("cinder.action_space".into(), s.into());
+            }),
+        ),
+    ];
+    for (what, file, edit) in cases {
+        let bad = d.join(format!("{}.safetensors", what.replace(['(', ')'], "")));
+        let source = model(file);
+        let before = std::fs::read(&source).unwrap();
+        rewrite(&source, &bad, |_, d, s, b| Some((d, s, b)), |m| edit(m));
+        let after = std::fs::read(&bad).unwrap();
+        assert_ne!(before, after, "{what}: the edit did not apply");
+        // eval rebuilds the env from the spec, so the env-spec cases fail there.
+        let out = cinder(&["eval", bad.to_str().unwrap(), "--episodes", "1"]);
+        assert_eq!(out.status.code(), Some(1), "{what}: {}", stderr(&out));
+        assert!(
+            stderr(&out).starts_with("error: "),
+            "{what}: {}",
+            stderr(&out)
+        );
+    }
+}
+
+#[test]
+fn spaces_are_checked() {
+    assert!(Space::Discrete(0).check().is_err());
+    assert!(Space::Discrete(1 << 30).check().is_err());
+    assert!(Space::Discrete(6).check().is_ok());
+    let bad_shape = Space::Box {
+        low: vec![0.0; 2],
+        high: vec![1.0; 2],
+        shape: vec![usize::MAX, 3],
+    };
+    assert!(bad_shape.check().unwrap_err().contains("shape"));
+    let short = Space::Box {
+        low: vec![0.0],
+        high: vec![1.0],
+        shape: vec![2],
+    };
+    assert!(short.check().unwrap_err().contains("needs 2 bounds"));
+    assert!(Space::bounded(vec![1.0], vec![0.0]).check().is_err());
+    assert!(
+        Space::bounded(vec![-1.0, f32::NEG_INFINITY], vec![1.0, f32::INFINITY])
+            .check()
+            .is_ok()
+    );
+}
+
+#[test]
+fn config_sizes_are_bounded() {
+    let env = cinder::env::make("CartPole-v1").unwrap();
+    let device = Backend::Flex.device();
+    let table = |text: &str| -> toml::Table { toml::from_str(text).unwrap() };
+    for (text, field) in [
+        ("net_arch = [1000000, 1000000]", "net_arch"),
+        ("buffer_size = 1000000000000000", "buffer_size"),
+        ("batch_size = 1000000", "batch_size"),
+        ("buffer_size = 10\nbatch_size = 32", "batch_size"),
+    ] {
+        match cinder::agent::build("dqn", &table(text), None, env.as_ref(), &device) {
+            Err(cinder::Error::Config(ConfigError::Invalid { field: f, .. })) => {
+                assert_eq!(f, field, "{text}")
+            }
+            Err(e) => panic!("{text}: {e}"),
+            Ok(_) => panic!("{text}: accepted"),
+        }
+    }
+    let err = match cinder::agent::build("dqn", &table("tau = 0.0"), None, env.as_ref(), &device) {
+        Err(e) => e.to_string(),
+        Ok(_) => panic!("tau = 0 accepted"),
+    };
+    assert!(err.contains("(0, 1], got 0") && err.len() < 100, "{err}");
+    // Seeds are u64: one above i64::MAX is a seed like any other.
+    let agent =
+        cinder::agent::build("dqn", &table(""), Some(1 << 63), env.as_ref(), &device).unwrap();
+    assert_eq!(agent.seed(), 1 << 63);
+}
+
+#[test]
+fn windows_and_time_limits_are_bounded() {
+    let env = cinder::env::make("Pendulum-v1").unwrap();
+    match cinder::env::wrappers::HistoryWindow::new(env, 100_000) {
+        Err(EnvError::InvalidArgument { message, .. }) => assert!(message.contains("4096")),
+        other => panic!("{:?}", other.map(|_| ())),
+    }
+    let mut spec = cinder::env::EnvSpec::new("Pendulum-v1");
+    spec.max_episode_steps = Some(usize::MAX);
+    assert!(cinder::env::make_from_spec(&spec).is_err());
+}
+
+#[test]
+fn the_cli_refuses_empty_and_huge_counts_and_self_overwriting_exports() {
+    let d = dir("cli");
+    let out = cinder(&[
+        "train",
+        "--steps",
+        "0",
+        "--out",
+        d.join("r").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("at least one env step"));
+    assert!(!d.join("r").exists(), "a refused run left a directory");
+    let dqn = model("dqn-CartPole-v1.safetensors");
+    for episodes in ["0", "100000000000"] {
+        let out = cinder(&["eval", dqn.to_str().unwrap(), "--episodes", episodes]);
+        assert_eq!(out.status.code(), Some(1), "{episodes}");
+        assert!(stderr(&out).contains("episodes"));
+    }
+    let out = cinder(&[
+        "train",
+        "--window",
+        "100000",
+        "--steps",
+        "10",
+        "--out",
+        d.join("w").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let copy = d.join("copy.safetensors");
+    std::fs::copy(&dqn, &copy).unwrap();
+    let out = cinder(&[
+        "export",
+        copy.to_str().unwrap(),
+        "--torch-layout",
+        "-o",
+        copy.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(
+        std::fs::read(&copy).unwrap(),
+        std::fs::read(&dqn).unwrap(),
+        "the original was replaced"
+    );
+}
+
+#[test]
+fn plot_skips_non_finite_returns_and_refuses_an_infinite_reference() {
+    let d = dir("plot");
+    let metrics = d.join("metrics.csv");
+    std::fs::write(
+        &metrics,
+        "kind,step,episode,return,length,eval_std,time_s,steps_per_s\n\
+         eval,100,1,NaN,10,0,0.1,1000\neval,200,2,inf,10,0,0.2,1000\n",
+    )
+    .unwrap();
+    let out_svg = d.join("p.svg");
+    let out = cinder(&[
+        "plot",
+        metrics.to_str().unwrap(),
+        "-o",
+        out_svg.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("no finite returns"));
+    std::fs::write(
+        &metrics,
+        "kind,step,episode,return,length,eval_std,time_s,steps_per_s\n\
+         eval,100,1,NaN,10,0,0.1,1000\neval,200,2,-150,10,0,0.2,1000\neval,300,3,-140,10,0,0.3,1000\n",
+    )
+    .unwrap();
+    let out = cinder(&[
+        "plot",
+        metrics.to_str().unwrap(),
+        "-o",
+        out_svg.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let out = cinder(&[
+        "plot",
+        metrics.to_str().unwrap(),
+        "-o",
+        out_svg.to_str().unwrap(),
+        "--reference",
+        "inf",
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+}
