@@ -139,7 +139,8 @@ fn nan_weights_are_refused() {
 #[test]
 fn metadata_that_asks_for_huge_or_empty_sizes_is_refused_before_allocating() {
     let d = dir("sizes");
-    let cases: Vec<(&str, &str, Box<dyn Fn(&mut HashMap<String, String>)>)> = vec![
+    type Edit = Box<dyn Fn(&mut HashMap<String, String>)>;
+    let cases: Vec<(&str, &str, Edit)> = vec![
         (
             "net_arch",
             "dqn-CartPole-v1.safetensors",
