@@ -185,6 +185,14 @@ fn check_resume_is_exact(case: &Case, steps: u64) {
             "{} ({label}): final weights differ after resuming",
             case.algo
         );
+        // A finished run has nothing left to resume.
+        let (mut agent, mut environment) = build(case);
+        let err = Trainer::new(train_config(steps, true))
+            .run_dir(&dir)
+            .resume(agent.as_mut(), environment.as_mut())
+            .err()
+            .unwrap();
+        assert!(err.to_string().contains("finished"), "{err}");
     }
 }
 
@@ -357,17 +365,27 @@ fn resume_refuses_another_algorithm_and_a_run_without_checkpoint() {
         agent: "learning_starts = 50\nnet_arch = [8]",
     };
     let dir = tmp("refuse");
-    let (mut agent, mut environment) = build(&case);
+    let (mut agent, environment) = build(&case);
     let err = Trainer::new(train_config(300, false))
         .run_dir(&dir)
-        .resume(agent.as_mut(), environment.as_mut())
+        .resume(
+            agent.as_mut(),
+            &mut cinder::env::make("CartPole-v1").unwrap(),
+        )
         .err()
         .unwrap();
     assert!(err.to_string().contains("no checkpoint"), "{err}");
-    Trainer::new(train_config(300, false))
+    let flag = Arc::new(AtomicBool::new(false));
+    let mut interrupting = Interrupting {
+        inner: environment,
+        steps: 0,
+        when: Interruption::Stop(250, Arc::clone(&flag)),
+    };
+    let stopped = Trainer::new(train_config(300, false))
         .run_dir(&dir)
-        .run(agent.as_mut(), environment.as_mut())
-        .unwrap();
+        .stop_flag(flag)
+        .run(agent.as_mut(), &mut interrupting);
+    assert!(matches!(stopped, Err(Error::Interrupted { step: 250, .. })));
     let other = Case {
         algo: "random",
         agent: "",

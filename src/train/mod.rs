@@ -308,6 +308,13 @@ impl<'a> Trainer<'a> {
                 resume::LATEST_FILE
             ))
         })?;
+        if latest.finished {
+            return Err(Error::Resume(format!(
+                "the run in {} finished; its final model is {}",
+                run_dir.display(),
+                run_dir.join(FINAL_CHECKPOINT).display()
+            )));
+        }
         let state = resume::read_checkpoint(&run_dir, &latest)?;
         let algorithm: String = state.value(ALGORITHM_KEY)?;
         if algorithm != agent.algorithm() {
@@ -562,6 +569,7 @@ impl<'a> Trainer<'a> {
         let wall = elapsed(&start);
         if let Some(dir) = &run_dir {
             agent.save(&dir.join(FINAL_CHECKPOINT))?;
+            resume::mark_finished(dir)?;
         }
         Ok(TrainReport {
             steps: config.total_steps,

@@ -258,6 +258,9 @@ pub struct LatestCheckpoint {
     pub step: u64,
     /// Whether it holds the replay buffer.
     pub replay: bool,
+    /// Whether the run went on to its last step after this checkpoint (nothing to resume).
+    #[serde(default)]
+    pub finished: bool,
 }
 
 fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
@@ -294,6 +297,7 @@ pub fn write_checkpoint(run_dir: &Path, step: u64, state: &TrainingState) -> Res
         dir: name.clone(),
         step,
         replay: state.includes_replay(),
+        finished: false,
     };
     let json = serde_json::to_vec_pretty(&latest).expect("serialisable");
     atomic_write(&run_dir.join(LATEST_FILE), &json)?;
@@ -308,6 +312,17 @@ pub fn write_checkpoint(run_dir: &Path, step: u64, state: &TrainingState) -> Res
         }
     }
     Ok(dir)
+}
+
+/// Marks the run in `run_dir` as finished, so that resuming it says so instead of training its
+/// last stretch again.
+pub fn mark_finished(run_dir: &Path) -> Result<()> {
+    if let Some(mut latest) = latest_checkpoint(run_dir)? {
+        latest.finished = true;
+        let json = serde_json::to_vec_pretty(&latest).expect("serialisable");
+        atomic_write(&run_dir.join(LATEST_FILE), &json)?;
+    }
+    Ok(())
 }
 
 /// The latest complete checkpoint of `run_dir`, if it has one.
