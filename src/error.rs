@@ -67,6 +67,14 @@ pub enum Error {
         /// Algorithm id.
         algorithm: String,
     },
+    /// The agent cannot do what the run asks of it.
+    #[error("`{algorithm}` agents do not support {what}")]
+    NotSupported {
+        /// Algorithm id.
+        algorithm: String,
+        /// The feature.
+        what: &'static str,
+    },
     /// A run could not be checkpointed or resumed.
     #[error("cannot resume: {0}")]
     Resume(String),

@@ -14,7 +14,7 @@ use cinder::config::{Backend, Preset};
 use cinder::env::{self, golden, make_from_spec};
 use cinder::plot::{self, CurveKind, PlotOptions};
 use cinder::train::resume::RunSettings;
-use cinder::train::{TrainConfig, Trainer, evaluate};
+use cinder::train::{OnNan, TrainConfig, Trainer, evaluate};
 use cinder::{Error, checkpoint};
 
 #[derive(Parser)]
@@ -75,11 +75,15 @@ enum Command {
         /// Replace an earlier run in the run directory.
         #[arg(long)]
         overwrite: bool,
+        /// What a NaN or infinite loss does: stop the run (after writing diverged.safetensors)
+        /// or skip that update and count it.
+        #[arg(long, value_enum)]
+        on_nan: Option<NanChoice>,
         /// Continue the run in this directory from its last checkpoint; its settings are in the
         /// directory, so no other option is needed.
         #[arg(long, conflicts_with_all = [
             "algo", "env", "preset", "steps", "seed", "out", "backend", "eval_freq", "window",
-            "checkpoint_freq", "save_replay", "overwrite",
+            "checkpoint_freq", "save_replay", "overwrite", "on_nan",
         ])]
         resume: Option<PathBuf>,
     },
@@ -195,6 +199,12 @@ enum BenchCommand {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
+enum NanChoice {
+    Stop,
+    Continue,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
 enum Kind {
     Auto,
     Eval,
@@ -256,6 +266,7 @@ fn run(command: Command) -> Result<ExitCode, Error> {
             checkpoint_freq,
             save_replay,
             overwrite,
+            on_nan,
             resume,
         } => {
             let settings = match &resume {
@@ -272,6 +283,7 @@ fn run(command: Command) -> Result<ExitCode, Error> {
                         window,
                         checkpoint_freq,
                         save_replay,
+                        on_nan,
                     };
                     resolve_run(options)?
                 }
@@ -358,6 +370,7 @@ fn run(command: Command) -> Result<ExitCode, Error> {
                     "eval_mean": eval.map(|e| e.mean),
                     "eval_std": eval.map(|e| e.std),
                     "best_eval_mean": report.best_eval.as_ref().map(|e| e.mean),
+                    "skipped_updates": report.skipped_updates,
                     "checkpoint": out.join(cinder::train::FINAL_CHECKPOINT),
                     "best_checkpoint": out.join(cinder::train::BEST_CHECKPOINT),
                     "metrics": out.join("metrics.csv"),
@@ -601,6 +614,7 @@ struct TrainOptions {
     window: Option<usize>,
     checkpoint_freq: Option<u64>,
     save_replay: bool,
+    on_nan: Option<NanChoice>,
 }
 
 /// Default checkpoint interval of `cinder train`, in env steps.
@@ -665,6 +679,12 @@ fn resolve_run(o: TrainOptions) -> Result<RunSettings, Error> {
         DEFAULT_CHECKPOINT_FREQ
     });
     train.save_replay |= o.save_replay;
+    if let Some(choice) = o.on_nan {
+        train.on_nan = match choice {
+            NanChoice::Stop => OnNan::Stop,
+            NanChoice::Continue => OnNan::Continue,
+        };
+    }
     let needed = agent::required_window(&preset.algo, &preset.agent)?;
     if let (Some(given), Some(needed)) = (o.window, needed)
         && given != needed

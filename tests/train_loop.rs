@@ -111,3 +111,63 @@ fn evaluation_is_seeded_per_episode() {
         ra.returns
     );
 }
+
+#[test]
+fn on_nan_continue_skips_the_non_finite_updates_and_counts_them() {
+    let mut env = NanReward {
+        obs_space: Space::symmetric(&[1.0, 1.0]),
+        act_space: Space::Discrete(2),
+    };
+    let config = cinder::agent::DqnConfig {
+        learning_starts: 10,
+        train_freq: 1,
+        batch_size: 4,
+        net_arch: vec![8],
+        ..Default::default()
+    };
+    let device = Backend::Flex.device();
+    let mut agent = cinder::agent::Dqn::new(config.clone(), &env, &device).unwrap();
+    let untouched = cinder::agent::Dqn::new(config, &env, &device).unwrap();
+    let train = TrainConfig {
+        total_steps: 100,
+        on_nan: cinder::train::OnNan::Continue,
+        ..TrainConfig::default()
+    };
+    let report = Trainer::new(train).run(&mut agent, &mut env).unwrap();
+    // One gradient step per env step after the first 10; every one has a NaN target.
+    assert_eq!(report.skipped_updates, 90);
+    let obs = [0.1, -0.2];
+    let q = agent.q_values(&obs).unwrap();
+    assert!(q.iter().all(|v| v.is_finite()), "{q:?}");
+    assert_eq!(
+        q,
+        untouched.q_values(&obs).unwrap(),
+        "a skipped update moved the network"
+    );
+}
+
+#[test]
+fn a_nan_loss_writes_diverged_safetensors_for_inspection() {
+    let dir = std::env::temp_dir().join(format!("cinder-diverged-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut env = NanReward {
+        obs_space: Space::symmetric(&[1.0, 1.0]),
+        act_space: Space::Discrete(2),
+    };
+    let config = cinder::agent::DqnConfig {
+        learning_starts: 10,
+        train_freq: 1,
+        batch_size: 4,
+        net_arch: vec![8],
+        ..Default::default()
+    };
+    let mut agent = cinder::agent::Dqn::new(config, &env, &Backend::Flex.device()).unwrap();
+    let out = Trainer::new(TrainConfig::steps(100))
+        .run_dir(&dir)
+        .run(&mut agent, &mut env);
+    assert!(matches!(out, Err(Error::NonFiniteLoss { step: 11, .. })));
+    let bytes = std::fs::read(dir.join("diverged.safetensors")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    assert!(st.names().iter().any(|n| n.starts_with("q_net.layers")));
+    assert!(!dir.join("model.safetensors").exists());
+}

@@ -419,6 +419,8 @@ pub struct ActorAndCritics<C: Module> {
     pub critics_target: C,
     actor_optimizer: ModuleOptimizer,
     critic_optimizer: ModuleOptimizer,
+    /// Leave the networks alone when a loss is not finite (`--on-nan continue`).
+    pub skip_non_finite: bool,
 }
 
 impl<C: Module> ActorAndCritics<C> {
@@ -433,12 +435,16 @@ impl<C: Module> ActorAndCritics<C> {
             critics,
             actor_optimizer: adam.init(),
             critic_optimizer: adam.init(),
+            skip_non_finite: false,
         }
     }
 
     /// One Adam step of the critics on `loss`; returns its value.
     pub fn step_critics(&mut self, loss: Tensor<1>, learning_rate: f64) -> f64 {
         let value = loss.clone().into_scalar::<f32>() as f64;
+        if self.skip_non_finite && !value.is_finite() {
+            return value;
+        }
         let grads = GradientsParams::from_grads(loss.backward(), &self.critics);
         let critics = std::mem::replace(&mut self.critics, self.critics_target.clone());
         self.critics = self.critic_optimizer.step(learning_rate, critics, grads);
@@ -449,6 +455,9 @@ impl<C: Module> ActorAndCritics<C> {
     /// value.
     pub fn step_actor(&mut self, loss: Tensor<1>, learning_rate: f64) -> f64 {
         let value = loss.clone().into_scalar::<f32>() as f64;
+        if self.skip_non_finite && !value.is_finite() {
+            return value;
+        }
         let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
         let actor = std::mem::replace(&mut self.actor, self.actor_target.clone());
         self.actor = self.actor_optimizer.step(learning_rate, actor, grads);
@@ -806,6 +815,11 @@ impl Agent for ActorCritic {
             path,
             layout,
         )?)
+    }
+
+    fn skip_non_finite_updates(&mut self) -> Result<()> {
+        self.heads.skip_non_finite = true;
+        Ok(())
     }
 
     fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {

@@ -431,6 +431,11 @@ impl DiffSr {
             terms.per_sample.mean().into_scalar::<f32>() as f64,
             terms.reward.into_scalar::<f32>() as f64,
         );
+        if self.heads.skip_non_finite
+            && !(terms.loss.clone().into_scalar::<f32>() as f64).is_finite()
+        {
+            return values;
+        }
         let grads = GradientsParams::from_grads(terms.loss.backward(), &self.model);
         let model = std::mem::replace(&mut self.model, self.model_ema.clone());
         self.model = self
@@ -576,6 +581,11 @@ impl Agent for DiffSr {
             path,
             layout,
         )?)
+    }
+
+    fn skip_non_finite_updates(&mut self) -> Result<()> {
+        self.heads.skip_non_finite = true;
+        Ok(())
     }
 
     fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {

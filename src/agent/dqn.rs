@@ -250,6 +250,7 @@ pub struct Dqn {
     schedule: LinearSchedule,
     total_steps: u64,
     epsilon: f64,
+    skip_non_finite: bool,
 }
 
 impl Dqn {
@@ -311,6 +312,7 @@ impl Dqn {
             rng,
             schedule,
             total_steps: 0,
+            skip_non_finite: false,
         })
     }
 
@@ -440,6 +442,9 @@ impl Dqn {
         let q = self.q_net.forward(obs).gather(1, actions);
         let loss = td_loss(q - target.autodiff(), self.config.loss);
         let value = loss.clone().into_scalar::<f32>() as f64;
+        if self.skip_non_finite && !value.is_finite() {
+            return value;
+        }
         let mut grads = GradientsParams::from_grads(loss.backward(), &self.q_net);
         if self.config.max_grad_norm > 0.0 {
             grads = clip_grad_norm(&self.q_net, grads, self.config.max_grad_norm);
@@ -566,6 +571,11 @@ impl Agent for Dqn {
             path,
             layout,
         )?)
+    }
+
+    fn skip_non_finite_updates(&mut self) -> Result<()> {
+        self.skip_non_finite = true;
+        Ok(())
     }
 
     fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {

@@ -207,6 +207,15 @@ pub trait Agent: Send {
     /// Writes the agent as a checkpoint in `layout`.
     fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()>;
 
+    /// From now on, an update whose loss is NaN or infinite leaves the networks and
+    /// optimisers as they were (the loop counts it instead of stopping: `--on-nan continue`).
+    fn skip_non_finite_updates(&mut self) -> Result<()> {
+        Err(Error::NotSupported {
+            algorithm: self.algorithm().into(),
+            what: "skipping non-finite updates",
+        })
+    }
+
     /// Adds everything training needs to continue exactly to `state`: networks, target
     /// networks, optimiser moments, random streams, counters, and the replay buffer when
     /// [`TrainingState::includes_replay`]. Agents that cannot resume say so.

@@ -514,6 +514,9 @@ impl MuLvRep {
             terms.recon.into_scalar::<f32>() as f64,
             terms.kl.into_scalar::<f32>() as f64,
         );
+        if self.heads.skip_non_finite && !values.0.is_finite() {
+            return values;
+        }
         let grads = GradientsParams::from_grads(terms.loss.backward(), &self.model);
         let model = std::mem::replace(&mut self.model, self.model_ema.clone());
         self.model = self
@@ -692,6 +695,11 @@ impl Agent for MuLvRep {
             path,
             layout,
         )?)
+    }
+
+    fn skip_non_finite_updates(&mut self) -> Result<()> {
+        self.heads.skip_non_finite = true;
+        Ok(())
     }
 
     fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {

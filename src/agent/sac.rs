@@ -284,6 +284,7 @@ pub struct Sac {
     replay: ReplayBuffer,
     rng: Xoshiro256PlusPlus,
     updates: u64,
+    skip_non_finite: bool,
 }
 
 impl Sac {
@@ -337,6 +338,7 @@ impl Sac {
             act_dim,
             devices,
             updates: 0,
+            skip_non_finite: false,
         })
     }
 
@@ -475,6 +477,9 @@ impl Sac {
             .mean();
         let loss = (self.temperature.log_alpha.val() * excess).neg();
         let value = loss.clone().into_scalar::<f32>() as f64;
+        if self.skip_non_finite && !value.is_finite() {
+            return value;
+        }
         let grads = GradientsParams::from_grads(loss.backward(), &self.temperature);
         self.temperature = self.temperature_optimizer.step(
             self.config.learning_rate,
@@ -511,6 +516,9 @@ impl Sac {
         // SB3's ½ Σ_i mean (Q_i − y)² (halving is exact in floating point).
         let loss = critic_regression_loss(self.critics.forward(obs, actions), &y).mul_scalar(0.5);
         let value = loss.clone().into_scalar::<f32>() as f64;
+        if self.skip_non_finite && !value.is_finite() {
+            return value;
+        }
         let grads = GradientsParams::from_grads(loss.backward(), &self.critics);
         let critics = std::mem::replace(&mut self.critics, self.critics_target.clone());
         self.critics = self
@@ -531,6 +539,9 @@ impl Sac {
             .expect("at least one critic");
         let loss = (sample.log_prob.mul_scalar(alpha) - min_q).mean();
         let value = loss.clone().into_scalar::<f32>() as f64;
+        if self.skip_non_finite && !value.is_finite() {
+            return value;
+        }
         let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
         let actor = std::mem::replace(&mut self.actor, self.acting.clone());
         self.actor = self
@@ -642,6 +653,11 @@ impl Agent for Sac {
             path,
             layout,
         )?)
+    }
+
+    fn skip_non_finite_updates(&mut self) -> Result<()> {
+        self.skip_non_finite = true;
+        Ok(())
     }
 
     fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {

@@ -45,6 +45,20 @@ pub struct TrainConfig {
     /// Include the replay buffer in checkpoints (`replay.safetensors`), which makes a resumed
     /// run bit-identical to an uninterrupted one; without it the buffer refills after a resume.
     pub save_replay: bool,
+    /// What a NaN or infinite loss does: stop the run (default) or skip that update.
+    pub on_nan: OnNan,
+}
+
+/// What a non-finite loss does to a run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OnNan {
+    /// Stop with [`Error::NonFiniteLoss`] after writing `diverged.safetensors`.
+    #[default]
+    Stop,
+    /// Leave the networks as they were for that update and go on; the skips are counted
+    /// ([`TrainReport::skipped_updates`]).
+    Continue,
 }
 
 impl Default for TrainConfig {
@@ -56,6 +70,7 @@ impl Default for TrainConfig {
             progress: false,
             checkpoint_freq: 0,
             save_replay: false,
+            on_nan: OnNan::Stop,
         }
     }
 }
@@ -150,6 +165,8 @@ pub struct TrainReport {
     pub best_eval: Option<EvalResult>,
     /// Mean return of the last 100 training episodes.
     pub last_returns_mean: Option<f64>,
+    /// Updates skipped because their loss was not finite (with [`OnNan::Continue`]).
+    pub skipped_updates: u64,
 }
 
 /// File name of the final checkpoint in a run directory.
@@ -200,6 +217,7 @@ struct LoopState {
     metrics_bytes: u64,
     observation: Vec<f32>,
     action_dim: usize,
+    skipped_updates: u64,
 }
 
 const LOOP_KEY: &str = "loop";
@@ -412,6 +430,9 @@ impl<'a> Trainer<'a> {
         let elapsed = |start: &Instant| elapsed_before + start.elapsed().as_secs_f64();
         let mut obs = std::mem::take(&mut st.observation);
         let mut resumable = true;
+        if config.on_nan == OnNan::Continue {
+            agent.skip_non_finite_updates()?;
+        }
 
         for step in st.step + 1..=config.total_steps {
             let action = agent.explore(&obs)?;
@@ -426,6 +447,10 @@ impl<'a> Trainer<'a> {
                 truncated: outcome.truncated,
             })?;
             for (name, value) in losses {
+                if !value.is_finite() && config.on_nan == OnNan::Continue {
+                    st.skipped_updates += 1;
+                    continue;
+                }
                 if !value.is_finite() {
                     if let Some(dir) = &run_dir {
                         agent.save(&dir.join(DIVERGED_CHECKPOINT))?;
@@ -580,6 +605,7 @@ impl<'a> Trainer<'a> {
             best_eval: st.best_eval,
             last_returns_mean: (!st.recent.is_empty())
                 .then(|| st.recent.iter().sum::<f64>() / st.recent.len() as f64),
+            skipped_updates: st.skipped_updates,
         })
     }
 }
