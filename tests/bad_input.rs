@@ -378,3 +378,29 @@ fn plot_skips_non_finite_returns_and_refuses_an_infinite_reference() {
     ]);
     assert_eq!(out.status.code(), Some(1));
 }
+
+#[test]
+fn a_missing_tensor_is_named_and_a_huge_header_claim_is_refused_before_allocating() {
+    let d = dir("missing");
+    let bad = d.join("missing.safetensors");
+    rewrite(
+        &model("dqn-CartPole-v1.safetensors"),
+        &bad,
+        |name, dtype, shape, bytes| {
+            (name != "q_net.layers.1.bias").then_some((dtype, shape, bytes))
+        },
+        |_| {},
+    );
+    let err = load_error(&bad);
+    assert!(err.contains("q_net.layers.1.bias"), "{err}");
+
+    // A header that claims a 100 GB tensor in a file of a few hundred bytes.
+    let header = r#"{"__metadata__":{"cinder.format":"cinder-checkpoint/1"},"w":{"dtype":"F32","shape":[25000000000],"data_offsets":[0,100000000000]}}"#;
+    let mut bytes = (header.len() as u64).to_le_bytes().to_vec();
+    bytes.extend(header.as_bytes());
+    bytes.extend([0u8; 64]);
+    let huge = d.join("huge.safetensors");
+    std::fs::write(&huge, bytes).unwrap();
+    let err = load_error(&huge);
+    assert!(err.contains("not a valid safetensors file"), "{err}");
+}
