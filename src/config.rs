@@ -245,6 +245,21 @@ pub fn network_size(
     }
 }
 
+/// The widest layer (and largest latent, feature or window dimension) a config may ask for.
+pub const MAX_WIDTH: usize = 1 << 14;
+
+/// Checks that each of `sizes` is in `1..=`[`MAX_WIDTH`] (a size read from a file must not
+/// exhaust memory).
+pub fn widths(field: &str, sizes: &[usize]) -> Result<(), ConfigError> {
+    match sizes.iter().find(|&&w| !(1..=MAX_WIDTH).contains(&w)) {
+        Some(w) => Err(ConfigError::Invalid {
+            field: field.into(),
+            message: format!("{w} is not in 1..={MAX_WIDTH}"),
+        }),
+        None => Ok(()),
+    }
+}
+
 /// Checks a replay capacity of `capacity` rows of `row_values` f32 values against
 /// [`MAX_BUFFER_VALUES`], and that a minibatch of `batch_size` fits it.
 pub fn buffer_size(

@@ -36,7 +36,7 @@ use super::ddpg::{
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, Preset, fraction, in_range, positive};
+use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, positive, widths};
 use crate::env::{Action, Env, standard_normals};
 use crate::error::{Result, check_observation};
 use crate::nn::{Activation, FusedAdam, MlpConfig, frozen_autodiff, polyak_update, to_vec};
@@ -165,6 +165,20 @@ impl DiffSrConfig {
                 message: "layer widths must be positive".into(),
             });
         }
+        for (field, v) in [
+            ("feature_dim", self.feature_dim),
+            ("level_dim", self.level_dim),
+            ("noise_levels", self.noise_levels),
+            ("reward_hidden", self.reward_hidden),
+            ("critic_fourier", self.critic_fourier),
+        ] {
+            widths(field, &[v])?;
+        }
+        widths("psi_hidden", &self.psi_hidden)?;
+        widths("score_hidden", &self.score_hidden)?;
+        widths("critic_hidden", &self.critic_hidden)?;
+        widths("actor_arch", &self.actor_arch)?;
+        buffer_size(self.buffer_size, 1, self.batch_size)?;
         if !self.level_dim.is_multiple_of(2) {
             return Err(ConfigError::Invalid {
                 field: "level_dim".into(),

@@ -38,7 +38,7 @@ use super::ddpg::{
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, SequenceBatch, SequenceBuffer};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, Preset, fraction, in_range, positive};
+use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, positive, widths};
 use crate::env::wrappers::HistoryLayout;
 use crate::env::{Action, Env, Space, standard_normals};
 use crate::error::{Error, Result, check_observation};
@@ -180,6 +180,22 @@ impl MuLvRepConfig {
         ] {
             positive(field, v as f64)?;
         }
+        for (field, v) in [
+            ("window_len", self.window_len),
+            ("future_len", self.future_len),
+            ("d_model", self.d_model),
+            ("d_ff", self.d_ff),
+            ("n_heads", self.n_heads),
+            ("n_layers", self.n_layers),
+            ("latent_dim", self.latent_dim),
+            ("num_noise", self.num_noise),
+        ] {
+            widths(field, &[v])?;
+        }
+        widths("repr_hidden", &self.repr_hidden)?;
+        widths("actor_arch", &self.actor_arch)?;
+        widths("critic_arch", &self.critic_arch)?;
+        buffer_size(self.buffer_size, 1, self.batch_size)?;
         if !self.d_model.is_multiple_of(self.n_heads) {
             return Err(ConfigError::Invalid {
                 field: "n_heads".into(),

@@ -39,7 +39,7 @@ use serde::{Deserialize, Serialize};
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss, ObservationEncoder};
 use crate::buffer::{Devices, Episode, EpisodeBuffer, EpisodeStep, gae, reward_to_go};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, Preset, in_range, positive};
+use crate::config::{ConfigError, Preset, in_range, positive, widths};
 use crate::env::{Action, Env, Space, standard_normal};
 use crate::error::{Error, Result};
 use crate::nn::{Activation, FusedAdam, Mlp, MlpConfig, clip_grad_norm, to_vec};
@@ -140,6 +140,8 @@ impl ReinforceConfig {
             in_range("gae_lambda", l, 0.0, 1.0)?;
         }
         in_range("entropy_coef", self.entropy_coef, 0.0, f64::INFINITY)?;
+        widths("policy_arch", &self.policy_arch)?;
+        widths("value_arch", &self.value_arch)?;
         in_range("max_grad_norm", self.max_grad_norm, 0.0, f64::INFINITY)?;
         if self.log_std_min >= self.log_std_max {
             return Err(ConfigError::Invalid {
