@@ -16,6 +16,9 @@ pub enum Error {
     /// From a config or preset.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// From a kernel model fit or query (POWR's world model).
+    #[error(transparent)]
+    Kernel(#[from] crate::repr::kernel::KernelError),
     /// An observation of the wrong length for the agent.
     #[error("observation has {got} values but the agent expects {expected}")]
     ObservationShape {

@@ -47,6 +47,13 @@ fn mountain_car_continuous_matches_gymnasium() {
 }
 
 #[test]
+fn mountain_car_discrete_matches_gymnasium() {
+    // Two random-action trajectories run to the 200-step limit; two push along the velocity
+    // and terminate at the goal.
+    assert_trace_matches("MountainCar-v0.json", 400);
+}
+
+#[test]
 fn acrobot_matches_gymnasium() {
     assert_trace_matches("Acrobot-v1.json", 2000);
 }

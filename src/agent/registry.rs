@@ -6,8 +6,8 @@ use burn::tensor::Device;
 
 use super::{
     ActorCritic, ActorCriticConfig, Agent, Ddpg, DiffSr, DiffSrConfig, Dqn, DqnConfig, MuLvRep,
-    MuLvRepConfig, QLearning, QLearningConfig, RandomAgent, RandomConfig, Reinforce,
-    ReinforceConfig, Sac, SacConfig, Td3,
+    MuLvRepConfig, Powr, PowrConfig, QLearning, QLearningConfig, RandomAgent, RandomConfig,
+    Reinforce, ReinforceConfig, Sac, SacConfig, Td3,
 };
 use crate::checkpoint::Checkpoint;
 use crate::config::{ConfigError, merge_onto, parse_table};
@@ -20,6 +20,7 @@ pub const ALGORITHMS: &[&str] = &[
     DiffSr::ID,
     Dqn::ID,
     MuLvRep::ID,
+    Powr::ID,
     QLearning::ID,
     RandomAgent::ID,
     Reinforce::ID,
@@ -65,6 +66,10 @@ pub fn build(
             let config: MuLvRepConfig = parse_table(&table, &source)?;
             Ok(Box::new(MuLvRep::new(config, env, device)?))
         }
+        Powr::ID => {
+            let config: PowrConfig = parse_table(&table, &source)?;
+            Ok(Box::new(Powr::new(config, env, device)?))
+        }
         QLearning::ID => {
             let config: QLearningConfig = parse_table(&table, &source)?;
             Ok(Box::new(QLearning::new(config, env, device)?))
@@ -105,6 +110,7 @@ pub fn load(path: &Path, device: &Device) -> Result<Box<dyn Agent>> {
         Reinforce::ID => Ok(Box::new(Reinforce::load(path, device)?)),
         MuLvRep::ID => Ok(Box::new(MuLvRep::load(path, device)?)),
         DiffSr::ID => Ok(Box::new(DiffSr::load(path, device)?)),
+        Powr::ID => Ok(Box::new(Powr::load(path, device)?)),
         QLearning::ID => Ok(Box::new(QLearning::load(path, device)?)),
         Sac::ID => Ok(Box::new(Sac::load(path, device)?)),
         algo @ (Ddpg::ID | Td3::ID) => Ok(Box::new(ActorCritic::load(algo, path, device)?)),

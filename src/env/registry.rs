@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use serde::Serialize;
 use serde_json::Value;
 
-use super::classic::{Acrobot, CartPole, MountainCarContinuous, Pendulum};
+use super::classic::{Acrobot, CartPole, MountainCar, MountainCarContinuous, Pendulum};
 use super::toy::{FrozenLakeConfig, TabularEnv, TaxiConfig, frozen_lake, lecture_grid, taxi};
 use super::wrappers::{HistoryWindow, ObservationMask, TimeLimit};
 use super::{Env, EnvError, EnvSpec, Space};
@@ -117,6 +117,17 @@ const ENTRIES: &[Entry] = &[
             let gv = take_f64(id, kw, "goal_velocity", 0.0)?;
             no_more(id, kw, &["goal_velocity"])?;
             Ok(Box::new(MountainCarContinuous::with_goal_velocity(gv)))
+        },
+    },
+    Entry {
+        id: "MountainCar-v0",
+        max_episode_steps: 200,
+        reward_threshold: Some(-110.0),
+        description: "drive an underpowered car up a hill; push left, none or right",
+        build: |id, kw| {
+            let gv = take_f64(id, kw, "goal_velocity", 0.0)?;
+            no_more(id, kw, &["goal_velocity"])?;
+            Ok(Box::new(MountainCar::with_goal_velocity(gv)))
         },
     },
     Entry {

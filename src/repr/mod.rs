@@ -3,4 +3,5 @@
 //! (Diff-SR).
 
 pub mod elbo;
+pub mod kernel;
 pub mod score;

@@ -7,7 +7,7 @@ mod pendulum;
 
 pub use acrobot::Acrobot;
 pub use cartpole::CartPole;
-pub use mountain_car::MountainCarContinuous;
+pub use mountain_car::{MountainCar, MountainCarContinuous};
 pub use pendulum::Pendulum;
 
 use super::EnvError;
