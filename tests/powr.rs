@@ -32,6 +32,7 @@ fn all_pairs(data: &TransitionSet) -> Landmarks {
 }
 
 #[test]
+#[allow(clippy::needless_range_loop)] // (s, a, s') index both the counts and the queries
 fn cme_with_dirac_kernel_is_the_empirical_transition_matrix() {
     // A 3-state, 2-action MDP with random transitions; 400 samples.
     let p = [
@@ -195,6 +196,60 @@ fn projected_q_equals_unprojected_when_the_projection_keeps_the_span() {
 }
 
 #[test]
+fn dirac_closed_form_equals_the_dense_fit() {
+    // On integer states a Gaussian with σ = 0.01 is the Dirac kernel to machine precision
+    // (exp(−5000) = 0), but goes through the dense Gram/Cholesky path; the same data with
+    // repeated landmarks also takes the dense path.
+    let policy: Vec<Vec<f64>> = (0..5)
+        .map(|s| vec![0.7 - 0.1 * s as f64, 0.3 + 0.1 * s as f64])
+        .collect();
+    let (data, pi) = lecture_grid_data(&policy);
+    let fit = FitConfig {
+        lambda: 1e-3,
+        jitter: 1e-6,
+        eigen_cap: usize::MAX,
+    };
+    let landmarks = all_pairs(&data);
+    let fast = WorldModel::fit(&data, landmarks.clone(), &Kernel::Dirac, 2, &fit).unwrap();
+    let narrow = Kernel::gaussian(vec![0.01]).unwrap();
+    let dense = WorldModel::fit(&data, landmarks.clone(), &narrow, 2, &fit).unwrap();
+    let c_fast = fast.q_coefficients(pi.as_ref(), 0.9).unwrap();
+    let c_dense = dense.q_coefficients(pi.as_ref(), 0.9).unwrap();
+    for (a, b) in c_fast.iter().zip(&c_dense) {
+        assert!((a - b).abs() < 1e-9, "closed form {a} vs dense {b}");
+    }
+    for (a, b) in fast
+        .reward_coefficients()
+        .iter()
+        .zip(dense.reward_coefficients())
+    {
+        assert!((a - b).abs() < 1e-9);
+    }
+    // Every landmark twice: the dense Dirac path; q(x, a) agrees (λ, ε → 0).
+    let mut rows: Vec<usize> = (0..data.distinct_pairs())
+        .map(|p| data.pair_row(p))
+        .collect();
+    rows.extend(rows.clone());
+    let doubled = Landmarks::from_rows(&data, &rows);
+    let repeated = WorldModel::fit(&data, doubled, &Kernel::Dirac, 2, &exact_fit()).unwrap();
+    let exact = WorldModel::fit(&data, landmarks, &Kernel::Dirac, 2, &exact_fit()).unwrap();
+    let c_rep = repeated.q_coefficients(pi.as_ref(), 0.9).unwrap();
+    let c_exact = exact.q_coefficients(pi.as_ref(), 0.9).unwrap();
+    for s in 0..6 {
+        let q1 = repeated.q_values(&Kernel::Dirac, &c_rep, &[s as f64]);
+        let q2 = exact.q_values(&Kernel::Dirac, &c_exact, &[s as f64]);
+        for a in 0..2 {
+            assert!(
+                (q1[a] - q2[a]).abs() < 1e-6,
+                "state {s}: {} vs {}",
+                q1[a],
+                q2[a]
+            );
+        }
+    }
+}
+
+#[test]
 fn cholesky_solve_equals_a_direct_solve() {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(3);
     let n = 40;
@@ -345,9 +400,11 @@ fn bad_inputs_are_typed_errors() {
     // Bandwidths that do not match the env's observation, continuous actions, bad obs.
     let device = Device::default();
     let car = make("MountainCar-v0").unwrap();
-    let mut c = PowrConfig::default();
-    c.kernel = cinder::agent::powr::KernelKind::Gaussian;
-    c.bandwidths = vec![0.1];
+    let mut c = PowrConfig {
+        kernel: cinder::agent::powr::KernelKind::Gaussian,
+        bandwidths: vec![0.1],
+        ..PowrConfig::default()
+    };
     assert!(Powr::new(c.clone(), car.as_ref(), &device).is_err());
     c.bandwidths = vec![0.1, 0.01];
     let pendulum = make("Pendulum-v1").unwrap();

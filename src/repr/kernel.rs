@@ -19,6 +19,12 @@
 //! 2024, Theorem on the kernel trick for q). When `k = m`, `V` is orthogonal and the projection is
 //! the identity, so the eigendecomposition is skipped and `(I − γ B M_π) c = b` is solved by LU.
 //!
+//! With the Dirac kernel and distinct landmarks the same formulas are evaluated in closed form:
+//! `K_fs` picks one landmark per row, `K_fsᵀWK_fs = diag(N_j)` (the counts), `K_ss = I`, so `B`
+//! has one entry per row, `w_u / (N_j + nλ + ε)` — no Gram matrix, no Cholesky, and no
+//! projection (every eigenvalue of `I` is 1, so a top-k choice would be arbitrary). The test
+//! `dirac_closed_form_equals_the_dense_fit` checks it against the dense path.
+//!
 //! All of it runs in `f64` with [`faer`]: the ridge system with `λ = ε = 1e-6` is far too
 //! ill-conditioned for `f32`, and Burn has no Cholesky or symmetric eigensolver.
 
@@ -450,6 +456,17 @@ impl Landmarks {
     }
 }
 
+/// The CME's transition coefficients `B` (m × rows).
+#[derive(Clone, Debug)]
+enum Transition {
+    /// Any kernel: `B` dense.
+    Dense(Mat<f64>),
+    /// Dirac kernel on distinct landmarks: `K_fs` selects one landmark per row, so
+    /// `K_fsᵀWK_fs = diag(N_j)`, `K_ss = I`, and `B[j, u] = w_u / (N_j + nλ + ε)` for the row's
+    /// landmark `j` (zero elsewhere): stored as `(j, B[j, u])` per row.
+    Selection(Vec<Option<(usize, f64)>>),
+}
+
 /// The fitted world model: reward and transition (CME) coefficients on the landmarks, the
 /// next-state kernel `K_ts` and the eigen-projection, ready to evaluate `q_π` for any policy.
 #[derive(Clone, Debug)]
@@ -459,7 +476,7 @@ pub struct WorldModel {
     /// `K_ts`, rows × m.
     k_ts: Mat<f64>,
     /// `B`, m × rows.
-    b: Mat<f64>,
+    b: Transition,
     /// `b`, m × 1.
     r: Mat<f64>,
     /// `V`, k × m (`None` when `k = m`: the projection is the identity).
@@ -503,6 +520,27 @@ impl WorldModel {
             return Err(KernelError::Action { action, n_actions });
         }
         let (rows, m) = (data.rows(), landmarks.len());
+        let k_ts = kernel.matrix(data.next_states(), &landmarks.states);
+        if *kernel == Kernel::Dirac
+            && let Some(select) = Self::dirac_selection(data, &landmarks, config)
+        {
+            let mut r = Mat::zeros(m, 1);
+            for (u, sel) in select.iter().enumerate() {
+                if let Some((j, bju)) = sel {
+                    r[(*j, 0)] += bju * data.rewards()[u];
+                }
+            }
+            return Ok(Self {
+                landmarks,
+                n_actions,
+                k_ts,
+                b: Transition::Selection(select),
+                r,
+                v: None,
+                vb: None,
+                vr: None,
+            });
+        }
         let k_fs = {
             let mut k = kernel.matrix(data.states(), &landmarks.states);
             for u in 0..rows {
@@ -514,7 +552,6 @@ impl WorldModel {
             }
             k
         };
-        let k_ts = kernel.matrix(data.next_states(), &landmarks.states);
         let k_ss = Mat::from_fn(m, m, |i, j| {
             if landmarks.actions[i] == landmarks.actions[j] {
                 kernel.eval(landmarks.states.row(i), landmarks.states.row(j))
@@ -557,12 +594,54 @@ impl WorldModel {
             landmarks,
             n_actions,
             k_ts,
-            b,
+            b: Transition::Dense(b),
             r,
             v,
             vb,
             vr,
         })
+    }
+
+    /// The Dirac kernel's `B` in closed form, if the landmarks are distinct (else `None`: the
+    /// dense path handles repeated landmarks). With `K_ss = I` every eigenvalue is 1, so the
+    /// eigen-projection is not applied (its top-k eigenvectors would be arbitrary).
+    fn dirac_selection(
+        data: &TransitionSet,
+        landmarks: &Landmarks,
+        config: &FitConfig,
+    ) -> Option<Vec<Option<(usize, f64)>>> {
+        let mut index: HashMap<Vec<u64>, usize> = HashMap::new();
+        for j in 0..landmarks.len() {
+            let mut key: Vec<u64> = bits(landmarks.states.row(j)).collect();
+            key.push(landmarks.actions[j] as u64);
+            if index.insert(key, j).is_some() {
+                return None;
+            }
+        }
+        let landmark_of: Vec<Option<usize>> = (0..data.rows())
+            .map(|u| {
+                let mut key: Vec<u64> = bits(data.states().row(u)).collect();
+                key.push(data.actions()[u] as u64);
+                index.get(&key).copied()
+            })
+            .collect();
+        let mut counts = vec![0.0; landmarks.len()];
+        for (u, j) in landmark_of.iter().enumerate() {
+            if let Some(j) = j {
+                counts[*j] += data.weights()[u];
+            }
+        }
+        let ridge = data.total() * config.lambda + config.jitter;
+        if counts.iter().any(|n| n + ridge <= 0.0) {
+            return None;
+        }
+        Some(
+            landmark_of
+                .iter()
+                .enumerate()
+                .map(|(u, j)| j.map(|j| (j, data.weights()[u] / (counts[j] + ridge))))
+                .collect(),
+        )
     }
 
     /// The landmarks.
@@ -584,14 +663,15 @@ impl WorldModel {
     /// with `β = ψ(x, a)ᵀ B`.
     pub fn transition_weights(&self, kernel: &Kernel, x: &[f64], a: usize) -> Vec<f64> {
         let psi = self.landmarks.features(kernel, x, a);
-        (0..self.b.ncols())
-            .map(|u| {
-                psi.iter()
-                    .enumerate()
-                    .map(|(j, p)| p * self.b[(j, u)])
-                    .sum()
-            })
-            .collect()
+        match &self.b {
+            Transition::Dense(b) => (0..b.ncols())
+                .map(|u| psi.iter().enumerate().map(|(j, p)| p * b[(j, u)]).sum())
+                .collect(),
+            Transition::Selection(select) => select
+                .iter()
+                .map(|sel| sel.map_or(0.0, |(j, bju)| psi[j] * bju))
+                .collect(),
+        }
     }
 
     /// The coefficients `c` of `q_π` on the landmarks, for the policy given at each data row's
@@ -623,7 +703,20 @@ impl WorldModel {
                 v.transpose() * &z
             }
             _ => {
-                let bm = &self.b * &m_pi;
+                let bm = match &self.b {
+                    Transition::Dense(b) => b * &m_pi,
+                    Transition::Selection(select) => {
+                        let mut bm = Mat::<f64>::zeros(m, m);
+                        for (u, sel) in select.iter().enumerate() {
+                            if let Some((j, bju)) = *sel {
+                                for jj in 0..m {
+                                    bm[(j, jj)] += bju * m_pi[(u, jj)];
+                                }
+                            }
+                        }
+                        bm
+                    }
+                };
                 let a = identity_minus(&bm, gamma);
                 lu_solve(a.as_ref(), self.r.as_ref())?
             }
