@@ -84,6 +84,10 @@ pub struct PowrConfig {
     pub episodes_per_refit: usize,
     /// PMD iterations on each fitted world model.
     pub pmd_iterations: usize,
+    /// Keep the η Σ q of only the last this many fits in the policy (0 keeps all: plain PMD).
+    /// The authors' code calls this the number of Q memories; a window forgets the q-estimates
+    /// of early, data-poor world models.
+    pub q_memories: usize,
 }
 
 impl Default for PowrConfig {
@@ -102,6 +106,7 @@ impl Default for PowrConfig {
             warmup_episodes: 3,
             episodes_per_refit: 3,
             pmd_iterations: 1,
+            q_memories: 0,
         }
     }
 }
@@ -197,6 +202,8 @@ struct PolicyExpansion {
     weights: Vec<f32>,
     /// Dirac only: center bits → index, to merge equal centers and look them up.
     index: HashMap<Vec<u32>, usize>,
+    /// The fits kept, oldest first: `(centers, weights)` of each (for the q_memories window).
+    fits: std::collections::VecDeque<(Vec<f32>, Vec<f32>)>,
 }
 
 impl PolicyExpansion {
@@ -208,7 +215,36 @@ impl PolicyExpansion {
             centers: Vec::new(),
             weights: Vec::new(),
             index: HashMap::new(),
+            fits: std::collections::VecDeque::new(),
         }
+    }
+
+    /// Adds one fit's centers and weights; with `window > 0` drops the oldest fits beyond it
+    /// and rebuilds the expansion from the fits kept. Returns whether a fit was dropped.
+    fn push_fit(&mut self, centers: Vec<f32>, weights: Vec<f32>, window: usize) -> bool {
+        let (d, na) = (self.dim, self.n_actions);
+        for j in 0..centers.len() / d {
+            self.add(&centers[j * d..(j + 1) * d], &weights[j * na..(j + 1) * na]);
+        }
+        if window == 0 {
+            return false;
+        }
+        self.fits.push_back((centers, weights));
+        if self.fits.len() <= window {
+            return false;
+        }
+        self.fits.pop_front();
+        self.centers.clear();
+        self.weights.clear();
+        self.index.clear();
+        let fits = std::mem::take(&mut self.fits);
+        for (c, w) in &fits {
+            for j in 0..c.len() / d {
+                self.add(&c[j * d..(j + 1) * d], &w[j * na..(j + 1) * na]);
+            }
+        }
+        self.fits = fits;
+        true
     }
 
     fn len(&self) -> usize {
@@ -433,13 +469,14 @@ impl Powr {
             f64::from((self.config.eta * cumulative[(j, a)]) as f32)
         });
         let states = &model.landmarks().states;
-        for j in 0..m {
-            let z: Vec<f32> = states.row(j).iter().map(|&v| v as f32).collect();
-            let w: Vec<f32> = (0..na).map(|a| weights[(j, a)] as f32).collect();
-            self.policy.add(&z, &w);
-        }
-        if self.kernel == Kernel::Dirac {
-            // Merged centers sum in f32: recompute from the table so the cache is exact.
+        let z: Vec<f32> = states.values().iter().map(|&v| v as f32).collect();
+        let w: Vec<f32> = (0..m)
+            .flat_map(|j| (0..na).map(move |a| (j, a)))
+            .map(|(j, a)| weights[(j, a)] as f32)
+            .collect();
+        let dropped = self.policy.push_fit(z, w, self.config.q_memories);
+        if self.kernel == Kernel::Dirac || dropped {
+            // Merged centers sum in f32, and a dropped fit leaves the window: recompute.
             self.next_exponent.clear();
         } else {
             let step = k_ts * &weights;
