@@ -31,7 +31,7 @@
 //! - [`buffer`]: replay, episode and sequence buffers;
 //! - [`nn`]: MLPs, target-network updates, gradient clipping, the transformer window encoder;
 //! - [`repr`]: representation learners (the ELBO latent-variable model of LV-Rep / μLV-Rep,
-//!   the score-matching spectral representation of Diff-SR);
+//!   the score-matching spectral representation of Diff-SR, POWR's kernel world model);
 //! - [`train`]: the shared training loop, evaluation, schedules, exploration noise, metrics;
 //! - [`estimate`]: tabular value estimation (Monte-Carlo, TD(0), n-step, λ-return, TD(λ));
 //! - [`checkpoint`]: safetensors files with self-describing metadata;
