@@ -472,3 +472,31 @@ fn powr_on_mountain_car_reloads_identically() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn the_shipped_models_score_as_their_cards_say() {
+    // models/README.md: `cinder eval MODEL --episodes 20 --seed 0`.
+    let device = Device::default();
+    for (file, env_id, expected) in [
+        (
+            "powr-FrozenLakeDeterministic-v1.safetensors",
+            "FrozenLakeDeterministic-v1",
+            1.0,
+        ),
+        ("powr-Taxi-v4.safetensors", "Taxi-v4", 7.6),
+        ("powr-MountainCar-v0.safetensors", "MountainCar-v0", -101.6),
+    ] {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("models")
+            .join(file);
+        let mut agent = cinder::agent::load(&path, &device).unwrap();
+        assert_eq!(agent.algorithm(), "powr");
+        let mut env = make(env_id).unwrap();
+        let result = cinder::train::evaluate(agent.as_mut(), env.as_mut(), 20, 0, true).unwrap();
+        assert!(
+            (result.mean - expected).abs() < 1e-9,
+            "{file}: {} (card: {expected})",
+            result.mean
+        );
+    }
+}
