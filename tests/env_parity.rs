@@ -50,7 +50,7 @@ fn mountain_car_continuous_matches_gymnasium() {
 fn mountain_car_discrete_matches_gymnasium() {
     // Two random-action trajectories run to the 200-step limit; two push along the velocity
     // and terminate at the goal.
-    assert_trace_matches("MountainCar-v0.json", 400);
+    assert_trace_matches("MountainCar-v0.json", 637);
 }
 
 #[test]
