@@ -258,6 +258,40 @@ impl Dqn {
         Self::build(config, info, device, None)
     }
 
+    /// A fresh agent for `env` whose online and target networks start as `q_net` instead of
+    /// a seeded initialisation (e.g. weights written by another library, to compare updates
+    /// from the same start; `tests/dqn_parity.rs` starts from Stable-Baselines3's). `q_net`
+    /// must be on `device`'s autodiff device and match the config's `net_arch` and the env's
+    /// spaces.
+    pub fn with_q_network(
+        config: DqnConfig,
+        env: &dyn Env,
+        device: &Device,
+        q_net: Mlp,
+    ) -> Result<Self> {
+        let info = AgentInfo::new(Self::ID, env, config.seed);
+        let expected = Self::network_config(
+            &config,
+            ObservationEncoder::new(&info.observation_space).dim(),
+            Self::n_actions(&info.action_space)?,
+        );
+        let widths: Vec<usize> = q_net.layers.iter().map(|l| l.weight.dims()[1]).collect();
+        let mut expected_widths = expected.hidden.clone();
+        expected_widths.push(expected.output);
+        if q_net.input_dim() != expected.input || widths != expected_widths {
+            return Err(Error::Config(ConfigError::Invalid {
+                field: "net_arch".into(),
+                message: format!(
+                    "the given q_net maps {} inputs through {widths:?}; the config and env need \
+                     {} through {expected_widths:?}",
+                    q_net.input_dim(),
+                    expected.input
+                ),
+            }));
+        }
+        Self::build(config, info, device, Some(q_net))
+    }
+
     fn build(
         config: DqnConfig,
         info: AgentInfo,
@@ -363,21 +397,46 @@ impl Dqn {
         Ok((best, q))
     }
 
+    /// The target network `θ⁻`.
+    pub fn target_network(&self) -> &Mlp {
+        &self.target
+    }
+
+    /// The target update `observe` runs every `target_update_interval` env steps: a hard copy
+    /// `θ⁻ ← θ` when `tau = 1`, else `θ⁻ ← (1 − τ) θ⁻ + τ θ`.
+    pub fn update_target(&mut self) {
+        self.target = if self.config.tau >= 1.0 {
+            hard_update(&self.q_net)
+        } else {
+            polyak_update(
+                std::mem::replace(&mut self.target, self.acting.clone()),
+                &self.q_net,
+                self.config.tau,
+            )
+        };
+    }
+
     /// One training round: `gradient_steps` minibatches sampled up front, one gradient step
-    /// each; returns the mean TD loss.
-    ///
-    /// The target network does not change within a round (it is updated between env steps),
-    /// so without Double DQN a worker thread computes the next-state values of later batches
-    /// while this thread runs the gradient steps of earlier ones. The result is the same as
-    /// computing them in turn.
+    /// each (see [`Dqn::train_batches`]); returns the mean TD loss.
     pub fn train_round(&mut self) -> f64 {
-        let n = self.config.gradient_steps;
-        let batches: Vec<ReplayBatch> = (0..n)
+        let batches: Vec<ReplayBatch> = (0..self.config.gradient_steps)
             .map(|_| self.replay.sample(self.config.batch_size))
             .collect();
+        self.train_batches(&batches)
+    }
+
+    /// One gradient step on each of `batches` in turn, against the current target network,
+    /// which stays fixed meanwhile; returns the mean TD loss. This is a training round with
+    /// given minibatches instead of sampled ones (a hook to feed two libraries the same data).
+    ///
+    /// Because the target network is fixed, without Double DQN a worker thread computes the
+    /// next-state values of later batches while this thread runs the gradient steps of
+    /// earlier ones. The result is the same as computing them in turn.
+    pub fn train_batches(&mut self, batches: &[ReplayBatch]) -> f64 {
+        let n = batches.len();
         let mut total = 0.0;
         if self.config.double_dqn {
-            for batch in &batches {
+            for batch in batches {
                 let next_obs =
                     self.devices
                         .tensor(&batch.next_observations, self.encoder.dim(), false);
@@ -390,7 +449,6 @@ impl Dqn {
             let (device, dim) = (self.devices.plain.clone(), self.encoder.dim());
             let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<Vec<f32>>>(2);
             std::thread::scope(|scope| {
-                let batches = &batches;
                 scope.spawn(move || {
                     for chunk in batches.chunks(TARGET_CHUNK) {
                         if tx
@@ -525,15 +583,7 @@ impl Agent for Dqn {
             .steps
             .is_multiple_of(self.config.target_update_interval)
         {
-            self.target = if self.config.tau >= 1.0 {
-                hard_update(&self.q_net)
-            } else {
-                polyak_update(
-                    std::mem::replace(&mut self.target, self.acting.clone()),
-                    &self.q_net,
-                    self.config.tau,
-                )
-            };
+            self.update_target();
         }
         let mut losses = Vec::new();
         if self.info.steps.is_multiple_of(self.config.train_freq)
