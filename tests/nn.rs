@@ -190,8 +190,55 @@ fn adam_trajectory(
         .collect()
 }
 
+/// Three steps of `torch.optim.Adam([p], lr=1e-2, eps=1e-8)` (torch 2.15, CPU, float32):
+/// parameters, `exp_avg` and `exp_avg_sq` as printed by PyTorch, bit patterns.
 #[test]
-fn fused_adam_takes_burns_adam_steps_to_the_last_bit() {
+fn fused_adam_takes_pytorchs_adam_steps() {
+    use burn::optim::Optimizer;
+    use cinder::nn::FusedAdam;
+    let device = Backend::Flex.device();
+    let t = |v: [f32; 4]| Tensor::<1>::from_data(TensorData::new(v.to_vec(), [4]), &device);
+    let mut theta = t([0.5, -0.25, 1.0, 0.0]);
+    let mut state = None;
+    for g in [
+        [0.3, -0.02, 1e-4, 0.0],
+        [-0.1, -0.03, 2e-4, 0.0],
+        [0.25, 0.01, -1e-4, 0.0],
+    ] {
+        (theta, state) = FusedAdam::new(1e-8).step(1e-2, theta, t(g), state);
+    }
+    let state = state.unwrap();
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let close = |ours: &[f32], torch: [u32; 4], what: &str| {
+        for (a, b) in ours.iter().zip(torch.map(f32::from_bits)) {
+            // PyTorch's lerp_ uses a fused multiply-add; allow one rounding.
+            assert!(
+                (a - b).abs() <= 2.0 * f32::EPSILON * b.abs(),
+                "{what}: {:x?} vs PyTorch's {torch:x?}",
+                bits(ours)
+            );
+        }
+    };
+    close(
+        &state.moment_1,
+        [0x3d25119d, 0xbb59945c, 0x37870e7c, 0x0],
+        "exp_avg",
+    );
+    // With 1 − β₂ formed in f32 from 0.999f32 (Burn's Adam), every entry is 1.3e-5 too small.
+    close(
+        &state.moment_2,
+        [0x392a31ca, 0x35bbad3d, 0x2e83cf3a, 0x0],
+        "exp_avg_sq",
+    );
+    close(
+        &to_vec(theta),
+        [0x3ef58f25, 0xbe65ce6d, 0x3f79e4eb, 0x0],
+        "parameters",
+    );
+}
+
+#[test]
+fn fused_adam_agrees_with_burns_adam_to_rounding() {
     use burn::optim::AdamConfig;
     use cinder::nn::FusedAdam;
     for device in backends() {
@@ -200,7 +247,13 @@ fn fused_adam_takes_burns_adam_steps_to_the_last_bit() {
             let burn_adam = AdamConfig::new().with_epsilon(epsilon).init();
             let expected = adam_trajectory(net(4, &ad), burn_adam, &ad);
             let fused = adam_trajectory(net(4, &ad), FusedAdam::new(epsilon).init(), &ad);
-            assert_eq!(fused, expected, "epsilon {epsilon}");
+            // The same update in exact arithmetic; Burn rounds 1 − β₂ to f32 first.
+            for (f, e) in fused.iter().flatten().zip(expected.iter().flatten()) {
+                assert_eq!((f.0, f.1), (e.0, e.1));
+                for (a, b) in f.2.iter().zip(&e.2) {
+                    assert!((a - b).abs() <= 1e-5 * b.abs().max(1e-2), "{a} vs {b}");
+                }
+            }
             // The parameters did move.
             assert_ne!(expected[0], expected[19]);
         }
@@ -209,7 +262,7 @@ fn fused_adam_takes_burns_adam_steps_to_the_last_bit() {
 
 #[test]
 fn fused_adam_flushes_decaying_moments_without_changing_the_parameters() {
-    use burn::optim::{AdamConfig, Optimizer};
+    use burn::optim::Optimizer;
     use cinder::nn::FusedAdam;
     // One gradient, then zeros (a dead unit): the first moment 0.03·0.9^(t−1) would be
     // subnormal from step 797 to about 950 (then it underflows to zero anyway).
@@ -226,23 +279,26 @@ fn fused_adam_flushes_decaying_moments_without_changing_the_parameters() {
     for m in &state.moment_1 {
         assert_eq!(*m, 0.0, "a subnormal first moment was kept");
     }
-    // The same steps through Burn's Adam (which keeps the subnormals) end at the same bits.
-    let ad = device.clone().autodiff();
-    let x = Tensor::<2>::from_data(TensorData::new(vec![1.0f32, -2.0, 0.5], [1, 3]), &ad);
-    let run = |mut optimizer: burn::optim::ModuleOptimizer| {
-        let mut model = net(6, &ad);
-        for step in 0..900 {
-            let scale = if step == 0 { 1.0 } else { 0.0 };
-            let loss = model.forward(x.clone()).sum().mul_scalar(scale);
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
-            model = optimizer.step(1e-3, model, grads);
+    // The same steps keeping the subnormals (PyTorch's arithmetic, as FusedAdam computes it)
+    // end at the same bits.
+    let mut expected = [0.5f32, -0.25];
+    let (mut m, mut v) = ([0.0f32; 2], [0.0f32; 2]);
+    for step in 0..900 {
+        let t = step + 1;
+        let g0 = if step == 0 { 0.3f32 } else { 0.0 };
+        let step_size = (1e-3 / (1.0 - 0.9f64.powi(t))) as f32;
+        let correction_2 = (1.0 - 0.999f64.powi(t)).sqrt() as f32;
+        for (i, g) in [g0, -g0].into_iter().enumerate() {
+            m[i] += 0.1f32 * (g - m[i]);
+            v[i] = v[i] * 0.999f32 + 0.001f32 * g * g;
+            expected[i] -= step_size * m[i] / (v[i].sqrt() / correction_2 + 1e-8f32);
         }
-        params(&model)
-    };
-    assert_eq!(
-        run(FusedAdam::new(1e-8).init()),
-        run(AdamConfig::new().with_epsilon(1e-8).init())
+    }
+    assert!(
+        m[0] != 0.0 && m[0].abs() < f32::MIN_POSITIVE,
+        "the reference kept a subnormal"
     );
+    assert_eq!(to_vec(theta), expected);
 }
 
 #[test]

@@ -4,13 +4,21 @@
 //! moment updates, the bias corrections, a square root, a division, the step), each a pass
 //! over the parameter with its own dispatch. For the small networks of RL agents that
 //! bookkeeping, not arithmetic, is what an update costs; this optimiser reads the parameter, its
-//! gradient and both moments once and writes them back once. It computes exactly what
-//! PyTorch's (and Burn's) Adam computes:
+//! gradient and both moments once and writes them back once. It computes what PyTorch's Adam
+//! computes, with PyTorch's roundings (so that DQN's update follows Stable-Baselines3's to float
+//! rounding; `tests/dqn_parity.rs`):
 //!
 //! ```text
 //!   m ← β₁ m + (1 − β₁) g          v ← β₂ v + (1 − β₂) g²
 //!   θ ← θ − lr · (m / (1 − β₁ᵗ)) / (√(v / (1 − β₂ᵗ)) + ε)
 //! ```
+//!
+//! Burn's `Adam` is the same in exact arithmetic, but it forms `1 − β₂` in f32 from
+//! `β₂ = 0.999f32` (0.99900001), which makes every second moment 1.3e-5 too small. In the DQN
+//! zoo preset that alone moved the weights 9% (relative to their largest) away from
+//! Stable-Baselines3's within 1,000 gradient steps from the same start on the same minibatches;
+//! with PyTorch's roundings they stay within 1e-5, as close as SB3's float32 run stays to its
+//! own float64 run.
 
 use burn::optim::{LearningRate, ModuleOptimizer, Optimizer, RecordState, StateSink, StateSource};
 use burn::tensor::{Device, Tensor, TensorData};
@@ -25,7 +33,7 @@ use super::to_vec;
 /// preset spent 68% of its time in this loop. A subnormal first moment moves its parameter by
 /// less than `lr`·1e-29, and a subnormal second moment changes `√v` by less than 1.1e-19 next
 /// to ε (1e-8): both are below the last bit of the parameter, so flushing them leaves the
-/// parameters as they were (tested against Burn's Adam).
+/// parameters as they were (tested against the same arithmetic without flushing).
 #[inline]
 fn flush_subnormal(x: f32) -> f32 {
     if x.abs() < f32::MIN_POSITIVE { 0.0 } else { x }
@@ -36,9 +44,9 @@ fn flush_subnormal(x: f32) -> f32 {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FusedAdam {
     /// Decay of the first moment (0.9).
-    pub beta_1: f32,
+    pub beta_1: f64,
     /// Decay of the second moment (0.999).
-    pub beta_2: f32,
+    pub beta_2: f64,
     /// Added to `√v̂` (PyTorch's 1e-8).
     pub epsilon: f32,
 }
@@ -123,20 +131,25 @@ impl Optimizer for FusedAdam {
             },
         };
         state.time += 1;
-        let (b1, b2) = (self.beta_1, self.beta_2);
-        // Burn's (and PyTorch's) arrangement of the bias corrections and order of operations,
-        // so that the result is the same to the last bit:
-        // θ − lr · (m · √(1 − β₂ᵗ) / (1 − β₁ᵗ)) / (√v + ε √(1 − β₂ᵗ)).
+        // PyTorch's single-tensor Adam (`torch.optim.adam._single_tensor_adam`), operation for
+        // operation: scalars in f64, rounded to f32 where they meet the tensors; elementwise
+        //   m ← m + (1 − β₁)(g − m)            (lerp_)
+        //   v ← v·β₂ + (1 − β₂)·g·g            (mul_, addcmul_)
+        //   θ ← θ − (lr / (1 − β₁ᵗ))·m / (√v / √(1 − β₂ᵗ) + ε)   (addcdiv_)
+        // In exact arithmetic this is Burn's Adam too, but Burn forms 1 − β₂ in f32 from
+        // β₂ = 0.999f32 (= 0.99900001), a step 1.3e-5 too small in every second moment.
         let time = state.time as i32;
-        let correction_2 = (1.0 - b2.powi(time)).sqrt();
-        let combined = correction_2 / (1.0 - b1.powi(time));
-        let epsilon = self.epsilon * correction_2;
-        let lr = lr as f32;
+        let (b1, b2) = (self.beta_1, self.beta_2);
+        let weight_1 = (1.0 - b1) as f32;
+        let (decay_2, weight_2) = (b2 as f32, (1.0 - b2) as f32);
+        let step_size = (lr / (1.0 - b1.powi(time))) as f32;
+        let correction_2 = ((1.0 - b2.powi(time)).sqrt()) as f32;
+        let epsilon = self.epsilon;
         let moments = state.moment_1.iter_mut().zip(state.moment_2.iter_mut());
         for ((p, &g), (m, v)) in theta.iter_mut().zip(&g).zip(moments) {
-            *m = flush_subnormal(*m * b1 + g * (1.0 - b1));
-            *v = flush_subnormal(*v * b2 + (g * g) * (1.0 - b2));
-            *p -= (*m * combined) / (v.sqrt() + epsilon) * lr;
+            *m = flush_subnormal(*m + weight_1 * (g - *m));
+            *v = flush_subnormal(*v * decay_2 + weight_2 * g * g);
+            *p -= step_size * *m / (v.sqrt() / correction_2 + epsilon);
         }
         let tensor = Tensor::<D>::from_data(TensorData::new(theta, shape), &device);
         (tensor, Some(state))
