@@ -17,7 +17,7 @@
 //! `β₂ = 0.999f32` (0.99900001), which makes every second moment 1.3e-5 too small. In the DQN
 //! zoo preset that alone moved the weights by up to 9.5e-2 (relative to their largest) from
 //! Stable-Baselines3's within 1,000 gradient steps from the same start on the same minibatches;
-//! with PyTorch's roundings they stay within 1e-5, as close as SB3's float32 run stays to its
+//! with PyTorch's roundings they stay within 1.4e-5, as close as SB3's float32 run stays to its
 //! own float64 run.
 
 use burn::optim::{LearningRate, ModuleOptimizer, Optimizer, RecordState, StateSink, StateSource};
