@@ -28,6 +28,7 @@ fn main() -> cinder::Result<()> {
         eval_freq: 5_000,
         eval_episodes: 100,
         progress: true,
+        ..TrainConfig::default()
     };
     let report = Trainer::new(train)
         .run_dir("runs/example-powr-taxi")

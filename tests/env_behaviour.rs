@@ -397,3 +397,22 @@ fn a_history_window_is_part_of_the_spec_and_rebuilt_from_it() {
     assert_eq!(rebuilt.observation_space(), env.observation_space());
     assert_eq!(rebuilt.reset(Some(1)).len(), 4 * (2 + 1 + 1));
 }
+
+#[test]
+fn acrobot_wraps_an_enormous_angle_without_looping_forever() {
+    // Found by the golden-trace fuzzer: a trace whose state held ~1e300 made Acrobot's
+    // one-period-at-a-time wrap loop for good.
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut env = cinder::env::make("Acrobot-v1").unwrap();
+        env.reset(Some(0));
+        env.set_state(&[1e300, -1e300, 0.0, 0.0]).unwrap();
+        let step = env.step(&cinder::env::Action::Discrete(1));
+        let _ = tx.send(step.map(|s| s.observation));
+    });
+    let obs = rx
+        .recv_timeout(std::time::Duration::from_secs(20))
+        .expect("Acrobot's step did not return within 20 s")
+        .unwrap();
+    assert_eq!(obs.len(), 6);
+}

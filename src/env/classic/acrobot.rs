@@ -114,6 +114,15 @@ fn rk4(y0: &[f64; 5]) -> [f64; 4] {
 /// Gymnasium's `wrap`: shifts by whole periods into `[m, M]`.
 fn wrap(mut x: f64, m: f64, big_m: f64) -> f64 {
     let diff = big_m - m;
+    // Far outside (a state set from a file, say), subtracting one period at a time would take
+    // forever or, past 2⁵³ periods, never change x; jump most of the way first. Within a
+    // thousand periods the loop below runs exactly as Gymnasium's does.
+    if !x.is_finite() {
+        return x;
+    }
+    if (x - m).abs() > 1000.0 * diff {
+        x = m + (x - m).rem_euclid(diff);
+    }
     while x > big_m {
         x -= diff;
     }
