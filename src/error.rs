@@ -53,6 +53,14 @@ pub enum Error {
         /// The space problem.
         what: String,
     },
+    /// A demonstrations file that cannot be used (see [`crate::data`]).
+    #[error("demonstrations {path}: {message}")]
+    Demonstrations {
+        /// The file.
+        path: std::path::PathBuf,
+        /// What is wrong.
+        message: String,
+    },
     /// File I/O outside checkpoints (metrics, plots, configs).
     #[error("I/O on {path}: {source}")]
     Io {

@@ -35,6 +35,7 @@
 //! - [`train`]: the shared training loop, evaluation, schedules, exploration noise, metrics;
 //! - [`estimate`]: tabular value estimation (Monte-Carlo, TD(0), n-step, λ-return, TD(λ));
 //! - [`checkpoint`]: safetensors files with self-describing metadata;
+//! - [`data`]: recorded demonstrations (`cinder record`) for behaviour cloning and inverse RL;
 //! - [`config`]: presets and backend choice; [`plot`]: learning curves;
 //!   [`mod@bench`]: benchmarks that print figures.
 
@@ -43,6 +44,7 @@ pub mod bench;
 pub mod buffer;
 pub mod checkpoint;
 pub mod config;
+pub mod data;
 pub mod env;
 mod error;
 pub mod estimate;

@@ -201,6 +201,22 @@ pub trait Agent: Send {
     /// Records one transition and updates if due; returns the losses of any update run.
     fn observe(&mut self, experience: &Experience<'_>) -> Result<Vec<Loss>>;
 
+    /// Whether the agent learns without env steps: from recorded demonstrations (behaviour
+    /// cloning) or from the env's own model (LQR). The training loop then calls
+    /// [`fit_offline`](Agent::fit_offline) instead of stepping the env.
+    fn learns_offline(&self) -> bool {
+        false
+    }
+
+    /// One round (an epoch, a solve) of offline learning: the loop calls it with `round` =
+    /// 1, 2, … until it returns `None`, logging each round's losses as a `fit` row of the
+    /// metrics. `env` is the training env (its spaces and dynamics; it is not stepped by the
+    /// loop). Online agents never get this call.
+    fn fit_offline(&mut self, env: &mut dyn Env, round: u64) -> Result<Option<Vec<Loss>>> {
+        let _ = (env, round);
+        Ok(None)
+    }
+
     /// Names of the losses [`observe`](Agent::observe) reports (the metrics columns).
     fn loss_names(&self) -> Vec<&'static str> {
         Vec::new()

@@ -278,6 +278,110 @@ fn write_run_checkpoint<A: Agent + ?Sized>(
     resume::write_checkpoint(run_dir, loop_state.step, &state)
 }
 
+/// The loop of an offline learner ([`Agent::learns_offline`]): fit rounds, each logged as a
+/// `fit` row (`step` = round), with a deterministic evaluation every `eval_freq` rounds and at
+/// the end; no env steps.
+fn run_offline<A: Agent + ?Sized>(
+    agent: &mut A,
+    env: &mut dyn Env,
+    mut eval_env: Option<&mut dyn Env>,
+    config: &TrainConfig,
+    run_dir: Option<&Path>,
+    loss_names: &[&'static str],
+) -> Result<TrainReport> {
+    let start = Instant::now();
+    let mut metrics = match run_dir {
+        Some(dir) => Some(MetricsWriter::create(&dir.join(METRICS_FILE), loss_names)?),
+        None => None,
+    };
+    let seed = agent.seed().wrapping_add(EVAL_SEED_OFFSET);
+    let (mut last_eval, mut best_eval): (Option<EvalResult>, Option<EvalResult>) = (None, None);
+    let mut round = 0;
+    loop {
+        let losses = agent.fit_offline(env, round + 1)?;
+        let done = losses.is_none();
+        if let Some(losses) = losses {
+            round += 1;
+            if let Some((name, value)) = losses.iter().find(|(_, v)| !v.is_finite()) {
+                if let Some(dir) = run_dir {
+                    agent.save(&dir.join(DIVERGED_CHECKPOINT))?;
+                }
+                return Err(Error::NonFiniteLoss {
+                    name: name.to_string(),
+                    value: *value,
+                    step: round,
+                });
+            }
+            if let Some(m) = metrics.as_mut() {
+                let elapsed = start.elapsed().as_secs_f64();
+                m.write(&MetricsRow {
+                    kind: "fit",
+                    step: round,
+                    episode: 0,
+                    episode_return: f64::NAN,
+                    length: f64::NAN,
+                    eval_std: None,
+                    time_s: elapsed,
+                    steps_per_s: 0.0,
+                    losses: loss_names
+                        .iter()
+                        .map(|n| losses.iter().find(|(k, _)| k == n).map(|(_, v)| *v))
+                        .collect(),
+                })?;
+            }
+        }
+        // The end evaluates once, unless the last round's periodic evaluation just ran.
+        let periodic = config.eval_freq > 0 && round > 0 && round.is_multiple_of(config.eval_freq);
+        let eval_due = if done {
+            !periodic || round == 0
+        } else {
+            periodic
+        };
+        if eval_due
+            && config.eval_episodes > 0
+            && let Some(eval_env) = eval_env.as_deref_mut()
+        {
+            let result = evaluate(agent, eval_env, config.eval_episodes, seed, true)?;
+            if let Some(m) = metrics.as_mut() {
+                m.write(&MetricsRow {
+                    kind: "eval",
+                    step: round,
+                    episode: 0,
+                    episode_return: result.mean,
+                    length: result.mean_length(),
+                    eval_std: Some(result.std),
+                    time_s: start.elapsed().as_secs_f64(),
+                    steps_per_s: 0.0,
+                    losses: vec![None; loss_names.len()],
+                })?;
+            }
+            if best_eval.as_ref().is_none_or(|b| result.mean >= b.mean) {
+                if let Some(dir) = run_dir {
+                    agent.save(&dir.join(BEST_CHECKPOINT))?;
+                }
+                best_eval = Some(result.clone());
+            }
+            last_eval = Some(result);
+        }
+        if done {
+            break;
+        }
+    }
+    if let Some(dir) = run_dir {
+        agent.save(&dir.join(FINAL_CHECKPOINT))?;
+    }
+    Ok(TrainReport {
+        steps: 0,
+        episodes: 0,
+        wall_time_s: start.elapsed().as_secs_f64(),
+        steps_per_s: 0.0,
+        final_eval: last_eval,
+        best_eval,
+        last_returns_mean: None,
+        skipped_updates: 0,
+    })
+}
+
 impl<'a> Trainer<'a> {
     /// A trainer with these settings and no outputs.
     pub fn new(config: TrainConfig) -> Self {
@@ -384,6 +488,22 @@ impl<'a> Trainer<'a> {
         };
         let loss_names = agent.loss_names();
         let is_resumed = resumed.is_some();
+        if agent.learns_offline() {
+            if is_resumed {
+                return Err(Error::Resume(format!(
+                    "`{}` learns offline in one go; train it again instead of resuming",
+                    agent.algorithm()
+                )));
+            }
+            return run_offline(
+                agent,
+                env,
+                eval_env,
+                &config,
+                run_dir.as_deref(),
+                &loss_names,
+            );
+        }
         let (mut st, mut actions) = match resumed {
             Some(r) => r,
             None => {

@@ -1,0 +1,446 @@
+//! Recorded demonstrations: an agent's transitions as one table in a `.safetensors` file, for
+//! behaviour cloning and inverse RL.
+//!
+//! One row per transition, one tensor per column, so Python reads it with `safetensors` alone
+//! (`safetensors.numpy.load_file`):
+//!
+//! | tensor | dtype | shape |
+//! |---|---|---|
+//! | `observation`, `next_observation` | F32 | `[N, obs_dim]` (a Discrete observation: its index) |
+//! | `action` | F32 `[N, act_dim]` for Box actions, I64 `[N]` for Discrete ones |
+//! | `reward` | F64 | `[N]` |
+//! | `terminated`, `truncated` | BOOL | `[N]` |
+//! | `episode` | I64 | `[N]` (0, 1, … in recording order) |
+//!
+//! The header's metadata holds the format tag, the env spec and both spaces (as checkpoints
+//! do), the source checkpoint's algorithm and the number of episodes.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use safetensors::SafeTensors;
+use safetensors::tensor::{Dtype, TensorView};
+
+use crate::agent::Agent;
+use crate::checkpoint::{CheckpointError, atomic_write, keys};
+use crate::env::{Action, Env, EnvSpec, Space};
+use crate::error::{Error, Result};
+
+/// Format tag of a demonstrations file.
+pub const FORMAT: &str = "cinder-demonstrations/1";
+/// Metadata key: the algorithm of the agent that produced the demonstrations.
+pub const SOURCE_KEY: &str = "cinder.source_algorithm";
+/// Metadata key: the number of episodes.
+pub const EPISODES_KEY: &str = "cinder.episodes";
+/// The most transitions a file may claim (2^31: far beyond any demonstration set, and the
+/// bound that keeps every size computation in range).
+pub const MAX_TRANSITIONS: usize = 1 << 31;
+
+/// A table of demonstrated transitions (see the [module docs](self) for the file format).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Demonstrations {
+    /// The env they were recorded on.
+    pub env: EnvSpec,
+    /// Its observation space.
+    pub observation_space: Space,
+    /// Its action space.
+    pub action_space: Space,
+    /// Algorithm id of the demonstrator.
+    pub source: String,
+    /// Observations, `len × obs_dim`, row-major.
+    pub observations: Vec<f32>,
+    /// Actions, `len × act_dim` (a Discrete action: its index).
+    pub actions: Vec<f32>,
+    /// Rewards.
+    pub rewards: Vec<f64>,
+    /// Next observations, `len × obs_dim`.
+    pub next_observations: Vec<f32>,
+    /// The transition ended its episode in a terminal state.
+    pub terminated: Vec<bool>,
+    /// The transition ended its episode by a time limit.
+    pub truncated: Vec<bool>,
+    /// Episode index of each transition (0, 1, … in order).
+    pub episode: Vec<u64>,
+}
+
+fn bad(path: &Path, message: impl Into<String>) -> Error {
+    Error::Demonstrations {
+        path: path.to_path_buf(),
+        message: message.into(),
+    }
+}
+
+impl Demonstrations {
+    /// An empty table for `env`'s spaces.
+    pub fn empty(env: &dyn Env, source: &str) -> Self {
+        Self {
+            env: env.spec(),
+            observation_space: env.observation_space().clone(),
+            action_space: env.action_space().clone(),
+            source: source.to_string(),
+            observations: Vec::new(),
+            actions: Vec::new(),
+            rewards: Vec::new(),
+            next_observations: Vec::new(),
+            terminated: Vec::new(),
+            truncated: Vec::new(),
+            episode: Vec::new(),
+        }
+    }
+
+    /// Rolls out `agent` (deterministic actions unless `stochastic`) for `episodes` episodes,
+    /// episode `i` from `reset(Some(seed + i))`, recording every transition.
+    pub fn record(
+        agent: &mut dyn Agent,
+        env: &mut dyn Env,
+        episodes: usize,
+        seed: u64,
+        stochastic: bool,
+    ) -> Result<Self> {
+        let mut demos = Self::empty(env, agent.algorithm());
+        for i in 0..episodes {
+            let mut obs = env.reset(Some(seed.wrapping_add(i as u64)));
+            loop {
+                let action = agent.act(&obs, !stochastic)?;
+                let step = env.step(&action)?;
+                demos.observations.extend_from_slice(&obs);
+                demos.actions.extend(action.to_vec());
+                demos.rewards.push(step.reward);
+                demos.next_observations.extend_from_slice(&step.observation);
+                demos.terminated.push(step.terminated);
+                demos.truncated.push(step.truncated);
+                demos.episode.push(i as u64);
+                if step.done() {
+                    break;
+                }
+                obs = step.observation;
+            }
+        }
+        Ok(demos)
+    }
+
+    /// Number of transitions.
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    /// Whether there are no transitions.
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+
+    /// Width of an observation row.
+    pub fn obs_dim(&self) -> usize {
+        self.observation_space.flat_dim()
+    }
+
+    /// Width of an action row.
+    pub fn act_dim(&self) -> usize {
+        self.action_space.flat_dim()
+    }
+
+    /// Number of episodes.
+    pub fn episodes(&self) -> usize {
+        self.episode.last().map_or(0, |&e| e as usize + 1)
+    }
+
+    /// Each episode's return.
+    pub fn episode_returns(&self) -> Vec<f64> {
+        let mut returns = vec![0.0; self.episodes()];
+        for (&e, r) in self.episode.iter().zip(&self.rewards) {
+            returns[e as usize] += r;
+        }
+        returns
+    }
+
+    /// The first `k` episodes (all of them if there are fewer).
+    pub fn first_episodes(&self, k: usize) -> Self {
+        let n = self
+            .episode
+            .iter()
+            .take_while(|&&e| (e as usize) < k)
+            .count();
+        let (o, a) = (self.obs_dim(), self.act_dim());
+        Self {
+            observations: self.observations[..n * o].to_vec(),
+            actions: self.actions[..n * a].to_vec(),
+            rewards: self.rewards[..n].to_vec(),
+            next_observations: self.next_observations[..n * o].to_vec(),
+            terminated: self.terminated[..n].to_vec(),
+            truncated: self.truncated[..n].to_vec(),
+            episode: self.episode[..n].to_vec(),
+            ..self.clone()
+        }
+    }
+
+    /// Checks that the demonstrations were recorded in spaces equal to `env`'s.
+    pub fn check_env(&self, env: &dyn Env, path: &Path) -> Result<()> {
+        for (what, ours, theirs) in [
+            (
+                "observation",
+                &self.observation_space,
+                env.observation_space(),
+            ),
+            ("action", &self.action_space, env.action_space()),
+        ] {
+            if ours != theirs {
+                return Err(bad(
+                    path,
+                    format!(
+                        "recorded on {} with {what} space {ours}, but the env {} has {theirs}",
+                        self.env.id,
+                        env.spec().id
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes the table to `path` atomically.
+    pub fn write(&self, path: &Path) -> Result<()> {
+        let n = self.len();
+        let le_f32 = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+        let le_i64 =
+            |v: &mut dyn Iterator<Item = i64>| v.flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+        let bools = |v: &[bool]| v.iter().map(|&b| u8::from(b)).collect::<Vec<u8>>();
+        let (o, a) = (self.obs_dim(), self.act_dim());
+        let action = match self.action_space {
+            Space::Discrete(_) => (
+                Dtype::I64,
+                vec![n],
+                le_i64(&mut self.actions.iter().map(|&x| x as i64)),
+            ),
+            Space::Box { .. } => (Dtype::F32, vec![n, a], le_f32(&self.actions)),
+        };
+        let columns: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
+            (
+                "observation",
+                Dtype::F32,
+                vec![n, o],
+                le_f32(&self.observations),
+            ),
+            ("action", action.0, action.1, action.2),
+            (
+                "reward",
+                Dtype::F64,
+                vec![n],
+                self.rewards.iter().flat_map(|x| x.to_le_bytes()).collect(),
+            ),
+            (
+                "next_observation",
+                Dtype::F32,
+                vec![n, o],
+                le_f32(&self.next_observations),
+            ),
+            ("terminated", Dtype::BOOL, vec![n], bools(&self.terminated)),
+            ("truncated", Dtype::BOOL, vec![n], bools(&self.truncated)),
+            (
+                "episode",
+                Dtype::I64,
+                vec![n],
+                le_i64(&mut self.episode.iter().map(|&e| e as i64)),
+            ),
+        ];
+        let views: Vec<(&str, TensorView<'_>)> = columns
+            .iter()
+            .map(|(name, dtype, shape, bytes)| {
+                let view = TensorView::new(*dtype, shape.clone(), bytes)
+                    .expect("shapes match the column lengths");
+                (*name, view)
+            })
+            .collect();
+        let metadata: HashMap<String, String> = [
+            (keys::FORMAT, FORMAT.to_string()),
+            (keys::VERSION, env!("CARGO_PKG_VERSION").to_string()),
+            (keys::ENV, to_json(&self.env)),
+            (keys::OBSERVATION_SPACE, to_json(&self.observation_space)),
+            (keys::ACTION_SPACE, to_json(&self.action_space)),
+            (SOURCE_KEY, self.source.clone()),
+            (EPISODES_KEY, self.episodes().to_string()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+        let bytes = safetensors::serialize(views, Some(metadata))
+            .map_err(|e| CheckpointError::Serialize(e.to_string()))?;
+        Ok(atomic_write(path, &bytes)?)
+    }
+
+    /// Reads and validates a table written by [`write`](Self::write) (or by Python in the
+    /// same format): format tag, spaces, every column's dtype and shape, and that observations
+    /// are finite and actions lie in the action space.
+    pub fn read(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let corrupt = |e: safetensors::SafeTensorError| {
+            Error::Checkpoint(CheckpointError::Corrupt {
+                path: path.to_path_buf(),
+                message: e.to_string(),
+            })
+        };
+        let tensors = SafeTensors::deserialize(&bytes).map_err(corrupt)?;
+        let (_, header) = SafeTensors::read_metadata(&bytes).map_err(corrupt)?;
+        let meta = header.metadata().clone().unwrap_or_default();
+        let get = |key: &str| {
+            meta.get(key).ok_or_else(|| {
+                bad(
+                    path,
+                    format!("no `{key}` metadata: not a demonstrations file"),
+                )
+            })
+        };
+        if get(keys::FORMAT)? != FORMAT {
+            return Err(bad(
+                path,
+                format!("format is `{}`, expected `{FORMAT}`", get(keys::FORMAT)?),
+            ));
+        }
+        let parse = |key: &str| -> Result<serde_json::Value> {
+            serde_json::from_str(get(key)?).map_err(|e| bad(path, format!("`{key}`: {e}")))
+        };
+        let from = |key: &str| -> Result<Space> {
+            let space: Space = serde_json::from_value(parse(key)?)
+                .map_err(|e| bad(path, format!("`{key}`: {e}")))?;
+            space
+                .check()
+                .map_err(|m| bad(path, format!("`{key}`: {m}")))?;
+            Ok(space)
+        };
+        let env: EnvSpec = serde_json::from_value(parse(keys::ENV)?)
+            .map_err(|e| bad(path, format!("`{}`: {e}", keys::ENV)))?;
+        let observation_space = from(keys::OBSERVATION_SPACE)?;
+        let action_space = from(keys::ACTION_SPACE)?;
+        let source = get(SOURCE_KEY)?.clone();
+
+        let rewards_view = tensors
+            .tensor("reward")
+            .map_err(|_| bad(path, "no `reward` tensor"))?;
+        let n = rewards_view.shape().first().copied().unwrap_or(0);
+        if n > MAX_TRANSITIONS {
+            return Err(bad(
+                path,
+                format!("{n} transitions exceed the limit of {MAX_TRANSITIONS}"),
+            ));
+        }
+        let (o, a) = (observation_space.flat_dim(), action_space.flat_dim());
+        let column = |name: &str, dtype: Dtype, shape: &[usize]| -> Result<Vec<u8>> {
+            let view = tensors
+                .tensor(name)
+                .map_err(|_| bad(path, format!("no `{name}` tensor")))?;
+            if view.dtype() != dtype || view.shape() != shape {
+                return Err(bad(
+                    path,
+                    format!(
+                        "tensor `{name}` is {:?} {:?}; expected {dtype:?} {shape:?}",
+                        view.dtype(),
+                        view.shape()
+                    ),
+                ));
+            }
+            Ok(view.data().to_vec())
+        };
+        let f32s = |b: Vec<u8>| -> Vec<f32> {
+            b.chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect()
+        };
+        let i64s = |b: Vec<u8>| -> Vec<i64> {
+            b.chunks_exact(8)
+                .map(|c| i64::from_le_bytes(c.try_into().expect("8-byte chunk")))
+                .collect()
+        };
+        let observations = f32s(column("observation", Dtype::F32, &[n, o])?);
+        let next_observations = f32s(column("next_observation", Dtype::F32, &[n, o])?);
+        let actions: Vec<f32> = match action_space {
+            Space::Discrete(_) => i64s(column("action", Dtype::I64, &[n])?)
+                .into_iter()
+                .map(|x| x as f32)
+                .collect(),
+            Space::Box { .. } => f32s(column("action", Dtype::F32, &[n, a])?),
+        };
+        let rewards: Vec<f64> = column("reward", Dtype::F64, &[n])?
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().expect("8-byte chunk")))
+            .collect();
+        let flags = |name: &str| -> Result<Vec<bool>> {
+            Ok(column(name, Dtype::BOOL, &[n])?
+                .into_iter()
+                .map(|b| b != 0)
+                .collect())
+        };
+        let terminated = flags("terminated")?;
+        let truncated = flags("truncated")?;
+        let episode_raw = i64s(column("episode", Dtype::I64, &[n])?);
+
+        // Episodes are numbered 0, 1, … in order, each closed by a terminal or truncated
+        // transition; rows of one episode chain (next observation = following observation).
+        let mut episode = Vec::with_capacity(n);
+        let mut expected = 0i64;
+        for (i, &e) in episode_raw.iter().enumerate() {
+            if e != expected {
+                return Err(bad(
+                    path,
+                    format!(
+                        "row {i} is in episode {e}; episodes must be numbered 0, 1, … in order"
+                    ),
+                ));
+            }
+            episode.push(e as u64);
+            if terminated[i] || truncated[i] {
+                expected += 1;
+            }
+        }
+        if n > 0 && !(terminated[n - 1] || truncated[n - 1]) {
+            return Err(bad(
+                path,
+                "the last episode has no end (terminated or truncated)",
+            ));
+        }
+        if let Some(i) = observations
+            .iter()
+            .chain(&next_observations)
+            .position(|v| !v.is_finite())
+        {
+            return Err(bad(path, format!("observation value {i} is not finite")));
+        }
+        if let Some(i) = rewards.iter().position(|r| !r.is_finite()) {
+            return Err(bad(path, format!("reward of row {i} is not finite")));
+        }
+        if let Some(i) = actions
+            .chunks_exact(a.max(1))
+            .position(|row| Action::from_slice(&action_space, row).is_err())
+        {
+            return Err(bad(
+                path,
+                format!("action of row {i} is not in the action space {action_space}"),
+            ));
+        }
+        Ok(Self {
+            env,
+            observation_space,
+            action_space,
+            source,
+            observations,
+            actions,
+            rewards,
+            next_observations,
+            terminated,
+            truncated,
+            episode,
+        })
+    }
+
+    /// [`read`](Self::read) followed by [`check_env`](Self::check_env).
+    pub fn read_for(path: &Path, env: &dyn Env) -> Result<Self> {
+        let demos = Self::read(path)?;
+        demos.check_env(env, path)?;
+        Ok(demos)
+    }
+}
+
+fn to_json(value: &impl serde::Serialize) -> String {
+    serde_json::to_string(value).expect("specs and spaces serialise")
+}
