@@ -1,6 +1,7 @@
 //! Value estimation from trajectories, as in the robotics lecture: Monte-Carlo returns,
 //! TD(0), n-step returns, the λ-return and TD(λ) with eligibility traces, for tabular state
-//! values `V[s]`.
+//! values `V[s]`; and IMPALA's importance-weighted V-trace targets ([`vtrace`]) for
+//! trajectories collected by another (older) policy than the one being learned.
 //!
 //! An episode is a list of [`Visit`]s `(s_k, r_k)` (the reward received on leaving `s_k`)
 //! that ends in a terminal state (value 0). For an episode of `T` steps:
@@ -110,5 +111,67 @@ pub fn td_lambda_update(
         for (v, e) in values.iter_mut().zip(&trace) {
             *v += alpha * delta * e;
         }
+    }
+}
+
+/// V-trace targets and policy-gradient advantages of one off-policy trajectory.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VTrace {
+    /// The value targets `v_s`.
+    pub targets: Vec<f64>,
+    /// The policy-gradient advantages `ρ_s (r_s + γ_s v_{s+1} − V(x_s))`.
+    pub advantages: Vec<f64>,
+}
+
+/// IMPALA's V-trace (Espeholt et al. 2018) for a trajectory `x_0, a_0, r_0, …, x_n` collected
+/// by a behaviour policy μ and evaluated for a target policy π:
+///
+/// ```text
+///   ρ_t = min(ρ̄, π(a_t|x_t) / μ(a_t|x_t)),   c_t = min(c̄, π(a_t|x_t) / μ(a_t|x_t))
+///   δ_t = ρ_t (r_t + γ_t V(x_{t+1}) − V(x_t))
+///   v_s = V(x_s) + δ_s + γ_s c_s (v_{s+1} − V(x_{s+1})),          v_n = V(x_n)
+///   A_s = ρ_s (r_s + γ_s v_{s+1} − V(x_s))
+/// ```
+///
+/// `values[t] = V(x_t)` for `t < n`, `bootstrap = V(x_n)`, `discounts[t] = γ_t` (γ, or 0
+/// where the episode terminated after step t), `log_ratios[t] = log π(a_t|x_t) − log μ(a_t|x_t)`.
+/// With π = μ and ρ̄, c̄ ≥ 1 the targets are the n-step returns bootstrapped from `bootstrap`.
+pub fn vtrace(
+    rewards: &[f64],
+    values: &[f64],
+    bootstrap: f64,
+    discounts: &[f64],
+    log_ratios: &[f64],
+    rho_bar: f64,
+    c_bar: f64,
+) -> VTrace {
+    let n = rewards.len();
+    assert!(
+        values.len() == n && discounts.len() == n && log_ratios.len() == n,
+        "V-trace needs one value, discount and log-ratio per reward"
+    );
+    let next_value = |t: usize| if t + 1 < n { values[t + 1] } else { bootstrap };
+    let mut targets = vec![0.0; n];
+    // v_{s+1} − V(x_{s+1}), zero past the end (v_n = V(x_n)).
+    let mut correction_next = 0.0;
+    for s in (0..n).rev() {
+        let ratio = log_ratios[s].exp();
+        let rho = ratio.min(rho_bar);
+        let c = ratio.min(c_bar);
+        let delta = rho * (rewards[s] + discounts[s] * next_value(s) - values[s]);
+        let correction = delta + discounts[s] * c * correction_next;
+        targets[s] = values[s] + correction;
+        correction_next = correction;
+    }
+    let advantages = (0..n)
+        .map(|s| {
+            let rho = log_ratios[s].exp().min(rho_bar);
+            let v_next = if s + 1 < n { targets[s + 1] } else { bootstrap };
+            rho * (rewards[s] + discounts[s] * v_next - values[s])
+        })
+        .collect();
+    VTrace {
+        targets,
+        advantages,
     }
 }

@@ -61,6 +61,9 @@ enum Command {
         /// (HistoryWindow; the frame-stack input for POMDPs).
         #[arg(long)]
         window: Option<usize>,
+        /// Demonstrations for behaviour cloning (`cinder record`; sets the agent's `demos`).
+        #[arg(long)]
+        demos: Option<PathBuf>,
         /// Hide the progress bar.
         #[arg(long)]
         no_progress: bool,
@@ -83,7 +86,7 @@ enum Command {
         /// directory, so no other option is needed.
         #[arg(long, conflicts_with_all = [
             "algo", "env", "preset", "steps", "seed", "out", "backend", "eval_freq", "window",
-            "checkpoint_freq", "save_replay", "overwrite", "on_nan",
+            "demos", "checkpoint_freq", "save_replay", "overwrite", "on_nan",
         ])]
         resume: Option<PathBuf>,
     },
@@ -100,6 +103,27 @@ enum Command {
         /// Sample actions instead of taking the deterministic one.
         #[arg(long)]
         stochastic: bool,
+        /// CPU backend.
+        #[arg(long, default_value = "flex")]
+        backend: String,
+    },
+    /// Roll out a checkpoint on its env and write the transitions as demonstrations (for
+    /// `train --algo bc`); prints one JSON line.
+    Record {
+        /// The demonstrator's checkpoint.
+        checkpoint: PathBuf,
+        /// Episodes to record.
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+        /// Seed of the first episode (episode i uses seed + i).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Sample actions instead of taking the deterministic one.
+        #[arg(long)]
+        stochastic: bool,
+        /// Output file (.safetensors).
+        #[arg(long)]
+        out: PathBuf,
         /// CPU backend.
         #[arg(long, default_value = "flex")]
         backend: String,
@@ -262,6 +286,7 @@ fn run(command: Command) -> Result<ExitCode, Error> {
             backend: backend_name,
             eval_freq,
             window,
+            demos,
             no_progress,
             checkpoint_freq,
             save_replay,
@@ -281,6 +306,7 @@ fn run(command: Command) -> Result<ExitCode, Error> {
                         backend: backend_name.unwrap_or_else(|| "flex".into()),
                         eval_freq,
                         window,
+                        demos,
                         checkpoint_freq,
                         save_replay,
                         on_nan,
@@ -416,6 +442,49 @@ fn run(command: Command) -> Result<ExitCode, Error> {
                     "mean_length": result.mean_length(),
                     "deterministic": !stochastic,
                     "seed": seed,
+                })
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Record {
+            checkpoint,
+            episodes,
+            seed,
+            stochastic,
+            out,
+            backend: backend_name,
+        } => {
+            if !(1..=MAX_EVAL_EPISODES).contains(&episodes) {
+                return Err(cinder::config::ConfigError::Invalid {
+                    field: "episodes".into(),
+                    message: format!("{episodes} is not in 1..={MAX_EVAL_EPISODES}"),
+                }
+                .into());
+            }
+            let device = backend(&backend_name)?.device();
+            let mut agent = agent::load(&checkpoint, &device)?;
+            let spec = checkpoint::Checkpoint::read(&checkpoint)?
+                .metadata
+                .get_json::<env::EnvSpec>(checkpoint::keys::ENV)?;
+            let mut environment = make_from_spec(&spec)?;
+            let demos = cinder::data::Demonstrations::record(
+                agent.as_mut(),
+                environment.as_mut(),
+                episodes,
+                seed,
+                stochastic,
+            )?;
+            demos.write(&out)?;
+            let returns = demos.episode_returns();
+            println!(
+                "{}",
+                json!({
+                    "written": out,
+                    "env": spec.id,
+                    "algo": agent.algorithm(),
+                    "episodes": episodes,
+                    "transitions": demos.len(),
+                    "return_mean": returns.iter().sum::<f64>() / returns.len().max(1) as f64,
                 })
             );
             Ok(ExitCode::SUCCESS)
@@ -612,6 +681,7 @@ struct TrainOptions {
     backend: String,
     eval_freq: Option<u64>,
     window: Option<usize>,
+    demos: Option<PathBuf>,
     checkpoint_freq: Option<u64>,
     save_replay: bool,
     on_nan: Option<NanChoice>,
@@ -684,6 +754,13 @@ fn resolve_run(o: TrainOptions) -> Result<RunSettings, Error> {
             NanChoice::Stop => OnNan::Stop,
             NanChoice::Continue => OnNan::Continue,
         };
+    }
+    let mut preset = preset;
+    if let Some(path) = o.demos {
+        preset.agent.insert(
+            "demos".into(),
+            toml::Value::String(path.to_string_lossy().into_owned()),
+        );
     }
     let needed = agent::required_window(&preset.algo, &preset.agent)?;
     if let (Some(given), Some(needed)) = (o.window, needed)

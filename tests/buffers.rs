@@ -118,6 +118,7 @@ fn episode_buffer_keeps_episodes_apart() {
         observation: vec![0.0],
         action: vec![0.0],
         reward: r,
+        behaviour_log_prob: None,
     };
     buffer.push(step(1.0));
     buffer.push(step(2.0));

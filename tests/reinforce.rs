@@ -58,6 +58,7 @@ fn episode(rewards: &[f64], terminated: bool) -> Episode {
                 observation: vec![0.01 * i as f32, 0.0, 0.02, 0.0],
                 action: vec![0.0],
                 reward: r,
+                behaviour_log_prob: None,
             })
             .collect(),
         terminated,

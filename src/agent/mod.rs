@@ -1,6 +1,7 @@
 //! Agents: one file per algorithm, all behind the object-safe [`Agent`] trait so the CLI (and
 //! any program) can drive an agent chosen by id at run time.
 
+pub mod bc;
 pub mod ddpg;
 pub mod diffsr;
 pub mod dqn;
@@ -16,6 +17,7 @@ pub mod td3;
 
 use std::path::Path;
 
+pub use bc::{Bc, BcConfig};
 pub use ddpg::{ActorCritic, ActorCriticConfig, Ddpg};
 pub use diffsr::{DiffSr, DiffSrConfig};
 pub use dqn::{Dqn, DqnConfig};

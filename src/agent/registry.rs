@@ -5,9 +5,9 @@ use std::path::Path;
 use burn::tensor::Device;
 
 use super::{
-    ActorCritic, ActorCriticConfig, Agent, Ddpg, DiffSr, DiffSrConfig, Dqn, DqnConfig, MuLvRep,
-    MuLvRepConfig, Powr, PowrConfig, QLearning, QLearningConfig, RandomAgent, RandomConfig,
-    Reinforce, ReinforceConfig, Sac, SacConfig, Td3,
+    ActorCritic, ActorCriticConfig, Agent, Bc, BcConfig, Ddpg, DiffSr, DiffSrConfig, Dqn,
+    DqnConfig, MuLvRep, MuLvRepConfig, Powr, PowrConfig, QLearning, QLearningConfig, RandomAgent,
+    RandomConfig, Reinforce, ReinforceConfig, Sac, SacConfig, Td3,
 };
 use crate::checkpoint::Checkpoint;
 use crate::config::{ConfigError, merge_onto, parse_table};
@@ -16,6 +16,7 @@ use crate::error::Result;
 
 /// The algorithm ids `build` and `load` know.
 pub const ALGORITHMS: &[&str] = &[
+    Bc::ID,
     Ddpg::ID,
     DiffSr::ID,
     Dqn::ID,
@@ -50,6 +51,11 @@ pub fn build(
     // are u64.
     let seeded = |own: u64| seed.unwrap_or(own);
     match algo {
+        Bc::ID => {
+            let mut config: BcConfig = parse_table(&table, &source)?;
+            config.seed = seeded(config.seed);
+            Ok(Box::new(Bc::new(config, env, device)?))
+        }
         Dqn::ID => {
             let mut config: DqnConfig = parse_table(&table, &source)?;
             config.seed = seeded(config.seed);
@@ -116,6 +122,7 @@ pub fn required_window(algo: &str, config: &toml::Table) -> Result<Option<usize>
 pub fn load(path: &Path, device: &Device) -> Result<Box<dyn Agent>> {
     let ckpt = Checkpoint::read(path)?;
     match ckpt.metadata.algorithm()? {
+        Bc::ID => Ok(Box::new(Bc::load(path, device)?)),
         Dqn::ID => Ok(Box::new(Dqn::load(path, device)?)),
         Reinforce::ID => Ok(Box::new(Reinforce::load(path, device)?)),
         MuLvRep::ID => Ok(Box::new(MuLvRep::load(path, device)?)),

@@ -25,24 +25,25 @@
 //!
 //! An entropy bonus `+β H(π(·|x))` can be added to the objective.
 
-use std::f64::consts::PI;
+use std::collections::VecDeque;
 use std::path::Path;
 
-use burn::module::{Module, Param};
+use burn::module::Module;
 use burn::optim::{GradientsParams, ModuleOptimizer};
-use burn::tensor::activation::log_softmax;
-use burn::tensor::{Device, Int, Tensor, TensorData};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
-use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss, ObservationEncoder};
 use crate::buffer::{Devices, Episode, EpisodeBuffer, EpisodeStep, gae, reward_to_go};
 use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, in_range, positive, widths};
-use crate::env::{Action, Env, Space, standard_normal};
+use crate::env::{Action, Env, Space};
 use crate::error::{Error, Result};
-use crate::nn::{Activation, FusedAdam, Mlp, MlpConfig, clip_grad_norm, to_vec};
+use crate::estimate::{VTrace, vtrace};
+use crate::nn::{Activation, FusedAdam, Mlp, MlpConfig, Policy, clip_grad_norm, to_vec};
+pub use crate::nn::{CategoricalPolicy, GaussianPolicy, gaussian_entropy, gaussian_log_prob};
 use crate::train::TrainingState;
 
 /// The return each log-probability is weighted by.
@@ -96,6 +97,27 @@ pub struct ReinforceConfig {
     pub log_std_min: f64,
     /// Upper clamp of log σ.
     pub log_std_max: f64,
+    /// Actor–learner lag: the policy that acts is the one of this many updates ago, as with
+    /// IMPALA's actors running a stale copy (0: on-policy).
+    pub policy_lag: usize,
+    /// How the learner corrects for a stale actor.
+    pub off_policy_correction: OffPolicyCorrection,
+    /// V-trace's truncation ρ̄ of the importance weights in the advantage and TD error.
+    pub vtrace_rho_bar: f64,
+    /// V-trace's truncation c̄ of the traces.
+    pub vtrace_c_bar: f64,
+}
+
+/// The learner's correction for data from an older policy ([`ReinforceConfig::policy_lag`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OffPolicyCorrection {
+    /// None: the stale data is used as if on-policy.
+    #[default]
+    None,
+    /// IMPALA's V-trace ([`crate::estimate::vtrace`]): the value net regresses the V-trace
+    /// targets `v_s` and the policy gradient is weighted by `ρ_s (r_s + γ v_{s+1} − V(x_s))`.
+    Vtrace,
 }
 
 impl Default for ReinforceConfig {
@@ -119,6 +141,10 @@ impl Default for ReinforceConfig {
             log_std_init: 0.0,
             log_std_min: -5.0,
             log_std_max: 2.0,
+            policy_lag: 0,
+            off_policy_correction: OffPolicyCorrection::None,
+            vtrace_rho_bar: 1.0,
+            vtrace_c_bar: 1.0,
         }
     }
 }
@@ -155,57 +181,25 @@ impl ReinforceConfig {
             self.log_std_min,
             self.log_std_max,
         )?;
+        in_range("policy_lag", self.policy_lag as f64, 0.0, 1024.0)?;
+        positive("vtrace_rho_bar", self.vtrace_rho_bar)?;
+        positive("vtrace_c_bar", self.vtrace_c_bar)?;
+        if self.off_policy_correction == OffPolicyCorrection::Vtrace
+            && (!self.baseline || self.gae_lambda.is_some())
+        {
+            return Err(ConfigError::Invalid {
+                field: "off_policy_correction".into(),
+                message: "V-trace needs the value net (baseline = true) and replaces GAE \
+                          (gae_lambda unset)"
+                    .into(),
+            });
+        }
         Ok(())
     }
 
     fn uses_value(&self) -> bool {
         self.baseline || self.gae_lambda.is_some()
     }
-}
-
-/// `log N(u; μ, diag σ²)` per row, `[batch, 1]`, from `[batch, m]` actions and means and the
-/// `[m]` log standard deviations.
-pub fn gaussian_log_prob(actions: Tensor<2>, mean: Tensor<2>, log_std: Tensor<1>) -> Tensor<2> {
-    let m = actions.dims()[1];
-    let log_std: Tensor<2> = log_std.unsqueeze();
-    let z = (actions - mean) / log_std.clone().exp();
-    let log_norm = (m as f64) * 0.5 * (2.0 * PI).ln();
-    (z.powi_scalar(2).mul_scalar(-0.5) - log_std)
-        .sum_dim(1)
-        .sub_scalar(log_norm)
-}
-
-/// The entropy of `N(μ, diag σ²)`: `Σ (½ log 2πe + log σ)`, a `[1]` tensor.
-pub fn gaussian_entropy(log_std: Tensor<1>) -> Tensor<1> {
-    let m = log_std.dims()[0];
-    log_std
-        .sum()
-        .add_scalar(m as f64 * 0.5 * (2.0 * PI * std::f64::consts::E).ln())
-}
-
-/// A Gaussian policy: state-dependent mean, state-independent learned log σ.
-#[derive(Module, Debug)]
-pub struct GaussianPolicy {
-    /// `x ↦ μ_θ(x)`.
-    pub mean: Mlp,
-    /// `log σ`, one per action component (clamped when used).
-    pub log_std: Param<Tensor<1>>,
-}
-
-/// A softmax policy over discrete actions.
-#[derive(Module, Debug)]
-pub struct CategoricalPolicy {
-    /// `x ↦ logits`.
-    pub logits: Mlp,
-}
-
-/// The policy network, by action space.
-#[derive(Module, Debug)]
-pub enum Policy {
-    /// For Box actions.
-    Gaussian(GaussianPolicy),
-    /// For Discrete actions.
-    Categorical(CategoricalPolicy),
 }
 
 /// The networks a REINFORCE checkpoint holds.
@@ -215,39 +209,6 @@ pub struct ReinforceNetworks {
     pub policy: Policy,
     /// The state-value baseline, if used.
     pub value: Option<Mlp>,
-}
-
-impl Policy {
-    /// `log π(u | x)` `[batch, 1]` and the mean entropy `[1]` for observations `[batch, n]` and
-    /// actions (`[batch, m]` floats, or `[batch, 1]` indices for Categorical).
-    fn log_prob_and_entropy(
-        &self,
-        obs: Tensor<2>,
-        actions: &[f32],
-        clamp: (f64, f64),
-        device: &Device,
-    ) -> (Tensor<2>, Tensor<1>) {
-        let b = obs.dims()[0];
-        match self {
-            Policy::Gaussian(p) => {
-                let m = actions.len() / b;
-                let u = Tensor::<2>::from_data(TensorData::new(actions.to_vec(), [b, m]), device);
-                let log_std = p.log_std.val().clamp(clamp.0, clamp.1);
-                let lp = gaussian_log_prob(u, p.mean.forward(obs), log_std.clone());
-                (lp, gaussian_entropy(log_std))
-            }
-            Policy::Categorical(p) => {
-                let idx: Vec<i64> = actions.iter().map(|&a| a as i64).collect();
-                let idx = Tensor::<2, Int>::from_data(TensorData::new(idx, [b, 1]), device);
-                let log_p = log_softmax(p.logits.forward(obs), 1);
-                let entropy = (log_p.clone().exp() * log_p.clone())
-                    .sum_dim(1)
-                    .neg()
-                    .mean();
-                (log_p.gather(1, idx), entropy)
-            }
-        }
-    }
 }
 
 /// A REINFORCE agent.
@@ -263,8 +224,11 @@ pub struct Reinforce {
     policy_optimizer: ModuleOptimizer,
     value_optimizer: ModuleOptimizer,
     buffer: EpisodeBuffer,
-    /// The unclipped sample of the last `explore`, stored by the next `observe`.
-    pending: Option<Vec<f32>>,
+    /// The unclipped sample of the last `explore` and its log-probability under the policy
+    /// that acted, stored by the next `observe`.
+    pending: Option<(Vec<f32>, f64)>,
+    /// The `policy_lag` policies before the current one, oldest first; the oldest acts.
+    stale: VecDeque<Policy>,
     rng: Xoshiro256PlusPlus,
 }
 
@@ -287,23 +251,15 @@ impl Reinforce {
         device: &Device,
     ) -> ReinforceNetworks {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
-        let policy = match action_space {
-            Space::Discrete(n) => Policy::Categorical(CategoricalPolicy {
-                logits: MlpConfig::new(input, &config.policy_arch, *n, config.activation)
-                    .init(&mut rng, device),
-            }),
-            Space::Box { .. } => {
-                let m = action_space.flat_dim();
-                Policy::Gaussian(GaussianPolicy {
-                    mean: MlpConfig::new(input, &config.policy_arch, m, config.activation)
-                        .init(&mut rng, device),
-                    log_std: Param::from_tensor(Tensor::from_data(
-                        TensorData::new(vec![config.log_std_init as f32; m], [m]),
-                        device,
-                    )),
-                })
-            }
-        };
+        let policy = Policy::init(
+            input,
+            &config.policy_arch,
+            config.activation,
+            action_space,
+            config.log_std_init,
+            &mut rng,
+            device,
+        );
         let value = config.uses_value().then(|| {
             MlpConfig::new(input, &config.value_arch, 1, config.activation).init(&mut rng, device)
         });
@@ -345,6 +301,7 @@ impl Reinforce {
             value_optimizer: FusedAdam::new(1e-8).init(),
             buffer: EpisodeBuffer::new(),
             pending: None,
+            stale: VecDeque::new(),
             rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(1)),
             config,
             info,
@@ -360,14 +317,8 @@ impl Reinforce {
 
     /// The current log σ of a Gaussian policy (clamped as used).
     pub fn log_std(&self) -> Option<Vec<f32>> {
-        match &self.acting {
-            Policy::Gaussian(p) => Some(to_vec(
-                p.log_std
-                    .val()
-                    .clamp(self.config.log_std_min, self.config.log_std_max),
-            )),
-            Policy::Categorical(_) => None,
-        }
+        self.acting
+            .log_std((self.config.log_std_min, self.config.log_std_max))
     }
 
     /// The policy's output for one observation: the Gaussian mean, or the action
@@ -375,12 +326,7 @@ impl Reinforce {
     pub fn distribution(&self, observation: &[f32]) -> Result<Vec<f32>> {
         let x = self.encoder.encode_one(observation)?;
         let x = self.devices.tensor(&x, self.encoder.dim(), false);
-        Ok(match &self.acting {
-            Policy::Gaussian(p) => to_vec(p.mean.forward(x)),
-            Policy::Categorical(p) => {
-                to_vec(burn::tensor::activation::softmax(p.logits.forward(x), 1))
-            }
-        })
+        Ok(to_vec(self.acting.output(x)))
     }
 
     /// The value baseline's estimate for one observation, if there is one.
@@ -394,55 +340,16 @@ impl Reinforce {
     }
 
     fn clip_to_space(&self, action: &[f32]) -> Action {
-        match &self.info.action_space {
-            Space::Discrete(_) => Action::Discrete(action[0] as usize),
-            Space::Box { low, high, .. } => Action::Continuous(
-                action
-                    .iter()
-                    .zip(low.iter().zip(high))
-                    .map(|(a, (lo, hi))| a.clamp(*lo, *hi))
-                    .collect(),
-            ),
-        }
+        self.info.action_space.clip(action)
     }
 
     /// A sampled (unclipped) or modal action as a flat vector.
     fn sample(&mut self, observation: &[f32], deterministic: bool) -> Result<Vec<f32>> {
         let out = self.distribution(observation)?;
-        Ok(match &self.acting {
-            Policy::Gaussian(_) => {
-                if deterministic {
-                    out
-                } else {
-                    let log_std = self.log_std().expect("Gaussian policy");
-                    out.iter()
-                        .zip(log_std)
-                        .map(|(mu, ls)| mu + ls.exp() * standard_normal(&mut self.rng) as f32)
-                        .collect()
-                }
-            }
-            Policy::Categorical(_) => {
-                let index = if deterministic {
-                    out.iter()
-                        .enumerate()
-                        .fold(
-                            (0, f32::NEG_INFINITY),
-                            |b, (i, &p)| if p > b.1 { (i, p) } else { b },
-                        )
-                        .0
-                } else {
-                    let u: f32 = self.rng.random();
-                    let mut acc = 0.0;
-                    out.iter()
-                        .position(|&p| {
-                            acc += p;
-                            acc > u
-                        })
-                        .unwrap_or(out.len() - 1)
-                };
-                vec![index as f32]
-            }
-        })
+        let log_std = self.log_std();
+        Ok(self
+            .acting
+            .choose(out, log_std.as_deref(), deterministic, &mut self.rng))
     }
 
     /// The per-step weights `A_ki` (and the value targets `G_ki`) of a batch of episodes.
@@ -469,6 +376,14 @@ impl Reinforce {
                 self.state_value(&ep.final_observation)?.unwrap_or(0.0) as f64
             };
             let rtg = reward_to_go(&rewards, gamma, bootstrap);
+            if let (OffPolicyCorrection::Vtrace, Some(v)) =
+                (self.config.off_policy_correction, &values)
+            {
+                let vt = self.vtrace(ep, v, bootstrap)?;
+                weights.extend(vt.advantages);
+                targets.extend(vt.targets);
+                continue;
+            }
             let w: Vec<f64> = match (self.config.gae_lambda, &values) {
                 (Some(lambda), Some(v)) => gae(&rewards, v, bootstrap, gamma, lambda),
                 _ => {
@@ -494,6 +409,43 @@ impl Reinforce {
                 .for_each(|w| *w = (*w - mean) / (std + 1e-8));
         }
         Ok((weights, targets))
+    }
+
+    /// V-trace targets and advantages of one episode for the current policy, from the
+    /// log-probabilities its actor recorded (on-policy steps count as ratio 1).
+    fn vtrace(&self, ep: &Episode, values: &[f64], bootstrap: f64) -> Result<VTrace> {
+        let t = ep.steps.len();
+        let d = self.encoder.dim();
+        let mut obs = Vec::with_capacity(t * d);
+        let mut actions = Vec::new();
+        for s in &ep.steps {
+            obs.extend(self.encoder.encode_one(&s.observation)?);
+            actions.extend_from_slice(&s.action);
+        }
+        let x = Tensor::<2>::from_data(TensorData::new(obs, [t, d]), &self.devices.plain);
+        let clamp = (self.config.log_std_min, self.config.log_std_max);
+        let (log_pi, _) = self
+            .acting
+            .log_prob_and_entropy(x, &actions, clamp, &self.devices.plain);
+        let log_ratios: Vec<f64> = to_vec(log_pi)
+            .iter()
+            .zip(&ep.steps)
+            .map(|(&lp, s)| s.behaviour_log_prob.map_or(0.0, |mu| lp as f64 - mu))
+            .collect();
+        let gamma = self.config.gamma;
+        let mut discounts = vec![gamma; t];
+        if ep.terminated {
+            discounts[t - 1] = 0.0;
+        }
+        Ok(vtrace(
+            &ep.rewards(),
+            values,
+            bootstrap,
+            &discounts,
+            &log_ratios,
+            self.config.vtrace_rho_bar,
+            self.config.vtrace_c_bar,
+        ))
     }
 
     /// One update from N finished episodes; returns the losses.
@@ -537,6 +489,12 @@ impl Reinforce {
         self.policy = self
             .policy_optimizer
             .step(self.config.learning_rate, policy, grads);
+        if self.config.policy_lag > 0 {
+            self.stale.push_back(self.acting.clone());
+            if self.stale.len() > self.config.policy_lag {
+                self.stale.pop_front();
+            }
+        }
         self.acting = self.policy.valid();
 
         if let Some(mut value) = self.value.take() {
@@ -608,21 +566,29 @@ impl Agent for Reinforce {
     }
 
     fn explore(&mut self, observation: &[f32]) -> Result<Action> {
-        // The unclipped sample goes to the buffer in `observe`; keep it until then.
-        let a = self.sample(observation, false)?;
-        self.pending = Some(a.clone());
+        // The (possibly stale) actor samples; the unclipped sample and its log-probability go
+        // to the buffer in `observe`.
+        let actor = self.stale.front().unwrap_or(&self.acting);
+        let x = self.encoder.encode_one(observation)?;
+        let x = self.devices.tensor(&x, self.encoder.dim(), false);
+        let out = to_vec(actor.output(x));
+        let log_std = actor.log_std((self.config.log_std_min, self.config.log_std_max));
+        let a = actor.choose(out.clone(), log_std.as_deref(), false, &mut self.rng);
+        let log_prob = actor.log_prob_of(&out, log_std.as_deref(), &a);
+        self.pending = Some((a.clone(), log_prob));
         Ok(self.clip_to_space(&a))
     }
 
     fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
-        let action = match self.pending.take() {
-            Some(a) => a,
-            None => e.action.to_vec(),
+        let (action, log_prob) = match self.pending.take() {
+            Some((a, lp)) => (a, Some(lp)),
+            None => (e.action.to_vec(), None),
         };
         self.buffer.push(EpisodeStep {
             observation: e.observation.to_vec(),
             action,
             reward: e.reward,
+            behaviour_log_prob: log_prob.filter(|_| self.config.policy_lag > 0),
         });
         self.info.steps += 1;
         if e.terminated || e.truncated {
@@ -655,6 +621,10 @@ impl Agent for Reinforce {
         state.put_value("agent.pending", &self.pending);
         // On-policy: at most one batch of episodes, small enough for JSON.
         state.put_value("agent.episodes", &self.buffer);
+        state.put_value("agent.stale", &self.stale.len());
+        for (i, p) in self.stale.iter().enumerate() {
+            state.put_module(&format!("stale_policy.{i}"), p)?;
+        }
         state.put_module("policy", &self.policy)?;
         state.put_optimizer("policy_optimizer", &self.policy_optimizer)?;
         if let Some(value) = &self.value {
@@ -669,6 +639,10 @@ impl Agent for Reinforce {
         self.rng = state.value("agent.rng")?;
         self.pending = state.value("agent.pending")?;
         self.buffer = state.value("agent.episodes")?;
+        let stale: usize = state.value("agent.stale")?;
+        self.stale = (0..stale)
+            .map(|i| state.module(&format!("stale_policy.{i}"), self.acting.clone()))
+            .collect::<Result<_>>()?;
         self.policy = state.module("policy", self.policy.clone())?;
         self.policy_optimizer =
             state.optimizer("policy_optimizer", self.policy_optimizer.clone())?;

@@ -10,6 +10,10 @@ pub struct EpisodeStep {
     pub action: Vec<f32>,
     /// Reward received.
     pub reward: f64,
+    /// `log μ(u | x)` under the policy that acted, when it may differ from the one being
+    /// learned (a stale actor); `None` on-policy.
+    #[serde(default)]
+    pub behaviour_log_prob: Option<f64>,
 }
 
 /// A finished episode.

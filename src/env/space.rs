@@ -149,6 +149,21 @@ impl Space {
         }
     }
 
+    /// The action a policy's flat output stands for: `[index]` → `Discrete(index)`, a Box
+    /// vector clipped to the bounds (as SB3 clips before stepping).
+    pub fn clip(&self, values: &[f32]) -> Action {
+        match self {
+            Space::Discrete(_) => Action::Discrete(values.first().map_or(0, |&v| v as usize)),
+            Space::Box { low, high, .. } => Action::Continuous(
+                values
+                    .iter()
+                    .zip(low.iter().zip(high))
+                    .map(|(a, (lo, hi))| a.clamp(*lo, *hi))
+                    .collect(),
+            ),
+        }
+    }
+
     /// Whether `value` is a member of the space (in range, right length, finite).
     pub fn contains(&self, value: &[f32]) -> bool {
         match self {

@@ -101,6 +101,8 @@ pub fn series_from_metrics(
 pub struct PlotOptions {
     /// Title above the chart.
     pub title: String,
+    /// Label of the x axis.
+    pub x_label: String,
     /// Label of the y axis.
     pub y_label: String,
     /// A dashed horizontal reference line (e.g. a target return) and its label.
@@ -113,6 +115,7 @@ impl Default for PlotOptions {
     fn default() -> Self {
         Self {
             title: "learning curve".into(),
+            x_label: "env steps".into(),
             y_label: "return".into(),
             reference: None,
             size: (900, 540),
@@ -209,7 +212,7 @@ where
         .map_err(err)?;
     chart
         .configure_mesh()
-        .x_desc("env steps")
+        .x_desc(&options.x_label)
         .x_label_formatter(&|x| {
             if x_max >= 10_000.0 {
                 format!("{}k", x / 1000.0)
