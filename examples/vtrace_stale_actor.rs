@@ -2,9 +2,10 @@
 //! old, and the learner either uses its data as if on-policy or corrects it with V-trace.
 //! Three rows — on-policy (lag 0), stale without correction, stale with V-trace — on seeds
 //! 0–2 with the REINFORCE preset; prints the evaluation returns and the first step each run's
-//! evaluation reached 475, and draws docs/img/vtrace-CartPole-v1.svg (mean over seeds).
+//! evaluation reached 475, and draws docs/img/vtrace-CartPole-v1-lag<lag>.svg (mean over seeds).
 //!
-//! `cargo run --release --example vtrace_stale_actor -- [lag] [steps]` (defaults 8, 200000).
+//! `cargo run --release --example vtrace_stale_actor -- [lag] [steps] [normalize]` (defaults 3,
+//! 200000, 1: the preset's standardised weights; 0 turns the standardisation off).
 
 use cinder::agent::reinforce::OffPolicyCorrection;
 use cinder::agent::{Reinforce, ReinforceConfig};
@@ -17,10 +18,14 @@ const SEEDS: [u64; 3] = [0, 1, 2];
 
 fn main() -> cinder::Result<()> {
     let mut args = std::env::args().skip(1);
-    let lag: usize = args.next().and_then(|a| a.parse().ok()).unwrap_or(8);
+    let lag: usize = args.next().and_then(|a| a.parse().ok()).unwrap_or(3);
     let steps: u64 = args.next().and_then(|a| a.parse().ok()).unwrap_or(200_000);
+    let normalize: bool = args.next().is_none_or(|a| a != "0");
     let device = Backend::Flex.device();
-    let base = ReinforceConfig::from_preset("CartPole-v1")?;
+    let base = ReinforceConfig {
+        normalize_advantages: normalize,
+        ..ReinforceConfig::from_preset("CartPole-v1")?
+    };
     let rows = [
         ("on-policy (lag 0)", 0, OffPolicyCorrection::None),
         ("stale, uncorrected", lag, OffPolicyCorrection::None),
@@ -28,7 +33,9 @@ fn main() -> cinder::Result<()> {
     ];
     let root = std::env::temp_dir().join(format!("cinder-vtrace-{}", std::process::id()));
     let mut curves = Vec::new();
-    println!("lag {lag} updates, {steps} env steps, REINFORCE preset on CartPole-v1\n");
+    println!(
+        "lag {lag} updates, {steps} env steps, REINFORCE preset on CartPole-v1, weights standardised: {normalize}\n"
+    );
     println!(
         "| run | seed | final eval | best eval | first eval ≥ 475 at | wall s |\n|---|---|---|---|---|---|"
     );
@@ -82,7 +89,7 @@ fn main() -> cinder::Result<()> {
             points: mean_points,
         });
     }
-    let out = "docs/img/vtrace-CartPole-v1.svg";
+    let out = format!("docs/img/vtrace-CartPole-v1-lag{lag}.svg");
     plot(
         &curves,
         out.as_ref(),

@@ -121,6 +121,10 @@ pub struct VTrace {
     pub targets: Vec<f64>,
     /// The policy-gradient advantages `ρ_s (r_s + γ_s v_{s+1} − V(x_s))`.
     pub advantages: Vec<f64>,
+    /// The truncated importance weights `ρ_s`.
+    pub rhos: Vec<f64>,
+    /// The action-value estimates `q_s = r_s + γ_s v_{s+1}` (so `A_s = ρ_s (q_s − V(x_s))`).
+    pub q_estimates: Vec<f64>,
 }
 
 /// IMPALA's V-trace (Espeholt et al. 2018) for a trajectory `x_0, a_0, r_0, …, x_n` collected
@@ -163,15 +167,20 @@ pub fn vtrace(
         targets[s] = values[s] + correction;
         correction_next = correction;
     }
-    let advantages = (0..n)
+    let rhos: Vec<f64> = log_ratios.iter().map(|l| l.exp().min(rho_bar)).collect();
+    let q_estimates: Vec<f64> = (0..n)
         .map(|s| {
-            let rho = log_ratios[s].exp().min(rho_bar);
             let v_next = if s + 1 < n { targets[s + 1] } else { bootstrap };
-            rho * (rewards[s] + discounts[s] * v_next - values[s])
+            rewards[s] + discounts[s] * v_next
         })
+        .collect();
+    let advantages = (0..n)
+        .map(|s| rhos[s] * (q_estimates[s] - values[s]))
         .collect();
     VTrace {
         targets,
         advantages,
+        rhos,
+        q_estimates,
     }
 }

@@ -262,3 +262,62 @@ fn bc_acts_inside_a_box_action_space() {
         assert!(Space::symmetric(&[2.0]).contains(&a), "{a:?}");
     }
 }
+
+#[test]
+fn the_shipped_clone_balances_the_pole_on_its_card_episodes() {
+    let path = models().join("bc-CartPole-v1.safetensors");
+    let mut agent = load(&path, &Backend::Flex.device()).unwrap();
+    assert_eq!(agent.algorithm(), "bc");
+    let mut env = make("CartPole-v1").unwrap();
+    // models/README.md: `cinder eval MODEL --episodes 20 --seed 0`.
+    let eval = evaluate(agent.as_mut(), env.as_mut(), 20, 0, true).unwrap();
+    assert!(eval.mean >= 475.0, "{}", eval.mean);
+    let ckpt = cinder::checkpoint::Checkpoint::read(&path).unwrap();
+    let config: BcConfig = ckpt
+        .metadata
+        .get_json(cinder::checkpoint::keys::CONFIG)
+        .unwrap();
+    assert_eq!(
+        config.demo_episodes,
+        Some(10),
+        "the card says 10 demonstrated episodes"
+    );
+}
+
+#[test]
+fn a_clone_from_the_file_equals_the_clone_from_memory() {
+    let device = Backend::Flex.device();
+    let mut expert = load(&models().join("sac-Pendulum-v1.safetensors"), &device).unwrap();
+    let mut env = make("Pendulum-v1").unwrap();
+    let demos = Demonstrations::record(expert.as_mut(), env.as_mut(), 3, 0, false).unwrap();
+    let path = tmp("pendulum-demos.safetensors");
+    demos.write(&path).unwrap();
+    let config = BcConfig {
+        demos: path,
+        epochs: 3,
+        ..BcConfig::default()
+    };
+    let mut from_memory =
+        Bc::from_demonstrations(config.clone(), &demos, env.as_ref(), &device).unwrap();
+    let mut from_file = Bc::new(config, env.as_ref(), &device).unwrap();
+    for round in 1..=3 {
+        let a = from_memory.fit_offline(env.as_mut(), round).unwrap();
+        let b = from_file.fit_offline(env.as_mut(), round).unwrap();
+        assert_eq!(a, b, "round {round}");
+    }
+    let obs = env.reset(Some(5));
+    assert_eq!(
+        from_memory.act(&obs, true).unwrap(),
+        from_file.act(&obs, true).unwrap()
+    );
+}
+
+#[test]
+fn the_shipped_pendulum_clone_swings_up_like_its_expert() {
+    let path = models().join("bc-Pendulum-v1.safetensors");
+    let mut agent = load(&path, &Backend::Flex.device()).unwrap();
+    let mut env = make("Pendulum-v1").unwrap();
+    let eval = evaluate(agent.as_mut(), env.as_mut(), 20, 0, true).unwrap();
+    // The card's −170.9; the bar is −200 (random play scores about −1250).
+    assert!(eval.mean >= -200.0, "{}", eval.mean);
+}

@@ -342,6 +342,67 @@ fn qlearning_trains_and_evaluates_taxi_from_the_cli() {
     assert_eq!(act["q_values"].as_array().unwrap().len(), 6);
 }
 
+#[test]
+fn record_then_clone_the_shipped_dqn_from_the_cli() {
+    let d = tmp("bc");
+    let demos = d.join("demos.safetensors");
+    let expert =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/dqn-CartPole-v1.safetensors");
+    let rec = json_line(&cinder(&[
+        "record",
+        expert.to_str().unwrap(),
+        "--episodes",
+        "10",
+        "--out",
+        demos.to_str().unwrap(),
+    ]));
+    assert_eq!(rec["episodes"], 10);
+    assert!(rec["return_mean"].as_f64().unwrap() >= 475.0, "{rec}");
+    let run = d.join("run");
+    let out = cinder(&[
+        "train",
+        "--algo",
+        "bc",
+        "--env",
+        "CartPole-v1",
+        "--demos",
+        demos.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--no-progress",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary = json_line(&out);
+    assert_eq!(summary["steps"], 0, "{summary}");
+    let eval = json_line(&cinder(&[
+        "eval",
+        run.join("model.safetensors").to_str().unwrap(),
+        "--episodes",
+        "20",
+    ]));
+    assert!(eval["mean"].as_f64().unwrap() >= 475.0, "{eval}");
+    // Demonstrations of another env are refused with the reason.
+    let out = cinder(&[
+        "train",
+        "--algo",
+        "bc",
+        "--env",
+        "Acrobot-v1",
+        "--demos",
+        demos.to_str().unwrap(),
+        "--out",
+        d.join("wrong").to_str().unwrap(),
+        "--no-progress",
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("observation space"), "{err}");
+}
+
 /// Starts `cinder train` into `out` and waits until `ready(out)` holds (or panics after 120 s).
 fn start_training(args: &[&str], ready: impl Fn() -> bool) -> std::process::Child {
     let mut child = Command::new(env!("CARGO_BIN_EXE_cinder"))

@@ -1,7 +1,8 @@
 //! The presets shipped in models/presets/ (embedded in the binary).
 
-use cinder::agent::{build, required_window};
+use cinder::agent::{build, load, required_window};
 use cinder::config::{Backend, PRESETS, Preset};
+use cinder::data::Demonstrations;
 use cinder::env::wrappers::HistoryWindow;
 use cinder::env::{Env, make};
 
@@ -23,7 +24,25 @@ fn every_embedded_preset_is_named_after_itself_and_builds_its_agent() {
         if let Some(len) = window {
             env = Box::new(HistoryWindow::new(env, len).expect("a valid window"));
         }
-        let agent = build(&preset.algo, &preset.agent, None, env.as_ref(), &device)
+        let mut table = preset.agent.clone();
+        if preset.algo == "bc" {
+            // Behaviour cloning reads its demonstrations when built: record them from the
+            // shipped expert the preset names in its header comment.
+            let expert = text
+                .lines()
+                .find_map(|l| l.split_whitespace().find(|w| w.starts_with("models/")))
+                .unwrap_or_else(|| panic!("{name} names no expert"));
+            let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+            let mut expert = load(&root.join(expert), &device).unwrap();
+            let mut record_env = make(&preset.env).unwrap();
+            let demos =
+                Demonstrations::record(expert.as_mut(), record_env.as_mut(), 2, 0, false).unwrap();
+            let path = std::env::temp_dir().join(format!("cinder-preset-{name}.safetensors"));
+            demos.write(&path).unwrap();
+            table.insert("demos".into(), path.to_string_lossy().into_owned().into());
+            table.insert("demo_episodes".into(), 2.into());
+        }
+        let agent = build(&preset.algo, &table, None, env.as_ref(), &device)
             .unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(agent.algorithm(), preset.algo, "{name}");
         assert!(preset.train.total_steps > 0, "{name}");

@@ -356,6 +356,10 @@ impl Reinforce {
     pub fn weights(&self, episodes: &[Episode]) -> Result<(Vec<f64>, Vec<f64>)> {
         let gamma = self.config.gamma;
         let (mut weights, mut targets) = (Vec::new(), Vec::new());
+        // V-trace's importance weights ρ_s multiply the advantages after the standardisation:
+        // standardising ρ_s (q_s − V) would subtract its mean from steps whose ρ is near 0,
+        // pushing down actions the current policy has already left.
+        let mut rhos: Vec<f64> = Vec::new();
         for ep in episodes {
             let rewards = ep.rewards();
             let values: Option<Vec<f64>> = match self.acting_value {
@@ -380,7 +384,8 @@ impl Reinforce {
                 (self.config.off_policy_correction, &values)
             {
                 let vt = self.vtrace(ep, v, bootstrap)?;
-                weights.extend(vt.advantages);
+                weights.extend(vt.q_estimates.iter().zip(v).map(|(q, v)| q - v));
+                rhos.extend(vt.rhos);
                 targets.extend(vt.targets);
                 continue;
             }
@@ -397,6 +402,7 @@ impl Reinforce {
                     }
                 }
             };
+            rhos.extend(std::iter::repeat_n(1.0, w.len()));
             weights.extend(w);
             targets.extend(rtg);
         }
@@ -407,6 +413,9 @@ impl Reinforce {
             weights
                 .iter_mut()
                 .for_each(|w| *w = (*w - mean) / (std + 1e-8));
+        }
+        for (w, rho) in weights.iter_mut().zip(&rhos) {
+            *w *= rho;
         }
         Ok((weights, targets))
     }

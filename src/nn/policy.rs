@@ -140,8 +140,8 @@ impl Policy {
         }
     }
 
-    /// An action (flat; `[index]` for Categorical) from one observation's [`output`]
-    /// (`Policy::output`): the mode if `deterministic`, else a sample — the unclipped Gaussian
+    /// An action (flat; `[index]` for Categorical) from one observation's
+    /// [`output`](Policy::output): the mode if `deterministic`, else a sample — the unclipped Gaussian
     /// `μ + σ ε`, or the first index whose cumulative probability exceeds a uniform draw.
     pub fn choose(
         &self,
