@@ -3,7 +3,7 @@
 
 mod common;
 use cinder::Error;
-use cinder::agent::ddpg::{critic_target, smoothed_target_action};
+use cinder::agent::actor_critic::{critic_target, smoothed_target_action};
 use cinder::agent::{ActorCritic, ActorCriticConfig, Agent, Ddpg, Td3};
 use cinder::config::Backend;
 use cinder::env::make;

@@ -29,7 +29,7 @@ use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use super::ddpg::{
+use super::actor_critic::{
     Actor, ActorAndCritics, Exploration, continuous_spaces, critic_regression_loss, critic_target,
     smoothed_target_action,
 };
@@ -260,7 +260,7 @@ pub struct DiffSr {
     devices: Devices,
     model: ScoreModel,
     model_ema: ScoreModel,
-    heads: ActorAndCritics<FourierCritics>,
+    heads: ActorAndCritics<Actor, FourierCritics, Actor>,
     repr_optimizer: ModuleOptimizer,
     replay: ReplayBuffer,
     rng: Xoshiro256PlusPlus,

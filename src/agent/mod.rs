@@ -1,6 +1,7 @@
 //! Agents: one file per algorithm, all behind the object-safe [`Agent`] trait so the CLI (and
 //! any program) can drive an agent chosen by id at run time.
 
+pub mod actor_critic;
 pub mod ddpg;
 pub mod diffsr;
 pub mod dqn;
@@ -16,7 +17,8 @@ pub mod td3;
 
 use std::path::Path;
 
-pub use ddpg::{ActorCritic, ActorCriticConfig, Ddpg};
+pub use actor_critic::{ActorCritic, ActorCriticConfig};
+pub use ddpg::Ddpg;
 pub use diffsr::{DiffSr, DiffSrConfig};
 pub use dqn::{Dqn, DqnConfig};
 pub use mulvrep::{MuLvRep, MuLvRepConfig};

@@ -31,7 +31,7 @@ use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
-use super::ddpg::{
+use super::actor_critic::{
     ActionScaler, Actor, ActorAndCritics, Exploration, critic_regression_loss, critic_target,
     smoothed_target_action,
 };
@@ -306,7 +306,7 @@ pub struct MuLvRep {
     devices: Devices,
     model: LatentModel,
     model_ema: LatentModel,
-    heads: ActorAndCritics<LatentCritics>,
+    heads: ActorAndCritics<Actor, LatentCritics, Actor>,
     repr_optimizer: ModuleOptimizer,
     buffer: SequenceBuffer,
     rng: Xoshiro256PlusPlus,
@@ -530,7 +530,7 @@ impl MuLvRep {
             terms.recon.into_scalar::<f32>() as f64,
             terms.kl.into_scalar::<f32>() as f64,
         );
-        if self.heads.skip_non_finite && !values.0.is_finite() {
+        if self.heads.skips(values.0) {
             return values;
         }
         let grads = GradientsParams::from_grads(terms.loss.backward(), &self.model);

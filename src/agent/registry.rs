@@ -7,10 +7,10 @@ use burn::tensor::Device;
 use super::{
     ActorCritic, ActorCriticConfig, Agent, Ddpg, DiffSr, DiffSrConfig, Dqn, DqnConfig, MuLvRep,
     MuLvRepConfig, Powr, PowrConfig, QLearning, QLearningConfig, RandomAgent, RandomConfig,
-    Reinforce, ReinforceConfig, Sac, SacConfig, Td3,
+    Reinforce, ReinforceConfig, Sac, SacConfig, Td3, ddpg, td3,
 };
 use crate::checkpoint::Checkpoint;
-use crate::config::{ConfigError, merge_onto, parse_table};
+use crate::config::{ConfigError, Preset, merge_onto, parse_table};
 use crate::env::Env;
 use crate::error::Result;
 
@@ -27,6 +27,54 @@ pub const ALGORITHMS: &[&str] = &[
     Sac::ID,
     Td3::ID,
 ];
+
+/// The DDPG/TD3 core's id for `algorithm`: `td3` for TD3, `ddpg` for anything else.
+fn actor_critic_id(algorithm: &str) -> &'static str {
+    match algorithm {
+        Td3::ID => Td3::ID,
+        _ => Ddpg::ID,
+    }
+}
+
+// DDPG and TD3 share one agent type and one config type; choosing between them by id belongs
+// here, so that the core and the two algorithm files need not know each other.
+impl ActorCriticConfig {
+    /// The defaults of algorithm `algo` (TD3's for `td3`, DDPG's otherwise).
+    pub fn defaults(algo: &str) -> Self {
+        match actor_critic_id(algo) {
+            Td3::ID => td3::defaults(),
+            _ => ddpg::defaults(),
+        }
+    }
+
+    /// The `[agent]` table of the embedded preset `<algo>-<env>` over the algorithm's defaults.
+    pub fn from_preset(algo: &str, env: &str) -> Result<Self> {
+        let preset = Preset::embedded(algo, env)?;
+        Ok(merge_onto(
+            &Self::defaults(algo),
+            &preset.agent,
+            &format!("preset {algo}-{env}"),
+        )?)
+    }
+}
+
+impl ActorCritic {
+    /// A fresh agent running `algorithm` (`"ddpg"` or `"td3"`) for `env`, which must have a
+    /// bounded Box action space.
+    pub fn new(
+        algorithm: &str,
+        config: ActorCriticConfig,
+        env: &dyn Env,
+        device: &Device,
+    ) -> Result<Self> {
+        Self::create(actor_critic_id(algorithm), config, env, device)
+    }
+
+    /// Rebuilds a saved DDPG or TD3 agent (`algorithm` must match the file).
+    pub fn load(algorithm: &str, path: &Path, device: &Device) -> Result<Self> {
+        Self::load_checkpoint(actor_critic_id(algorithm), path, device)
+    }
+}
 
 fn unknown(algo: &str) -> ConfigError {
     ConfigError::UnknownAlgorithm {

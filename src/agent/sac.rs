@@ -30,7 +30,9 @@ use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
-use super::ddpg::{Critics, Exploration, continuous_spaces, critic_regression_loss, critic_target};
+use super::actor_critic::{
+    Critics, Exploration, continuous_spaces, critic_regression_loss, critic_target,
+};
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
 use crate::checkpoint::{self, Checkpoint, Layout};

@@ -1,5 +1,5 @@
 //! TD3 (Fujimoto, van Hoof & Meger 2018): DDPG with three fixes against value
-//! overestimation, run by the shared [`ActorCritic`] core:
+//! overestimation, run by the deterministic actor-critic core ([`ActorCritic`]):
 //!
 //! ```text
 //!   twin critics:      y = r + γ (1 − d) min(Q_θ1⁻(x', a'), Q_θ2⁻(x', a'))
@@ -13,7 +13,7 @@ use std::path::Path;
 
 use burn::tensor::Device;
 
-use super::ddpg::{ActorCritic, ActorCriticConfig};
+use super::actor_critic::{ActorCritic, ActorCriticConfig};
 use crate::env::Env;
 use crate::error::Result;
 
@@ -21,14 +21,14 @@ use crate::error::Result;
 pub const ID: &str = "td3";
 
 /// TD3 with Stable-Baselines3's defaults: two critics, policy delay 2, smoothing noise 0.2
-/// clipped at 0.5.
+/// clipped at 0.5 (the rest as DDPG's).
 pub fn defaults() -> ActorCriticConfig {
     ActorCriticConfig {
         n_critics: 2,
         policy_delay: 2,
         target_policy_noise: 0.2,
         target_noise_clip: 0.5,
-        ..ActorCriticConfig::ddpg()
+        ..ActorCriticConfig::default()
     }
 }
 
@@ -41,11 +41,11 @@ impl Td3 {
 
     /// A TD3 agent.
     pub fn agent(config: ActorCriticConfig, env: &dyn Env, device: &Device) -> Result<ActorCritic> {
-        ActorCritic::new(ID, config, env, device)
+        ActorCritic::create(ID, config, env, device)
     }
 
     /// Loads a TD3 checkpoint.
     pub fn load(path: &Path, device: &Device) -> Result<ActorCritic> {
-        ActorCritic::load(ID, path, device)
+        ActorCritic::load_checkpoint(ID, path, device)
     }
 }

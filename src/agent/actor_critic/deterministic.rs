@@ -1,0 +1,459 @@
+//! The deterministic actor-critic agent on raw observations that DDPG and TD3 run (see
+//! [`ddpg`](crate::agent::ddpg) and [`td3`](crate::agent::td3) for their equations).
+//!
+//! Per gradient step: the critic regression on `y = r + γ (1 − d) min_i Q_θi⁻(x', a')` with
+//! `a' = clip(μ_ω⁻(x') + clip(ε, −c, c), −1, 1)`; every `policy_delay` steps the actor step on
+//! `−mean Q_θ1(x, μ_ω(x))` and the Polyak updates of both targets. With one critic, no smoothing
+//! (`ε = 0`) and delay 1 this is DDPG; TD3's defaults turn the three options on.
+
+use std::path::Path;
+
+use burn::module::Module;
+use burn::tensor::Device;
+use rand::SeedableRng;
+use rand::rngs::Xoshiro256PlusPlus;
+use serde::{Deserialize, Serialize};
+
+use super::{
+    Actor, ActorAndCritics, Critics, Exploration, continuous_spaces, critic_regression_loss,
+    critic_target, smoothed_target_action,
+};
+use crate::agent::{ActInfo, Agent, AgentInfo, Experience, Loss};
+use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
+use crate::checkpoint::{self, Checkpoint, Layout};
+use crate::config::{ConfigError, buffer_size, fraction, in_range, network_size, positive};
+use crate::env::{Action, Env, standard_normal};
+use crate::error::{Result, check_observation};
+use crate::nn::{Activation, MlpConfig, to_vec};
+use crate::train::TrainingState;
+use crate::train::noise::NoiseConfig;
+
+/// Hyperparameters of DDPG and TD3 (one struct: TD3 is DDPG plus three options).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ActorCriticConfig {
+    /// Seed of initialisation, exploration noise, replay sampling and smoothing noise.
+    pub seed: u64,
+    /// Adam step size of actor and critics.
+    pub learning_rate: f64,
+    /// Adam's ε (PyTorch's 1e-8).
+    pub adam_epsilon: f64,
+    /// Replay capacity.
+    pub buffer_size: usize,
+    /// Uniform-random steps before learning.
+    pub learning_starts: u64,
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Polyak coefficient τ of the target networks.
+    pub tau: f64,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Train every this many env steps.
+    pub train_freq: u64,
+    /// Gradient steps per training round.
+    pub gradient_steps: usize,
+    /// Exploration noise added to the actor's action.
+    pub action_noise: NoiseConfig,
+    /// Number of critics (1 for DDPG, 2 for TD3's twin critics).
+    pub n_critics: usize,
+    /// Actor and target updates every this many critic updates (TD3: 2).
+    pub policy_delay: u64,
+    /// Standard deviation of the target-policy smoothing noise (TD3: 0.2; 0 disables it).
+    pub target_policy_noise: f64,
+    /// Clip of the smoothing noise (TD3: 0.5).
+    pub target_noise_clip: f64,
+    /// Hidden widths of the actor.
+    pub actor_arch: Vec<usize>,
+    /// Hidden widths of each critic.
+    pub critic_arch: Vec<usize>,
+    /// Hidden nonlinearity.
+    pub activation: Activation,
+}
+
+impl Default for ActorCriticConfig {
+    /// Stable-Baselines3's DDPG defaults, which TD3 shares but for its three options: one
+    /// critic, no delay, no target smoothing.
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            learning_rate: 1e-3,
+            adam_epsilon: 1e-8,
+            buffer_size: 1_000_000,
+            learning_starts: 100,
+            batch_size: 256,
+            tau: 0.005,
+            gamma: 0.99,
+            train_freq: 1,
+            gradient_steps: 1,
+            action_noise: NoiseConfig::None,
+            n_critics: 1,
+            policy_delay: 1,
+            target_policy_noise: 0.0,
+            target_noise_clip: 0.0,
+            actor_arch: vec![400, 300],
+            critic_arch: vec![400, 300],
+            activation: Activation::Relu,
+        }
+    }
+}
+
+impl ActorCriticConfig {
+    /// Checks value ranges.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        positive("learning_rate", self.learning_rate)?;
+        positive("adam_epsilon", self.adam_epsilon)?;
+        positive("buffer_size", self.buffer_size as f64)?;
+        positive("batch_size", self.batch_size as f64)?;
+        positive("train_freq", self.train_freq as f64)?;
+        positive("policy_delay", self.policy_delay as f64)?;
+        in_range("n_critics", self.n_critics as f64, 1.0, 8.0)?;
+        fraction("tau", self.tau)?;
+        in_range("gamma", self.gamma, 0.0, 1.0)?;
+        in_range(
+            "target_policy_noise",
+            self.target_policy_noise,
+            0.0,
+            f64::INFINITY,
+        )?;
+        in_range(
+            "target_noise_clip",
+            self.target_noise_clip,
+            0.0,
+            f64::INFINITY,
+        )?;
+        if self.actor_arch.contains(&0) || self.critic_arch.contains(&0) {
+            return Err(ConfigError::Invalid {
+                field: "actor_arch/critic_arch".into(),
+                message: "layer widths must be positive".into(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Checks that the networks and replay buffer for these observation and action sizes fit
+    /// in memory (sizes may come from a file).
+    pub fn check_sizes(&self, obs_dim: usize, act_dim: usize) -> Result<(), ConfigError> {
+        network_size("actor_arch", obs_dim, &self.actor_arch, 2 * act_dim)?;
+        network_size("critic_arch", obs_dim + act_dim, &self.critic_arch, 1)?;
+        buffer_size(self.buffer_size, 2 * obs_dim + act_dim + 3, self.batch_size)
+    }
+}
+
+/// The networks a DDPG/TD3 checkpoint holds (`actor.net.layers.*`, `critics.nets.{i}.layers.*`).
+#[derive(Module, Debug)]
+pub struct ActorCriticNetworks {
+    /// The actor.
+    pub actor: Actor,
+    /// The critics.
+    pub critics: Critics,
+}
+
+/// A DDPG or TD3 agent for a Box action space, built by [`Ddpg`](crate::agent::Ddpg),
+/// [`Td3`](crate::agent::Td3) or [`ActorCritic::new`] with the algorithm's id.
+pub struct ActorCritic {
+    config: ActorCriticConfig,
+    info: AgentInfo,
+    exploration: Exploration,
+    obs_dim: usize,
+    act_dim: usize,
+    devices: Devices,
+    heads: ActorAndCritics<Actor, Critics, Actor>,
+    replay: ReplayBuffer,
+    rng: Xoshiro256PlusPlus,
+    updates: u64,
+}
+
+impl ActorCritic {
+    /// Loss names reported to the metrics.
+    pub const LOSSES: [&'static str; 2] = ["critic", "actor"];
+
+    /// A fresh agent of the algorithm `algorithm` (`ddpg` or `td3`, whose configs this one
+    /// runs) for `env`, which must have a bounded Box action space.
+    pub(crate) fn create(
+        algorithm: &'static str,
+        config: ActorCriticConfig,
+        env: &dyn Env,
+        device: &Device,
+    ) -> Result<Self> {
+        let info = AgentInfo::new(algorithm, env, config.seed);
+        Self::build(config, info, device, None)
+    }
+
+    fn build(
+        config: ActorCriticConfig,
+        info: AgentInfo,
+        device: &Device,
+        networks: Option<ActorCriticNetworks>,
+    ) -> Result<Self> {
+        config.validate()?;
+        let (scaler, obs_dim, act_dim) = continuous_spaces(&info)?;
+        config.check_sizes(obs_dim, act_dim)?;
+        let devices = Devices::new(device);
+        let networks = match networks {
+            Some(n) => n,
+            None => Self::init_networks(&config, obs_dim, act_dim, &devices.autodiff),
+        };
+        let replay = ReplayBuffer::new(
+            config.buffer_size,
+            obs_dim,
+            act_dim,
+            config.seed.wrapping_add(1),
+        );
+        let exploration = Exploration::new(
+            scaler,
+            &config.action_noise,
+            act_dim,
+            config.seed.wrapping_add(2),
+        );
+        Ok(Self {
+            heads: ActorAndCritics::new(networks.actor, networks.critics, config.adam_epsilon),
+            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
+            config,
+            info,
+            exploration,
+            obs_dim,
+            act_dim,
+            devices,
+            replay,
+            updates: 0,
+        })
+    }
+
+    fn init_networks(
+        config: &ActorCriticConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        device: &Device,
+    ) -> ActorCriticNetworks {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
+        let actor = Actor {
+            net: MlpConfig::new(obs_dim, &config.actor_arch, act_dim, config.activation)
+                .init(&mut rng, device),
+        };
+        let critics = Critics::init(
+            config.n_critics,
+            obs_dim + act_dim,
+            &config.critic_arch,
+            config.activation,
+            &mut rng,
+            device,
+        );
+        ActorCriticNetworks { actor, critics }
+    }
+
+    /// The config.
+    pub fn config(&self) -> &ActorCriticConfig {
+        &self.config
+    }
+
+    /// The actor.
+    pub fn actor(&self) -> &Actor {
+        &self.heads.actor
+    }
+
+    /// The critics.
+    pub fn critics(&self) -> &Critics {
+        &self.heads.critics
+    }
+
+    /// The replay buffer.
+    pub fn replay(&self) -> &ReplayBuffer {
+        &self.replay
+    }
+
+    /// Maps a scaled action in `[-1, 1]` to the env's bounds.
+    pub fn unscale(&self, scaled: &[f32]) -> Vec<f32> {
+        self.exploration.scaler.unscale(scaled)
+    }
+
+    /// Maps an env action to `[-1, 1]` (clipping to the bounds first).
+    pub fn scale(&self, action: &[f32]) -> Vec<f32> {
+        self.exploration.scaler.scale(action)
+    }
+
+    /// The actor's scaled action for one observation.
+    pub fn policy(&self, observation: &[f32]) -> Result<Vec<f32>> {
+        check_observation(observation, self.obs_dim)?;
+        let x = self.devices.tensor(observation, self.obs_dim, false);
+        Ok(to_vec(self.heads.acting.forward(x)))
+    }
+
+    /// The critics' values `Q_i(x, a)` for one observation and env action.
+    pub fn q_values(&self, observation: &[f32], action: &[f32]) -> Result<Vec<f32>> {
+        check_observation(observation, self.obs_dim)?;
+        let x = self.devices.tensor(observation, self.obs_dim, false);
+        let a = self
+            .devices
+            .tensor(&self.scale(action), self.act_dim, false);
+        Ok(self
+            .heads
+            .critics
+            .valid()
+            .forward(x, a)
+            .into_iter()
+            .flat_map(to_vec)
+            .collect())
+    }
+
+    /// The critic update on one batch (scaled actions); returns the loss
+    /// `Σ_i mean (Q_i(x, u) − y)²`.
+    pub fn critic_step(&mut self, batch: &ReplayBatch) -> f64 {
+        let b = batch.size;
+        let next_obs = self
+            .devices
+            .tensor(&batch.next_observations, self.obs_dim, false);
+        let smoothing: Vec<f32> = if self.config.target_policy_noise > 0.0 {
+            (0..b * self.act_dim)
+                .map(|_| (self.config.target_policy_noise * standard_normal(&mut self.rng)) as f32)
+                .collect()
+        } else {
+            vec![0.0; b * self.act_dim]
+        };
+        let next_action = smoothed_target_action(
+            self.heads.actor_target.forward(next_obs.clone()),
+            self.devices.tensor(&smoothing, self.act_dim, false),
+            self.config.target_noise_clip,
+        );
+        let next_q = self.heads.critics_target.forward(next_obs, next_action);
+        let y = critic_target(
+            self.devices.tensor(&batch.rewards, 1, false),
+            self.devices.tensor(&batch.terminated, 1, false),
+            next_q,
+            self.config.gamma,
+        )
+        .autodiff();
+
+        let obs = self.devices.tensor(&batch.observations, self.obs_dim, true);
+        let actions = self.devices.tensor(&batch.actions, self.act_dim, true);
+        let loss = critic_regression_loss(self.heads.critics.forward(obs, actions), &y);
+        self.heads.step_critics(loss, self.config.learning_rate)
+    }
+
+    /// The actor update on one batch: minimises `−mean Q_1(x, μ(x))` through a `no_grad`
+    /// copy of the critic, so only the actor's parameters move. Returns the loss.
+    pub fn actor_step(&mut self, batch: &ReplayBatch) -> f64 {
+        let obs = self.devices.tensor(&batch.observations, self.obs_dim, true);
+        let frozen = self.heads.critics.clone().no_grad();
+        let loss = frozen
+            .first(obs.clone(), self.heads.actor.forward(obs))
+            .mean()
+            .neg();
+        self.heads.step_actor(loss, self.config.learning_rate)
+    }
+
+    /// One gradient step: the critic update, and every `policy_delay` updates the actor update
+    /// and the Polyak target updates. Returns the losses.
+    pub fn gradient_step(&mut self, batch: &ReplayBatch) -> Vec<Loss> {
+        self.updates += 1;
+        let mut losses = vec![("critic", self.critic_step(batch))];
+        if self.updates.is_multiple_of(self.config.policy_delay) {
+            losses.push(("actor", self.actor_step(batch)));
+            self.heads.update_targets(self.config.tau);
+        }
+        losses
+    }
+
+    fn networks(&self) -> ActorCriticNetworks {
+        ActorCriticNetworks {
+            actor: self.heads.actor.clone(),
+            critics: self.heads.critics.clone(),
+        }
+    }
+
+    /// Rebuilds a saved agent of `algorithm` (which must match the file).
+    pub(crate) fn load_checkpoint(
+        algorithm: &'static str,
+        path: &Path,
+        device: &Device,
+    ) -> Result<Self> {
+        let ckpt = Checkpoint::read(path)?;
+        let (info, config): (AgentInfo, ActorCriticConfig) = AgentInfo::read(&ckpt, algorithm)?;
+        config.validate()?;
+        let autodiff = device.clone().inner().autodiff();
+        let (obs_dim, act_dim) = (
+            info.observation_space.flat_dim(),
+            info.action_space.flat_dim(),
+        );
+        config.check_sizes(obs_dim, act_dim)?;
+        let skeleton = Self::init_networks(&config, obs_dim, act_dim, &autodiff);
+        let networks = ckpt.load_into(skeleton)?;
+        Self::build(config, info, device, Some(networks))
+    }
+}
+
+impl Agent for ActorCritic {
+    fn info(&self) -> &AgentInfo {
+        &self.info
+    }
+
+    fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
+        let scaled = self.policy(observation)?;
+        Ok(self.exploration.action(scaled, deterministic))
+    }
+
+    fn inspect(&mut self, observation: &[f32]) -> Result<ActInfo> {
+        Ok(self.exploration.inspect(&self.policy(observation)?))
+    }
+
+    fn explore(&mut self, observation: &[f32]) -> Result<Action> {
+        if self.info.steps < self.config.learning_starts {
+            check_observation(observation, self.obs_dim)?;
+            return Ok(self.exploration.uniform(&mut self.rng));
+        }
+        self.act(observation, false)
+    }
+
+    fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
+        self.exploration
+            .record(&mut self.replay, e, self.obs_dim, self.info.algorithm)?;
+        self.info.steps += 1;
+        let mut losses = Vec::new();
+        if self.info.steps.is_multiple_of(self.config.train_freq)
+            && self.info.steps > self.config.learning_starts
+        {
+            for _ in 0..self.config.gradient_steps {
+                let batch = self.replay.sample(self.config.batch_size);
+                losses.extend(self.gradient_step(&batch));
+            }
+            self.heads.refresh_acting();
+        }
+        Ok(losses)
+    }
+
+    fn loss_names(&self) -> Vec<&'static str> {
+        Self::LOSSES.to_vec()
+    }
+
+    fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
+        let metadata = self.info.metadata(&self.config);
+        Ok(checkpoint::write(
+            &self.networks(),
+            &metadata,
+            path,
+            layout,
+        )?)
+    }
+
+    fn skip_non_finite_updates(&mut self) -> Result<()> {
+        self.heads.skip_non_finite = true;
+        Ok(())
+    }
+
+    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
+        state.put_value("agent.steps", &self.info.steps);
+        state.put_value("agent.updates", &self.updates);
+        state.put_value("agent.rng", &self.rng);
+        self.exploration.save_state(state);
+        self.replay.save_state(state, "replay");
+        self.heads.save_state(state)
+    }
+
+    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
+        self.info.steps = state.value("agent.steps")?;
+        self.updates = state.value("agent.updates")?;
+        self.rng = state.value("agent.rng")?;
+        self.exploration.load_state(state)?;
+        self.replay.load_state(state, "replay")?;
+        self.heads.load_state(state)
+    }
+}
