@@ -31,7 +31,8 @@ use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
 use super::actor_critic::{
-    Critics, Exploration, continuous_spaces, critic_regression_loss, critic_target,
+    ActorAndCritics, Critics, Exploration, NoActorTarget, continuous_spaces,
+    critic_regression_loss, critic_target, min_q,
 };
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
@@ -39,7 +40,7 @@ use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, network_size, positive};
 use crate::env::{Action, Env, standard_normal, standard_normals};
 use crate::error::{Result, check_observation};
-use crate::nn::{Activation, FusedAdam, Mlp, MlpConfig, hard_update, polyak_update, to_vec};
+use crate::nn::{Activation, FusedAdam, Mlp, MlpConfig, to_vec};
 use crate::train::TrainingState;
 use crate::train::noise::NoiseConfig;
 
@@ -274,19 +275,14 @@ pub struct Sac {
     act_dim: usize,
     target_entropy: f64,
     devices: Devices,
-    actor: SquashedGaussianActor,
-    /// A copy of the actor off the autodiff graph, refreshed after updates, for acting.
-    acting: SquashedGaussianActor,
-    critics: Critics,
-    critics_target: Critics,
+    /// The policy, its critics and their targets (no actor target: SAC's `a'` is a fresh
+    /// sample of the online policy).
+    heads: ActorAndCritics<SquashedGaussianActor, Critics, NoActorTarget>,
     temperature: Temperature,
-    actor_optimizer: ModuleOptimizer,
-    critic_optimizer: ModuleOptimizer,
     temperature_optimizer: ModuleOptimizer,
     replay: ReplayBuffer,
     rng: Xoshiro256PlusPlus,
     updates: u64,
-    skip_non_finite: bool,
 }
 
 impl Sac {
@@ -315,16 +311,10 @@ impl Sac {
             Some(n) => n,
             None => Self::init_networks(&config, obs_dim, act_dim, &devices.autodiff),
         };
-        let adam = FusedAdam::new(config.adam_epsilon as f32);
         Ok(Self {
-            acting: networks.actor.valid(),
-            actor: networks.actor,
-            critics_target: hard_update(&networks.critics),
-            critics: networks.critics,
+            heads: ActorAndCritics::new(networks.actor, networks.critics, config.adam_epsilon),
             temperature: networks.temperature,
-            actor_optimizer: adam.init(),
-            critic_optimizer: adam.init(),
-            temperature_optimizer: adam.init(),
+            temperature_optimizer: FusedAdam::new(config.adam_epsilon as f32).init(),
             replay: ReplayBuffer::new(
                 config.buffer_size,
                 obs_dim,
@@ -340,7 +330,6 @@ impl Sac {
             act_dim,
             devices,
             updates: 0,
-            skip_non_finite: false,
         })
     }
 
@@ -355,13 +344,14 @@ impl Sac {
             net: MlpConfig::new(obs_dim, &config.actor_arch, 2 * act_dim, config.activation)
                 .init(&mut rng, device),
         };
-        let critic_config =
-            MlpConfig::new(obs_dim + act_dim, &config.critic_arch, 1, config.activation);
-        let critics = Critics {
-            nets: (0..config.n_critics)
-                .map(|_| critic_config.init(&mut rng, device))
-                .collect(),
-        };
+        let critics = Critics::init(
+            config.n_critics,
+            obs_dim + act_dim,
+            &config.critic_arch,
+            config.activation,
+            &mut rng,
+            device,
+        );
         SacNetworks {
             actor,
             critics,
@@ -376,12 +366,12 @@ impl Sac {
 
     /// The actor.
     pub fn actor(&self) -> &SquashedGaussianActor {
-        &self.actor
+        &self.heads.actor
     }
 
     /// The critics.
     pub fn critics(&self) -> &Critics {
-        &self.critics
+        &self.heads.critics
     }
 
     /// The current temperature α.
@@ -408,7 +398,7 @@ impl Sac {
     pub fn distribution(&self, observation: &[f32]) -> Result<(Vec<f32>, Vec<f32>)> {
         check_observation(observation, self.obs_dim)?;
         let x = self.devices.tensor(observation, self.obs_dim, false);
-        let (mean, log_std) = self.acting.distribution(x);
+        let (mean, log_std) = self.heads.acting.distribution(x);
         Ok((to_vec(mean), to_vec(log_std)))
     }
 
@@ -438,6 +428,7 @@ impl Sac {
             .devices
             .tensor(&self.scale(action), self.act_dim, false);
         Ok(self
+            .heads
             .critics
             .valid()
             .forward(x, a)
@@ -457,7 +448,7 @@ impl Sac {
     pub fn sample_policy(&mut self, batch: &ReplayBatch) -> PolicySample {
         let observations = self.devices.tensor(&batch.observations, self.obs_dim, true);
         let noise = self.noise(batch.size, true);
-        let (actions, log_prob) = self.actor.sample(observations.clone(), noise);
+        let (actions, log_prob) = self.heads.actor.sample(observations.clone(), noise);
         PolicySample {
             observations,
             actions,
@@ -479,7 +470,7 @@ impl Sac {
             .mean();
         let loss = (self.temperature.log_alpha.val() * excess).neg();
         let value = loss.clone().into_scalar::<f32>() as f64;
-        if self.skip_non_finite && !value.is_finite() {
+        if self.heads.skips(value) {
             return value;
         }
         let grads = GradientsParams::from_grads(loss.backward(), &self.temperature);
@@ -498,8 +489,9 @@ impl Sac {
             .devices
             .tensor(&batch.next_observations, self.obs_dim, false);
         let noise = self.noise(batch.size, false);
-        let (next_action, next_log_prob) = self.actor.valid().sample(next_obs.clone(), noise);
+        let (next_action, next_log_prob) = self.heads.actor.valid().sample(next_obs.clone(), noise);
         let soft_next_q = self
+            .heads
             .critics_target
             .forward(next_obs, next_action)
             .into_iter()
@@ -516,40 +508,19 @@ impl Sac {
         let obs = self.devices.tensor(&batch.observations, self.obs_dim, true);
         let actions = self.devices.tensor(&batch.actions, self.act_dim, true);
         // SB3's ½ Σ_i mean (Q_i − y)² (halving is exact in floating point).
-        let loss = critic_regression_loss(self.critics.forward(obs, actions), &y).mul_scalar(0.5);
-        let value = loss.clone().into_scalar::<f32>() as f64;
-        if self.skip_non_finite && !value.is_finite() {
-            return value;
-        }
-        let grads = GradientsParams::from_grads(loss.backward(), &self.critics);
-        let critics = std::mem::replace(&mut self.critics, self.critics_target.clone());
-        self.critics = self
-            .critic_optimizer
-            .step(self.config.learning_rate, critics, grads);
-        value
+        let loss =
+            critic_regression_loss(self.heads.critics.forward(obs, actions), &y).mul_scalar(0.5);
+        self.heads.step_critics(loss, self.config.learning_rate)
     }
 
     /// The actor step with temperature `alpha` on a policy sample `(ã, log π(ã|x))`: minimises
     /// `mean (α log π − min_i Q_i(x, ã))` through a `no_grad` copy of the critics, so only the
     /// actor moves. Returns the loss.
     pub fn actor_step(&mut self, sample: PolicySample, alpha: f64) -> f64 {
-        let frozen = self.critics.clone().no_grad();
-        let min_q = frozen
-            .forward(sample.observations, sample.actions)
-            .into_iter()
-            .reduce(|a, b| a.min_pair(b))
-            .expect("at least one critic");
-        let loss = (sample.log_prob.mul_scalar(alpha) - min_q).mean();
-        let value = loss.clone().into_scalar::<f32>() as f64;
-        if self.skip_non_finite && !value.is_finite() {
-            return value;
-        }
-        let grads = GradientsParams::from_grads(loss.backward(), &self.actor);
-        let actor = std::mem::replace(&mut self.actor, self.acting.clone());
-        self.actor = self
-            .actor_optimizer
-            .step(self.config.learning_rate, actor, grads);
-        value
+        let frozen = self.heads.critics.clone().no_grad();
+        let q = min_q(frozen.forward(sample.observations, sample.actions));
+        let loss = (sample.log_prob.mul_scalar(alpha) - q).mean();
+        self.heads.step_actor(loss, self.config.learning_rate)
     }
 
     /// One gradient step on a batch: temperature, critics, actor, and every
@@ -566,8 +537,7 @@ impl Sac {
             .updates
             .is_multiple_of(self.config.target_update_interval)
         {
-            let target = std::mem::replace(&mut self.critics_target, self.critics.valid());
-            self.critics_target = polyak_update(target, &self.critics, self.config.tau);
+            self.heads.update_targets(self.config.tau);
         }
         let mut losses = vec![("critic", critic_loss), ("actor", actor_loss)];
         if self.config.learn_ent_coef {
@@ -579,8 +549,8 @@ impl Sac {
 
     fn networks(&self) -> SacNetworks {
         SacNetworks {
-            actor: self.actor.clone(),
-            critics: self.critics.clone(),
+            actor: self.heads.actor.clone(),
+            critics: self.heads.critics.clone(),
             temperature: self.temperature.clone(),
         }
     }
@@ -638,7 +608,7 @@ impl Agent for Sac {
                 let batch = self.replay.sample(self.config.batch_size);
                 losses.extend(self.gradient_step(&batch));
             }
-            self.acting = self.actor.valid();
+            self.heads.refresh_acting();
         }
         Ok(losses)
     }
@@ -658,7 +628,7 @@ impl Agent for Sac {
     }
 
     fn skip_non_finite_updates(&mut self) -> Result<()> {
-        self.skip_non_finite = true;
+        self.heads.skip_non_finite = true;
         Ok(())
     }
 
@@ -666,31 +636,20 @@ impl Agent for Sac {
         state.put_value("agent.steps", &self.info.steps);
         state.put_value("agent.updates", &self.updates);
         state.put_value("agent.rng", &self.rng);
-        state.put_module("actor", &self.actor)?;
-        state.put_module("critics", &self.critics)?;
-        state.put_module("critics_target", &self.critics_target)?;
         state.put_module("temperature", &self.temperature)?;
-        state.put_optimizer("actor_optimizer", &self.actor_optimizer)?;
-        state.put_optimizer("critic_optimizer", &self.critic_optimizer)?;
         state.put_optimizer("temperature_optimizer", &self.temperature_optimizer)?;
         self.replay.save_state(state, "replay");
-        Ok(())
+        self.heads.save_state(state)
     }
 
     fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
         self.info.steps = state.value("agent.steps")?;
         self.updates = state.value("agent.updates")?;
         self.rng = state.value("agent.rng")?;
-        self.actor = state.module("actor", self.actor.clone())?;
-        self.critics = state.module("critics", self.critics.clone())?;
-        self.critics_target = state.module("critics_target", self.critics_target.clone())?;
         self.temperature = state.module("temperature", self.temperature.clone())?;
-        self.actor_optimizer = state.optimizer("actor_optimizer", self.actor_optimizer.clone())?;
-        self.critic_optimizer =
-            state.optimizer("critic_optimizer", self.critic_optimizer.clone())?;
         self.temperature_optimizer =
             state.optimizer("temperature_optimizer", self.temperature_optimizer.clone())?;
-        self.acting = self.actor.valid();
-        self.replay.load_state(state, "replay")
+        self.replay.load_state(state, "replay")?;
+        self.heads.load_state(state)
     }
 }
