@@ -104,9 +104,10 @@ fn train_config(steps: u64, save_replay: bool) -> TrainConfig {
 fn learning_metrics(dir: &Path) -> Vec<String> {
     let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
     let header: Vec<&str> = text.lines().next().unwrap().split(',').collect();
-    let skip: Vec<usize> = ["time_s", "steps_per_s"]
+    // Wall-clock columns (POWR also reports its refit's seconds as a loss).
+    let skip: Vec<usize> = ["time_s", "steps_per_s", "loss_refit_s"]
         .iter()
-        .map(|c| header.iter().position(|h| h == c).unwrap())
+        .filter_map(|c| header.iter().position(|h| h == c))
         .collect();
     text.lines()
         .map(|line| {
@@ -290,6 +291,47 @@ fn reinforce_with_a_baseline_resumes_bit_identically() {
             window: None,
             agent: "episodes_per_update = 2\nbaseline = true\npolicy_arch = [16]\n\
                     value_arch = [16]",
+        },
+        600,
+    );
+}
+
+#[test]
+fn powr_with_a_dirac_kernel_resumes_bit_identically() {
+    check_resume_is_exact(
+        &Case {
+            algo: "powr",
+            env: "FrozenLakeDeterministic-v1",
+            window: None,
+            agent: "kernel = \"dirac\"\nwarmup_episodes = 5\nepisodes_per_refit = 5",
+        },
+        600,
+    );
+}
+
+#[test]
+fn powr_with_a_gaussian_kernel_resumes_bit_identically() {
+    check_resume_is_exact(
+        &Case {
+            algo: "powr",
+            env: "MountainCar-v0",
+            window: None,
+            agent: "kernel = \"gaussian\"\nbandwidths = [0.1, 0.01]\nlandmarks = 200\n\
+                    eigen_cap = 100\nwarmup_episodes = 1\nepisodes_per_refit = 1",
+        },
+        600,
+    );
+}
+
+#[test]
+fn reinforce_with_a_stale_actor_and_v_trace_resumes_bit_identically() {
+    check_resume_is_exact(
+        &Case {
+            algo: "reinforce",
+            env: "CartPole-v1",
+            window: None,
+            agent: "episodes_per_update = 2\nbaseline = true\npolicy_arch = [16]\n\
+                    value_arch = [16]\npolicy_lag = 2\noff_policy_correction = \"vtrace\"",
         },
         600,
     );

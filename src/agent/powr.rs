@@ -44,6 +44,7 @@ use crate::nn::to_vec;
 use crate::repr::kernel::{
     FitConfig, Kernel, KernelError, Landmarks, TransitionSet, WorldModel, lu_solve,
 };
+use crate::train::TrainingState;
 
 /// Which kernel POWR uses on observations.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -193,7 +194,7 @@ fn argmax(row: &[f64]) -> usize {
 
 /// The policy's exponent `η Σ_t q_t(x, ·)` as a kernel expansion `Σ_j k(x, z_j) W_j`, kept in
 /// `f32` (what the checkpoint stores, so a loaded agent acts bit-identically).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 struct PolicyExpansion {
     kernel: Kernel,
     dim: usize,
@@ -201,6 +202,7 @@ struct PolicyExpansion {
     centers: Vec<f32>,
     weights: Vec<f32>,
     /// Dirac only: center bits → index, to merge equal centers and look them up.
+    #[serde(with = "crate::train::resume::map_as_pairs")]
     index: HashMap<Vec<u32>, usize>,
     /// The fits kept, oldest first: `(centers, weights)` of each (for the q_memories window).
     fits: std::collections::VecDeque<(Vec<f32>, Vec<f32>)>,
@@ -650,6 +652,40 @@ impl Agent for Powr {
         let mut metadata = self.info.metadata(&self.config);
         metadata.insert_json(CENTERS_KEY, &self.policy.len().max(1));
         Ok(checkpoint::write(&self.module(), &metadata, path, layout)?)
+    }
+
+    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
+        // Everything is host data: the merged transitions (the world model's training set),
+        // the policy's kernel expansion and its cached exponents, counters and the stream.
+        state.put_value("agent.steps", &self.info.steps);
+        state.put_value("agent.rng", &self.rng);
+        state.put_value("agent.data", &self.data);
+        state.put_value("agent.policy", &self.policy);
+        state.put_value("agent.next_exponent", &self.next_exponent);
+        state.put_value("agent.episodes_since_fit", &self.episodes_since_fit);
+        state.put_value("agent.fits", &self.fits);
+        Ok(())
+    }
+
+    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
+        let data: TransitionSet = state.value("agent.data")?;
+        let policy: PolicyExpansion = state.value("agent.policy")?;
+        if policy.kernel != self.kernel
+            || policy.dim != self.dim
+            || policy.n_actions != self.n_actions
+        {
+            return Err(Error::Resume(
+                "the saved POWR policy has another kernel or other spaces than the agent".into(),
+            ));
+        }
+        self.info.steps = state.value("agent.steps")?;
+        self.rng = state.value("agent.rng")?;
+        self.next_exponent = state.value("agent.next_exponent")?;
+        self.episodes_since_fit = state.value("agent.episodes_since_fit")?;
+        self.fits = state.value("agent.fits")?;
+        self.data = data;
+        self.policy = policy;
+        Ok(())
     }
 }
 

@@ -91,7 +91,7 @@ pub enum KernelError {
 }
 
 /// A positive-definite kernel on observation vectors.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Kernel {
     /// `k(x, y) = 1[x = y]`: the tabular kernel (each state its own feature).
     Dirac,
@@ -167,7 +167,7 @@ impl Kernel {
 }
 
 /// `len` points of `dim` values each, stored row-major.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Points {
     dim: usize,
     data: Vec<f64>,
@@ -238,7 +238,7 @@ fn bits(x: &[f64]) -> impl Iterator<Item = u64> + '_ {
 }
 
 /// Collected transitions, identical ones merged into weighted rows.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct TransitionSet {
     states: Points,
     actions: Vec<usize>,
@@ -246,7 +246,9 @@ pub struct TransitionSet {
     rewards: Vec<f64>,
     weights: Vec<f64>,
     total: f64,
+    #[serde(with = "crate::train::resume::map_as_pairs")]
     rows: HashMap<Vec<u64>, usize>,
+    #[serde(with = "crate::train::resume::map_as_pairs")]
     pairs: HashMap<Vec<u64>, usize>,
     pair_rows: Vec<usize>,
 }
