@@ -45,6 +45,14 @@ pub enum Error {
         /// The env step.
         step: u64,
     },
+    /// A learned parameter became NaN or infinite: training stopped.
+    #[error("parameter `{name}` holds NaN or infinite values at step {step}: training stopped")]
+    NonFiniteParameter {
+        /// Which parameter (its module path).
+        name: String,
+        /// The env step (the fit round, for offline learners).
+        step: u64,
+    },
     /// The agent cannot work with the env's spaces.
     #[error("{algorithm} cannot handle {what}")]
     UnsupportedSpace {

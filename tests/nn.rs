@@ -352,3 +352,44 @@ fn layer_norm_mlp_normalises_each_hidden_layer_before_its_activation() {
     let plain = MlpConfig::new(3, &[16], 2, Activation::Relu).init(&mut rng, &device);
     assert!(plain.norms.is_empty());
 }
+
+/// Replaces every element of the `n`-th float parameter (in visiting order) with `value`.
+struct Poison {
+    index: usize,
+    seen: usize,
+    value: f32,
+}
+
+impl burn::module::ModuleMapper for Poison {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        self.seen += 1;
+        if self.seen - 1 != self.index {
+            return param;
+        }
+        let value = self.value;
+        param.map(|t| t.mul_scalar(0.0).add_scalar(value))
+    }
+}
+
+#[test]
+fn first_non_finite_names_the_poisoned_parameter() {
+    let device = Backend::Flex.device();
+    let clean = net(0, &device);
+    assert_eq!(cinder::nn::first_non_finite(&clean), None);
+    // Parameters are visited layer by layer, weight before bias: index 2 is layers.1.weight.
+    for (value, index) in [(f32::NAN, 2), (f32::INFINITY, 5), (f32::NEG_INFINITY, 0)] {
+        let poisoned = net(0, &device).map(&mut Poison {
+            index,
+            seen: 0,
+            value,
+        });
+        let name = cinder::nn::first_non_finite(&poisoned).expect("found");
+        assert!(name.starts_with("layers."), "{name}");
+        assert!(name.ends_with("weight") || name.ends_with("bias"), "{name}");
+        let layer = index / 2;
+        assert!(
+            name.contains(&format!("layers.{layer}.")),
+            "{value} at {index}: {name}"
+        );
+    }
+}

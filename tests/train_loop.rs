@@ -171,3 +171,82 @@ fn a_nan_loss_writes_diverged_safetensors_for_inspection() {
     assert!(st.names().iter().any(|n| n.starts_with("q_net.layers")));
     assert!(!dir.join("model.safetensors").exists());
 }
+
+/// DQN that reports a non-finite parameter from env step `from` on (as if an update had
+/// written NaN weights with a finite loss).
+struct BrokenAfter {
+    inner: cinder::agent::Dqn,
+    from: u64,
+}
+
+impl Agent for BrokenAfter {
+    fn info(&self) -> &cinder::agent::AgentInfo {
+        self.inner.info()
+    }
+    fn act(&mut self, observation: &[f32], deterministic: bool) -> cinder::Result<Action> {
+        self.inner.act(observation, deterministic)
+    }
+    fn observe(
+        &mut self,
+        experience: &cinder::agent::Experience<'_>,
+    ) -> cinder::Result<Vec<cinder::agent::Loss>> {
+        self.inner.observe(experience)
+    }
+    fn loss_names(&self) -> Vec<&'static str> {
+        self.inner.loss_names()
+    }
+    fn write_checkpoint(
+        &self,
+        path: &std::path::Path,
+        layout: cinder::checkpoint::Layout,
+    ) -> cinder::Result<()> {
+        self.inner.write_checkpoint(path, layout)
+    }
+    fn save_training_state(&self, state: &mut cinder::train::TrainingState) -> cinder::Result<()> {
+        self.inner.save_training_state(state)
+    }
+    fn non_finite_parameter(&self) -> Option<String> {
+        (self.inner.steps_trained() >= self.from).then(|| "q_net.layers.0.weight".to_string())
+    }
+}
+
+#[test]
+fn a_non_finite_parameter_stops_before_the_next_checkpoint_and_keeps_the_last_good_one() {
+    let dir = std::env::temp_dir().join(format!("cinder-broken-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut env = make("CartPole-v1").unwrap();
+    let config = cinder::agent::DqnConfig {
+        learning_starts: 100,
+        net_arch: vec![8],
+        ..Default::default()
+    };
+    let inner = cinder::agent::Dqn::new(config, env.as_ref(), &Backend::Flex.device()).unwrap();
+    let mut agent = BrokenAfter { inner, from: 2_500 };
+    let out = Trainer::new(TrainConfig {
+        total_steps: 10_000,
+        checkpoint_freq: 2_000,
+        ..TrainConfig::default()
+    })
+    .run_dir(&dir)
+    .run(&mut agent, env.as_mut());
+    // Found at the first check after step 2,500: the periodic one at step 3,000.
+    match out {
+        Err(Error::NonFiniteParameter { name, step }) => {
+            assert_eq!(name, "q_net.layers.0.weight");
+            assert_eq!(step, 3_000);
+        }
+        other => panic!(
+            "expected NonFiniteParameter, got {:?}",
+            other.map(|r| r.steps)
+        ),
+    }
+    assert!(dir.join("diverged.safetensors").exists());
+    let latest = cinder::train::resume::latest_checkpoint(&dir)
+        .unwrap()
+        .unwrap();
+    assert_eq!(
+        latest.step, 2_000,
+        "the last good checkpoint stays the latest"
+    );
+    assert!(!dir.join("model.safetensors").exists());
+}

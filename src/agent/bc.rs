@@ -35,7 +35,7 @@ use crate::config::{ConfigError, MAX_WIDTH, Preset, in_range, positive, widths};
 use crate::data::Demonstrations;
 use crate::env::{Action, Env, Space};
 use crate::error::{Error, Result};
-use crate::nn::{Activation, FusedAdam, Policy, to_vec};
+use crate::nn::{Activation, FusedAdam, Policy, first_non_finite, to_vec};
 
 /// The regression loss for Box actions.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -422,5 +422,9 @@ impl Agent for Bc {
             policy: self.policy.clone(),
         };
         Ok(checkpoint::write(&networks, &metadata, path, layout)?)
+    }
+
+    fn non_finite_parameter(&self) -> Option<String> {
+        first_non_finite(&self.policy)
     }
 }

@@ -39,7 +39,9 @@ use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, positive, widths};
 use crate::env::{Action, Env, standard_normals};
 use crate::error::{Result, check_observation};
-use crate::nn::{Activation, FusedAdam, MlpConfig, frozen_autodiff, polyak_update, to_vec};
+use crate::nn::{
+    Activation, FusedAdam, MlpConfig, first_non_finite, frozen_autodiff, polyak_update, to_vec,
+};
 use crate::repr::score::{
     FourierHead, NoiseSchedule, ScoreBatch, ScoreModel, ScoreModelConfig, level_features,
 };
@@ -595,6 +597,10 @@ impl Agent for DiffSr {
             path,
             layout,
         )?)
+    }
+
+    fn non_finite_parameter(&self) -> Option<String> {
+        first_non_finite(&self.networks())
     }
 
     fn skip_non_finite_updates(&mut self) -> Result<()> {

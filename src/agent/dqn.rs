@@ -33,7 +33,8 @@ use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, networ
 use crate::env::{Action, Env, Space};
 use crate::error::{Error, Result};
 use crate::nn::{
-    Activation, FusedAdam, Mlp, MlpConfig, clip_grad_norm, hard_update, polyak_update, to_vec,
+    Activation, FusedAdam, Mlp, MlpConfig, clip_grad_norm, first_non_finite, hard_update,
+    polyak_update, to_vec,
 };
 use crate::train::{LinearSchedule, TrainingState};
 
@@ -621,6 +622,10 @@ impl Agent for Dqn {
             path,
             layout,
         )?)
+    }
+
+    fn non_finite_parameter(&self) -> Option<String> {
+        first_non_finite(&self.networks())
     }
 
     fn skip_non_finite_updates(&mut self) -> Result<()> {

@@ -238,6 +238,15 @@ pub trait Agent: Send {
         })
     }
 
+    /// The name of the first learned parameter that is NaN or infinite (`None` when all are
+    /// finite). The training loop checks it before every checkpoint and evaluation, every
+    /// [`PARAMETER_CHECK_INTERVAL`](crate::train::PARAMETER_CHECK_INTERVAL) steps and at the
+    /// end; a non-finite gradient shows here too, since one Adam step with it makes the
+    /// parameters non-finite.
+    fn non_finite_parameter(&self) -> Option<String> {
+        None
+    }
+
     /// Adds everything training needs to continue exactly to `state`: networks, target
     /// networks, optimiser moments, random streams, counters, and the replay buffer when
     /// [`TrainingState::includes_replay`]. Agents that cannot resume say so.

@@ -43,8 +43,8 @@ use crate::env::wrappers::HistoryLayout;
 use crate::env::{Action, Env, Space, standard_normals};
 use crate::error::{Error, Result, check_observation};
 use crate::nn::{
-    Activation, FusedAdam, Mlp, MlpConfig, WindowEncoderConfig, frozen_autodiff, polyak_update,
-    to_vec,
+    Activation, FusedAdam, Mlp, MlpConfig, WindowEncoderConfig, first_non_finite, frozen_autodiff,
+    polyak_update, to_vec,
 };
 use crate::repr::elbo::{DiagGaussian, LatentModel, LatentModelConfig, SequenceTensors};
 use crate::train::TrainingState;
@@ -711,6 +711,10 @@ impl Agent for MuLvRep {
             path,
             layout,
         )?)
+    }
+
+    fn non_finite_parameter(&self) -> Option<String> {
+        first_non_finite(&self.networks())
     }
 
     fn skip_non_finite_updates(&mut self) -> Result<()> {

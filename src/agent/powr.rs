@@ -40,7 +40,7 @@ use crate::config::{ConfigError, Preset, in_range, positive};
 use crate::env::toy::TabularEnv;
 use crate::env::{Action, Env};
 use crate::error::{Error, Result, check_observation};
-use crate::nn::to_vec;
+use crate::nn::{first_non_finite, to_vec};
 use crate::repr::kernel::{
     FitConfig, Kernel, KernelError, Landmarks, TransitionSet, WorldModel, lu_solve,
 };
@@ -652,6 +652,10 @@ impl Agent for Powr {
         let mut metadata = self.info.metadata(&self.config);
         metadata.insert_json(CENTERS_KEY, &self.policy.len().max(1));
         Ok(checkpoint::write(&self.module(), &metadata, path, layout)?)
+    }
+
+    fn non_finite_parameter(&self) -> Option<String> {
+        first_non_finite(&self.module())
     }
 
     fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {

@@ -42,7 +42,9 @@ use crate::config::{ConfigError, Preset, in_range, positive, widths};
 use crate::env::{Action, Env, Space};
 use crate::error::{Error, Result};
 use crate::estimate::{VTrace, vtrace};
-use crate::nn::{Activation, FusedAdam, Mlp, MlpConfig, Policy, clip_grad_norm, to_vec};
+use crate::nn::{
+    Activation, FusedAdam, Mlp, MlpConfig, Policy, clip_grad_norm, first_non_finite, to_vec,
+};
 pub use crate::nn::{CategoricalPolicy, GaussianPolicy, gaussian_entropy, gaussian_log_prob};
 use crate::train::TrainingState;
 
@@ -623,6 +625,10 @@ impl Agent for Reinforce {
             path,
             layout,
         )?)
+    }
+
+    fn non_finite_parameter(&self) -> Option<String> {
+        first_non_finite(&self.networks())
     }
     fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
         state.put_value("agent.steps", &self.info.steps);

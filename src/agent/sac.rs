@@ -40,7 +40,7 @@ use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, network_size, positive};
 use crate::env::{Action, Env, standard_normal, standard_normals};
 use crate::error::{Result, check_observation};
-use crate::nn::{Activation, FusedAdam, Mlp, MlpConfig, to_vec};
+use crate::nn::{Activation, FusedAdam, Mlp, MlpConfig, first_non_finite, to_vec};
 use crate::train::TrainingState;
 use crate::train::noise::NoiseConfig;
 
@@ -625,6 +625,10 @@ impl Agent for Sac {
             path,
             layout,
         )?)
+    }
+
+    fn non_finite_parameter(&self) -> Option<String> {
+        first_non_finite(&self.networks())
     }
 
     fn skip_non_finite_updates(&mut self) -> Result<()> {

@@ -22,7 +22,7 @@ use crate::config::{ConfigError, Preset, in_range, positive};
 use crate::env::toy::TabularEnv;
 use crate::env::{Action, Env};
 use crate::error::{Error, Result};
-use crate::nn::to_vec;
+use crate::nn::{first_non_finite, to_vec};
 use crate::train::LinearSchedule;
 use crate::train::TrainingState;
 
@@ -383,6 +383,10 @@ impl Agent for QLearning {
     fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
         let metadata = self.info.metadata(&self.config);
         Ok(checkpoint::write(&self.module(), &metadata, path, layout)?)
+    }
+
+    fn non_finite_parameter(&self) -> Option<String> {
+        first_non_finite(&self.module())
     }
 
     fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {

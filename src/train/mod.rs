@@ -179,6 +179,24 @@ pub const DIVERGED_CHECKPOINT: &str = "diverged.safetensors";
 /// File name of the metrics in a run directory.
 pub const METRICS_FILE: &str = "metrics.csv";
 
+/// The loop checks the agent's parameters for NaN and infinities at least this often (env
+/// steps), besides before every checkpoint and evaluation and at the end.
+pub const PARAMETER_CHECK_INTERVAL: u64 = 1_000;
+
+/// Stops with [`Error::NonFiniteParameter`] (after writing `diverged.safetensors` into the run
+/// directory) if one of the agent's parameters is not finite.
+fn check_parameters<A: Agent + ?Sized>(agent: &A, step: u64, run_dir: Option<&Path>) -> Result<()> {
+    match agent.non_finite_parameter() {
+        None => Ok(()),
+        Some(name) => {
+            if let Some(dir) = run_dir {
+                agent.save(&dir.join(DIVERGED_CHECKPOINT))?;
+            }
+            Err(Error::NonFiniteParameter { name, step })
+        }
+    }
+}
+
 /// Seed offset of the evaluation env, so evaluation starts never coincide with training ones.
 pub const EVAL_SEED_OFFSET: u64 = 1_000_000;
 
@@ -312,6 +330,7 @@ fn run_offline<A: Agent + ?Sized>(
                     step: round,
                 });
             }
+            check_parameters(agent, round, run_dir)?;
             if let Some(m) = metrics.as_mut() {
                 let elapsed = start.elapsed().as_secs_f64();
                 m.write(&MetricsRow {
@@ -628,6 +647,21 @@ impl<'a> Trainer<'a> {
 
             let eval_due = (config.eval_freq > 0 && step.is_multiple_of(config.eval_freq))
                 || step == config.total_steps;
+            let stop_now = stop
+                .as_ref()
+                .is_some_and(|flag| flag.load(Ordering::SeqCst));
+            let checkpoint_due = config.checkpoint_freq > 0
+                && step.is_multiple_of(config.checkpoint_freq)
+                && step < config.total_steps;
+            // Never evaluate, checkpoint or finish with broken weights: the last good
+            // checkpoint must stay the last one.
+            if eval_due
+                || checkpoint_due
+                || stop_now
+                || step.is_multiple_of(PARAMETER_CHECK_INTERVAL)
+            {
+                check_parameters(agent, step, run_dir.as_deref())?;
+            }
             if eval_due
                 && config.eval_episodes > 0
                 && let Some(eval_env) = eval_env.as_deref_mut()
@@ -673,12 +707,6 @@ impl<'a> Trainer<'a> {
             {
                 bar.set_position(step);
             }
-            let stop_now = stop
-                .as_ref()
-                .is_some_and(|flag| flag.load(Ordering::SeqCst));
-            let checkpoint_due = config.checkpoint_freq > 0
-                && step.is_multiple_of(config.checkpoint_freq)
-                && step < config.total_steps;
             if let Some(dir) = &run_dir
                 && (checkpoint_due || stop_now)
                 && resumable

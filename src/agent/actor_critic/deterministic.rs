@@ -24,7 +24,7 @@ use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, buffer_size, fraction, in_range, network_size, positive};
 use crate::env::{Action, Env, standard_normal};
 use crate::error::{Result, check_observation};
-use crate::nn::{Activation, MlpConfig, to_vec};
+use crate::nn::{Activation, MlpConfig, first_non_finite, to_vec};
 use crate::train::TrainingState;
 use crate::train::noise::NoiseConfig;
 
@@ -432,6 +432,10 @@ impl Agent for ActorCritic {
             path,
             layout,
         )?)
+    }
+
+    fn non_finite_parameter(&self) -> Option<String> {
+        first_non_finite(&self.networks())
     }
 
     fn skip_non_finite_updates(&mut self) -> Result<()> {

@@ -1,0 +1,46 @@
+//! Finiteness of a module's parameters, checked on the device (one reduction per tensor).
+
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::tensor::Tensor;
+
+struct FirstNonFinite {
+    path: Vec<String>,
+    found: Option<String>,
+}
+
+impl ModuleVisitor for FirstNonFinite {
+    fn enter_module(&mut self, name: &str, _container_type: &str) {
+        self.path.push(name.to_string());
+    }
+
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+    }
+
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if self.found.is_some() {
+            return;
+        }
+        // A value that cannot be read back counts as not finite: stopping is the safe answer.
+        let finite = param
+            .val()
+            .is_finite()
+            .all()
+            .try_into_scalar::<bool>()
+            .unwrap_or(false);
+        if !finite {
+            self.found = Some(self.path.join("."));
+        }
+    }
+}
+
+/// The path (`layers.0.weight`, …) of the first float parameter of `module` holding a NaN or
+/// an infinity, if any.
+pub fn first_non_finite<M: Module>(module: &M) -> Option<String> {
+    let mut visitor = FirstNonFinite {
+        path: Vec::new(),
+        found: None,
+    };
+    module.visit(&mut visitor);
+    visitor.found
+}
