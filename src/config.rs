@@ -248,15 +248,16 @@ pub fn network_size(
 /// The widest layer (and largest latent, feature or window dimension) a config may ask for.
 pub const MAX_WIDTH: usize = 1 << 14;
 
-/// Checks that each of `sizes` is in `1..=`[`MAX_WIDTH`] (a size read from a file must not
-/// exhaust memory).
+/// Checks that each of `sizes` is in `1..=`[`MAX_WIDTH`] and that, as the hidden widths of one
+/// network, they hold at most [`MAX_PARAMETERS`] parameters between them (a size read from a
+/// file must not exhaust memory: many layers of the largest width would).
 pub fn widths(field: &str, sizes: &[usize]) -> Result<(), ConfigError> {
     match sizes.iter().find(|&&w| !(1..=MAX_WIDTH).contains(&w)) {
         Some(w) => Err(ConfigError::Invalid {
             field: field.into(),
             message: format!("{w} is not in 1..={MAX_WIDTH}"),
         }),
-        None => Ok(()),
+        None => network_size(field, 1, sizes, 1),
     }
 }
 

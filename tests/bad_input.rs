@@ -267,6 +267,37 @@ fn config_sizes_are_bounded() {
             Ok(_) => panic!("{text}: accepted"),
         }
     }
+    // Many layers each within the width limit still hold too many parameters between them.
+    let deep = format!("[{}]", vec!["16384"; 8].join(", "));
+    let pendulum = cinder::env::make("Pendulum-v1").unwrap();
+    for (algo, text, field, on) in [
+        (
+            "reinforce",
+            format!("policy_arch = {deep}"),
+            "policy_arch",
+            env.as_ref(),
+        ),
+        (
+            "diffsr",
+            format!("psi_hidden = {deep}"),
+            "psi_hidden",
+            pendulum.as_ref(),
+        ),
+        (
+            "diffsr",
+            format!("critic_hidden = {deep}"),
+            "critic_hidden",
+            pendulum.as_ref(),
+        ),
+    ] {
+        match cinder::agent::build(algo, &table(&text), None, on, &device) {
+            Err(cinder::Error::Config(ConfigError::Invalid { field: f, .. })) => {
+                assert_eq!(f, field, "{algo}: {text}")
+            }
+            Err(e) => panic!("{algo} {text}: {e}"),
+            Ok(_) => panic!("{algo} {text}: accepted"),
+        }
+    }
     let err = match cinder::agent::build("dqn", &table("tau = 0.0"), None, env.as_ref(), &device) {
         Err(e) => e.to_string(),
         Ok(_) => panic!("tau = 0 accepted"),
