@@ -19,6 +19,9 @@ pub enum Error {
     /// From a kernel model fit or query (POWR's world model).
     #[error(transparent)]
     Kernel(#[from] crate::repr::kernel::KernelError),
+    /// From an LQR linearisation or Riccati solve.
+    #[error(transparent)]
+    Lqr(#[from] crate::agent::lqr::LqrError),
     /// An observation of the wrong length for the agent.
     #[error("observation has {got} values but the agent expects {expected}")]
     ObservationShape {

@@ -5,9 +5,9 @@ use std::path::Path;
 use burn::tensor::Device;
 
 use super::{
-    ActorCritic, ActorCriticConfig, Agent, Ddpg, DiffSr, DiffSrConfig, Dqn, DqnConfig, MuLvRep,
-    MuLvRepConfig, Powr, PowrConfig, QLearning, QLearningConfig, RandomAgent, RandomConfig,
-    Reinforce, ReinforceConfig, Sac, SacConfig, Td3,
+    ActorCritic, ActorCriticConfig, Agent, Ddpg, DiffSr, DiffSrConfig, Dqn, DqnConfig, Lqr,
+    LqrConfig, MuLvRep, MuLvRepConfig, Powr, PowrConfig, QLearning, QLearningConfig, RandomAgent,
+    RandomConfig, Reinforce, ReinforceConfig, Sac, SacConfig, Td3,
 };
 use crate::checkpoint::Checkpoint;
 use crate::config::{ConfigError, merge_onto, parse_table};
@@ -19,6 +19,7 @@ pub const ALGORITHMS: &[&str] = &[
     Ddpg::ID,
     DiffSr::ID,
     Dqn::ID,
+    Lqr::ID,
     MuLvRep::ID,
     Powr::ID,
     QLearning::ID,
@@ -60,6 +61,11 @@ pub fn build(
                 merge_onto(&ActorCriticConfig::defaults(algo), &table, &source)?;
             config.seed = seeded(config.seed);
             Ok(Box::new(ActorCritic::new(algo, config, env, device)?))
+        }
+        Lqr::ID => {
+            let mut config: LqrConfig = parse_table(&table, &source)?;
+            config.seed = seeded(config.seed);
+            Ok(Box::new(Lqr::new(config, env, device)?))
         }
         DiffSr::ID => {
             let mut config: DiffSrConfig = parse_table(&table, &source)?;
@@ -120,6 +126,7 @@ pub fn load(path: &Path, device: &Device) -> Result<Box<dyn Agent>> {
         Reinforce::ID => Ok(Box::new(Reinforce::load(path, device)?)),
         MuLvRep::ID => Ok(Box::new(MuLvRep::load(path, device)?)),
         DiffSr::ID => Ok(Box::new(DiffSr::load(path, device)?)),
+        Lqr::ID => Ok(Box::new(Lqr::load(path, device)?)),
         Powr::ID => Ok(Box::new(Powr::load(path, device)?)),
         QLearning::ID => Ok(Box::new(QLearning::load(path, device)?)),
         Sac::ID => Ok(Box::new(Sac::load(path, device)?)),

@@ -75,6 +75,37 @@ impl CartPole {
     fn observation(state: &[f64; 4]) -> Vec<f32> {
         state.iter().map(|&v| v as f32).collect()
     }
+
+    /// The Jacobians `(A, B)` of one step of `ContinuousCartPole-v0` at the upright
+    /// equilibrium (state 0, action 0), derived by hand from [`step`](Env::step)'s equations:
+    /// `s' ≈ A s + B a` for small `s = [x, ẋ, θ, θ̇]` and action `a` (force `10·a`).
+    ///
+    /// ```text
+    ///   D = l (4/3 − m_p / M)            at θ = 0 (l: half the pole's length, M = m_c + m_p)
+    ///   ∂θ̈/∂θ = g / D                    ∂θ̈/∂F = −1 / (M D)
+    ///   ∂ẍ/∂θ = −m_p l g / (M D)          ∂ẍ/∂F = 1/M + m_p l / (M² D)
+    ///   explicit Euler over τ:  A = I + τ ∂(ẋ, ẍ, θ̇, θ̈)/∂s,  B = 10 τ ∂(ẋ, ẍ, θ̇, θ̈)/∂F
+    /// ```
+    pub fn upright_linearisation() -> ([[f64; 4]; 4], [f64; 4]) {
+        let d = LENGTH * (4.0 / 3.0 - MASS_POLE / TOTAL_MASS);
+        let theta_acc_theta = GRAVITY / d;
+        let theta_acc_force = -1.0 / (TOTAL_MASS * d);
+        let x_acc_theta = -POLE_MASS_LENGTH * theta_acc_theta / TOTAL_MASS;
+        let x_acc_force = 1.0 / TOTAL_MASS - POLE_MASS_LENGTH * theta_acc_force / TOTAL_MASS;
+        let a = [
+            [1.0, TAU, 0.0, 0.0],
+            [0.0, 1.0, TAU * x_acc_theta, 0.0],
+            [0.0, 0.0, 1.0, TAU],
+            [0.0, 0.0, TAU * theta_acc_theta, 1.0],
+        ];
+        let b = [
+            0.0,
+            TAU * FORCE_MAG * x_acc_force,
+            0.0,
+            TAU * FORCE_MAG * theta_acc_force,
+        ];
+        (a, b)
+    }
 }
 
 impl Default for CartPole {

@@ -45,6 +45,27 @@ impl Pendulum {
         let [theta, theta_dot] = *state;
         vec![theta.cos() as f32, theta.sin() as f32, theta_dot as f32]
     }
+
+    /// The gravity `g` the pendulum was made with.
+    pub fn gravity(&self) -> f64 {
+        self.g
+    }
+
+    /// The Jacobians `(A, B)` of one step at the upright equilibrium (θ = 0, θ̇ = 0, torque 0),
+    /// derived by hand from [`step`](Env::step)'s semi-implicit Euler update:
+    /// `[θ', θ̇']ᵀ ≈ A [θ, θ̇]ᵀ + B u` for small angles and torques (inside both clips).
+    ///
+    /// ```text
+    ///   θ̇' = θ̇ + (3g/(2l) sin θ + 3/(m l²) u) dt       θ' = θ + θ̇' dt
+    ///   A = [[1 + 3g/(2l) dt², dt], [3g/(2l) dt, 1]]    B = [3/(m l²) dt², 3/(m l²) dt]
+    /// ```
+    pub fn upright_linearisation(&self) -> ([[f64; 2]; 2], [f64; 2]) {
+        let gravity_gain = 3.0 * self.g / (2.0 * LENGTH) * DT;
+        let torque_gain = 3.0 / (MASS * LENGTH * LENGTH) * DT;
+        let a = [[1.0 + gravity_gain * DT, DT], [gravity_gain, 1.0]];
+        let b = [torque_gain * DT, torque_gain];
+        (a, b)
+    }
 }
 
 impl Default for Pendulum {

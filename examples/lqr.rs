@@ -1,0 +1,164 @@
+//! LQR on ContinuousCartPole-v0 and Pendulum-v1, linearised about upright: the model, the
+//! Riccati solution, the balance runs that docs/lqr.md reports, the finite-horizon gains, and
+//! (given an output directory) the closed-loop figures.
+//!
+//! `cargo run --release --example lqr [FIGURE_DIR]`
+
+use cinder::agent::Agent;
+use cinder::agent::lqr::{Lqr, LqrConfig, solve_finite_horizon};
+use cinder::config::Backend;
+use cinder::env::{Env, make};
+use cinder::plot::{PlotOptions, Series, plot};
+use faer::Mat;
+
+fn print_matrix(name: &str, m: &Mat<f64>) {
+    println!("{name} =");
+    for i in 0..m.nrows() {
+        let row: Vec<String> = (0..m.ncols())
+            .map(|j| format!("{:>12.6}", m[(i, j)]))
+            .collect();
+        println!("  [{}]", row.join(" "));
+    }
+}
+
+/// Solves the preset's LQR for `env_id` and prints what the solve found.
+fn solve(env_id: &str) -> cinder::Result<(Lqr, Box<dyn Env>)> {
+    let device = Backend::Flex.device();
+    let mut env = make(env_id)?;
+    let mut agent = Lqr::new(LqrConfig::from_preset(env_id)?, env.as_ref(), &device)?;
+    let report = agent.fit(env.as_mut())?.clone();
+    let controller = agent.controller().expect("fit computes the controller");
+    println!("== {env_id}");
+    print_matrix("A (finite differences)", &controller.model.a);
+    print_matrix("B (finite differences)", &controller.model.b);
+    print_matrix("K", &controller.gain);
+    print_matrix("P", &controller.cost_to_go);
+    println!(
+        "Riccati iterations {}, DARE residual (max |entry|) {:.3e}, spectral radius of A − BK {:.6}, \
+         |finite differences − analytic| ≤ {:.3e}",
+        report.iterations,
+        report.dare_residual,
+        report.closed_loop_spectral_radius,
+        report.linearisation_gap
+    );
+    Ok((agent, env))
+}
+
+/// Runs one episode from `reset(seed)` (and `start` as the state, if given); returns the
+/// return, the length and the trajectory of states read from the observations.
+fn rollout(
+    agent: &mut Lqr,
+    env: &mut dyn Env,
+    seed: u64,
+    start: Option<&[f64]>,
+) -> cinder::Result<(f64, usize, Vec<Vec<f64>>)> {
+    let mut obs = env.reset(Some(seed));
+    if let Some(s) = start {
+        obs = env.set_state(s)?;
+    }
+    let mut states = vec![agent.plant().state_of(&obs)?];
+    let (mut ret, mut len) = (0.0, 0);
+    loop {
+        let action = agent.act(&obs, true)?;
+        let step = env.step(&action)?;
+        ret += step.reward;
+        len += 1;
+        states.push(agent.plant().state_of(&step.observation)?);
+        if step.done() {
+            return Ok((ret, len, states));
+        }
+        obs = step.observation;
+    }
+}
+
+fn series(label: String, states: &[Vec<f64>], component: usize) -> Series {
+    Series {
+        label,
+        points: states
+            .iter()
+            .enumerate()
+            .map(|(t, s)| (t as u64, s[component]))
+            .collect(),
+    }
+}
+
+fn main() -> cinder::Result<()> {
+    let figures = std::env::args().nth(1).map(std::path::PathBuf::from);
+
+    // Cart-pole: 20 start states (the env's own reset, seeds 0–19), 500 steps each.
+    let (mut agent, mut env) = solve("ContinuousCartPole-v0")?;
+    println!("seed  return  max|x|    max|θ|    |x_500|   |θ_500|");
+    let mut theta_curves = Vec::new();
+    for seed in 0..20 {
+        let (ret, _, states) = rollout(&mut agent, env.as_mut(), seed, None)?;
+        let max = |c: usize| states.iter().map(|s| s[c].abs()).fold(0.0, f64::max);
+        let last = states.last().expect("a rollout has states");
+        println!(
+            "{seed:>4}  {ret:>6.1}  {:.2e}  {:.2e}  {:.2e}  {:.2e}",
+            max(0),
+            max(2),
+            last[0].abs(),
+            last[2].abs()
+        );
+        theta_curves.push(series(format!("seed {seed}"), &states, 2));
+    }
+
+    // Finite horizon on the same linear model: K_0 of a long horizon is the infinite-horizon K.
+    let controller = agent.controller().expect("solved").clone();
+    let config = agent.config();
+    let cost = config.cost(4, 1);
+    for horizon in [10, 50, 200, 500] {
+        let fh = solve_finite_horizon(&controller.model, &cost, &cost.q, horizon)?;
+        let k0 = &fh.gains[0];
+        let gap = (0..4)
+            .map(|j| (k0[(0, j)] - controller.gain[(0, j)]).abs())
+            .fold(0.0, f64::max);
+        println!("finite horizon N = {horizon:>3}: max |K_0 − K| = {gap:.3e}");
+    }
+
+    // Pendulum: from rest at θ₀ ∈ [−0.3, 0.3], 200 steps.
+    let (mut agent, mut env) = solve("Pendulum-v1")?;
+    println!("θ₀     return    |θ_200|   |θ̇_200|");
+    let mut pendulum_curves = Vec::new();
+    for i in 0..=6 {
+        let theta0 = -0.3 + 0.1 * i as f64;
+        let (ret, _, states) = rollout(&mut agent, env.as_mut(), 0, Some(&[theta0, 0.0]))?;
+        let last = states.last().expect("a rollout has states");
+        println!(
+            "{theta0:>5.2}  {ret:>8.3}  {:.2e}  {:.2e}",
+            last[0].abs(),
+            last[1].abs()
+        );
+        pendulum_curves.push(series(format!("θ₀ = {theta0:.1}"), &states, 0));
+    }
+    let eval = cinder::train::evaluate(&mut agent, env.as_mut(), 20, 0, true)?;
+    println!(
+        "Pendulum-v1, the env's own resets (seeds 0–19): {:.1} ± {:.1}",
+        eval.mean, eval.std
+    );
+
+    if let Some(dir) = figures {
+        plot(
+            &theta_curves,
+            &dir.join("lqr-ContinuousCartPole-v0.svg"),
+            &PlotOptions {
+                title: "LQR on ContinuousCartPole-v0: pole angle, 20 start states".into(),
+                y_label: "θ (rad)".into(),
+                reference: None,
+                size: (900, 640),
+            },
+        )?;
+        plot(
+            &pendulum_curves,
+            &dir.join("lqr-Pendulum-v1.svg"),
+            &PlotOptions {
+                title: "LQR on Pendulum-v1: angle from rest at θ₀".into(),
+                y_label: "θ (rad)".into(),
+                reference: None,
+                size: (900, 540),
+            },
+        )?;
+        println!("figures in {}", dir.display());
+    }
+    Ok(())
+}
