@@ -22,6 +22,9 @@ pub enum Error {
     /// From an LQR linearisation or Riccati solve.
     #[error(transparent)]
     Lqr(#[from] crate::agent::lqr::LqrError),
+    /// From inverse RL (feature maps, policies, demonstrations that do not fit the env).
+    #[error(transparent)]
+    Irl(#[from] crate::agent::irl::IrlError),
     /// An observation of the wrong length for the agent.
     #[error("observation has {got} values but the agent expects {expected}")]
     ObservationShape {

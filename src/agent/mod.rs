@@ -5,6 +5,7 @@ pub mod ddpg;
 pub mod diffsr;
 pub mod dqn;
 pub mod finite_difference;
+pub mod irl;
 pub mod lqr;
 pub mod mulvrep;
 pub mod powr;

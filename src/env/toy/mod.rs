@@ -77,6 +77,33 @@ impl TabularEnv {
         &self.initial
     }
 
+    /// The same MDP with every transition's reward replaced by
+    /// `reward(state, action, transition)` (e.g. a reward recovered by inverse RL, for value
+    /// iteration to optimise).
+    pub fn with_rewards(&self, reward: impl Fn(usize, usize, &Transition) -> f64) -> TabularEnv {
+        let table = self
+            .table
+            .iter()
+            .enumerate()
+            .map(|(s, actions)| {
+                actions
+                    .iter()
+                    .enumerate()
+                    .map(|(a, outcomes)| {
+                        outcomes
+                            .iter()
+                            .map(|t| Transition {
+                                reward: reward(s, a, t),
+                                ..t.clone()
+                            })
+                            .collect()
+                    })
+                    .collect()
+            })
+            .collect();
+        TabularEnv::new(self.spec.clone(), table, self.initial.clone())
+    }
+
     /// The current state, if an episode is running.
     pub fn state(&self) -> Option<usize> {
         self.state
