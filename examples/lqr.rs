@@ -2,7 +2,7 @@
 //! Riccati solution, the balance runs that docs/lqr.md reports, the finite-horizon gains, and
 //! (given an output directory) the closed-loop figures.
 //!
-//! `cargo run --release --example lqr [FIGURE_DIR]`
+//! `cargo run --release --example lqr [FIGURE_DIR [svg|png]]`
 
 use cinder::agent::Agent;
 use cinder::agent::lqr::{Lqr, LqrConfig, solve_finite_horizon};
@@ -84,6 +84,7 @@ fn series(label: String, states: &[Vec<f64>], component: usize) -> Series {
 
 fn main() -> cinder::Result<()> {
     let figures = std::env::args().nth(1).map(std::path::PathBuf::from);
+    let format = std::env::args().nth(2).unwrap_or_else(|| "svg".into());
 
     // Cart-pole: 20 start states (the env's own reset, seeds 0–19), 500 steps each.
     let (mut agent, mut env) = solve("ContinuousCartPole-v0")?;
@@ -129,7 +130,54 @@ fn main() -> cinder::Result<()> {
             last[0].abs(),
             last[1].abs()
         );
-        pendulum_curves.push(series(format!("θ₀ = {theta0:.1}"), &states, 0));
+        pendulum_curves.push(series(format!("start θ = {theta0:.1}"), &states, 0));
+    }
+    // Where the clipped controller still stabilises: a map of start states at rest and moving.
+    println!(
+        "start states that end within 1e-3 rad of upright after 200 steps: '#' without ever \
+         passing |θ| = π/2, '+' after falling and swinging round, '.' not upright"
+    );
+    println!("  θ̇₀ \\ θ₀  -0.6 … 0.6 in steps of 0.05");
+    for j in 0..=16 {
+        let theta_dot0 = 2.0 - 0.25 * f64::from(j);
+        let row: String = (0..=24)
+            .map(|i| {
+                let start = [-0.6 + 0.05 * f64::from(i), theta_dot0];
+                let (_, _, states) = rollout(&mut agent, env.as_mut(), 0, Some(&start))?;
+                let last = states.last().expect("a rollout has states");
+                let swung = states
+                    .iter()
+                    .any(|s| s[0].abs() > std::f64::consts::FRAC_PI_2);
+                Ok(match (last[0].abs() < 1e-3, swung) {
+                    (true, false) => '#',
+                    (true, true) => '+',
+                    (false, _) => '.',
+                })
+            })
+            .collect::<cinder::Result<String>>()?;
+        println!("  {theta_dot0:>5.2}  {row}");
+    }
+    // The env's own resets (θ uniform in [−π, π], θ̇ in [−1, 1]): mostly far from upright.
+    println!("seed  θ₀      θ̇₀      return    at the end (swung past |θ| = π/2 on the way)");
+    let mut returns = Vec::new();
+    for seed in 0..20 {
+        let obs = env.reset(Some(seed));
+        let start = agent.plant().state_of(&obs)?;
+        let (ret, _, states) = rollout(&mut agent, env.as_mut(), seed, None)?;
+        let last = states.last().expect("a rollout has states");
+        let swung = states
+            .iter()
+            .any(|s| s[0].abs() > std::f64::consts::FRAC_PI_2);
+        let end = match (last[0].abs() < 1e-3, swung) {
+            (true, false) => "upright",
+            (true, true) => "upright (swung)",
+            (false, _) => "not upright",
+        };
+        println!(
+            "{seed:>4}  {:>6.3}  {:>6.3}  {ret:>9.2}  {end}",
+            start[0], start[1]
+        );
+        returns.push(ret);
     }
     let eval = cinder::train::evaluate(&mut agent, env.as_mut(), 20, 0, true)?;
     println!(
@@ -140,9 +188,11 @@ fn main() -> cinder::Result<()> {
     if let Some(dir) = figures {
         plot(
             &theta_curves,
-            &dir.join("lqr-ContinuousCartPole-v0.svg"),
+            &dir.join(format!("lqr-ContinuousCartPole-v0.{format}")),
             &PlotOptions {
-                title: "LQR on ContinuousCartPole-v0: pole angle, 20 start states".into(),
+                title:
+                    "LQR on ContinuousCartPole-v0: pole angle θ from 20 start states (seeds 0-19)"
+                        .into(),
                 y_label: "θ (rad)".into(),
                 reference: None,
                 size: (900, 640),
@@ -150,9 +200,9 @@ fn main() -> cinder::Result<()> {
         )?;
         plot(
             &pendulum_curves,
-            &dir.join("lqr-Pendulum-v1.svg"),
+            &dir.join(format!("lqr-Pendulum-v1.{format}")),
             &PlotOptions {
-                title: "LQR on Pendulum-v1: angle from rest at θ₀".into(),
+                title: "LQR on Pendulum-v1: angle θ from rest at |θ| up to 0.3".into(),
                 y_label: "θ (rad)".into(),
                 reference: None,
                 size: (900, 540),

@@ -305,3 +305,27 @@ fn random_agent_checkpoint_round_trips() {
         agent.act(&obs, true).unwrap()
     );
 }
+
+#[test]
+fn every_shipped_model_loads_and_is_named_after_its_algorithm_and_env() {
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    let device = Backend::Flex.device();
+    let mut count = 0;
+    for entry in std::fs::read_dir(&models).unwrap().flatten() {
+        let path = entry.path();
+        if path.extension().is_none_or(|e| e != "safetensors") {
+            continue;
+        }
+        let agent =
+            agent::load(&path, &device).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let stem = path.file_stem().unwrap().to_string_lossy().into_owned();
+        assert_eq!(
+            stem,
+            format!("{}-{}", agent.algorithm(), agent.info().env.id),
+            "{}",
+            path.display()
+        );
+        count += 1;
+    }
+    assert!(count >= 12, "only {count} shipped models");
+}

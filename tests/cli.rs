@@ -342,6 +342,67 @@ fn qlearning_trains_and_evaluates_taxi_from_the_cli() {
     assert_eq!(act["q_values"].as_array().unwrap().len(), 6);
 }
 
+#[test]
+fn lqr_trains_without_env_steps_and_evaluates_from_the_cli() {
+    let d = tmp("lqr");
+    let out = cinder(&[
+        "train",
+        "--algo",
+        "lqr",
+        "--env",
+        "ContinuousCartPole-v0",
+        "--out",
+        d.to_str().unwrap(),
+        "--no-progress",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report = json_line(&out);
+    assert_eq!(report["steps"], 0);
+    assert_eq!(report["eval_mean"], 500.0);
+    let ckpt = d.join("model.safetensors");
+    let eval = json_line(&cinder(&[
+        "eval",
+        ckpt.to_str().unwrap(),
+        "--episodes",
+        "20",
+    ]));
+    assert_eq!(eval["mean"], 500.0, "{eval}");
+    // Upright and at rest: no force; tilted right: push right.
+    let act = json_line(&cinder(&[
+        "act",
+        ckpt.to_str().unwrap(),
+        "--obs",
+        "0,0,0,0",
+    ]));
+    assert_eq!(act["action"][0], 0.0, "{act}");
+    let act = json_line(&cinder(&[
+        "act",
+        ckpt.to_str().unwrap(),
+        "--obs",
+        "0,0,0.05,0",
+    ]));
+    assert!(act["action"][0].as_f64().unwrap() > 0.0, "{act}");
+    // An env it cannot linearise is a clear error, not a panic.
+    let out = cinder(&[
+        "train",
+        "--algo",
+        "lqr",
+        "--env",
+        "CartPole-v1",
+        "--no-progress",
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("LQR cannot linearise CartPole-v1") && err.contains("ContinuousCartPole-v0"),
+        "{err}"
+    );
+}
+
 /// Starts `cinder train` into `out` and waits until `ready(out)` holds (or panics after 120 s).
 fn start_training(args: &[&str], ready: impl Fn() -> bool) -> std::process::Child {
     let mut child = Command::new(env!("CARGO_BIN_EXE_cinder"))

@@ -441,3 +441,32 @@ fn unstabilisable_and_malformed_problems_are_errors() {
         Err(LqrError::NonFinite { what: "A" })
     ));
 }
+
+#[test]
+fn the_shipped_models_score_as_their_cards_say_and_match_their_presets() {
+    // models/README.md: `cinder eval MODEL --episodes 20 --seed 0`.
+    let device = Backend::Flex.device();
+    for (env_id, expected) in [
+        ("ContinuousCartPole-v0", 500.0),
+        ("Pendulum-v1", -1047.0954229443173),
+    ] {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("models")
+            .join(format!("lqr-{env_id}.safetensors"));
+        let mut shipped = Lqr::load(&path, &device).unwrap();
+        let mut env = make(env_id).unwrap();
+        let result = evaluate(&mut shipped, env.as_mut(), 20, 0, true).unwrap();
+        assert!(
+            (result.mean - expected).abs() < 1e-6,
+            "{env_id}: {} (card: {expected})",
+            result.mean
+        );
+        // Solving the preset again gives the shipped gain, bit for bit.
+        let (fresh, _) = fitted(env_id);
+        assert_eq!(
+            fresh.controller().unwrap().gain,
+            shipped.controller().unwrap().gain,
+            "{env_id}"
+        );
+    }
+}

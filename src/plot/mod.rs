@@ -200,6 +200,8 @@ where
     let y_min = ys.iter().copied().fold(f64::INFINITY, f64::min);
     let y_max = ys.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let pad = ((y_max - y_min) * 0.05).max(1e-6);
+    // Enough decimals to tell ten ticks across the range apart, no more.
+    let decimals = (-((y_max - y_min + 2.0 * pad) / 10.0).log10().floor()).clamp(0.0, 8.0) as usize;
     let mut chart = ChartBuilder::on(&root)
         .caption(&options.title, ("sans-serif", 22))
         .margin(12)
@@ -217,7 +219,14 @@ where
                 format!("{x:.0}")
             }
         })
-        .y_label_formatter(&|y| format!("{y}"))
+        .y_label_formatter(&|y| {
+            let label = format!("{y:.decimals$}");
+            // A tick a hair below zero reads "0", not "-0.00".
+            match label.strip_prefix('-') {
+                Some(rest) if rest.chars().all(|c| c == '0' || c == '.') => rest.to_string(),
+                _ => label,
+            }
+        })
         .y_desc(&options.y_label)
         .label_style(("sans-serif", 14))
         .draw()
