@@ -56,6 +56,8 @@ fn run(id: &str, layout: &[Vec<Option<usize>>], action_names: &[&str]) -> cinder
         demos.len(),
         demos.episodes()
     );
+    let names: Vec<&str> = expert_actions.iter().map(|&a| action_names[a]).collect();
+    println!("expert policy (one action per state): {}", names.join(""));
     println!("expert μ_E (discounted state visits):");
     print_grid(layout, &expert_mu);
 

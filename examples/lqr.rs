@@ -5,7 +5,7 @@
 //! `cargo run --release --example lqr [FIGURE_DIR [svg|png]]`
 
 use cinder::agent::Agent;
-use cinder::agent::lqr::{Lqr, LqrConfig, solve_finite_horizon};
+use cinder::agent::lqr::{Lqr, LqrConfig, solve_finite_horizon, spectral_radius};
 use cinder::config::Backend;
 use cinder::env::{Env, make};
 use cinder::plot::{PlotOptions, Series, plot};
@@ -34,10 +34,11 @@ fn solve(env_id: &str) -> cinder::Result<(Lqr, Box<dyn Env>)> {
     print_matrix("K", &controller.gain);
     print_matrix("P", &controller.cost_to_go);
     println!(
-        "Riccati iterations {}, DARE residual (max |entry|) {:.3e}, spectral radius of A − BK {:.6}, \
-         |finite differences − analytic| ≤ {:.3e}",
+        "Riccati iterations {}, DARE residual (max |entry|) {:.3e}, spectral radius of A {:.6} \
+         (open loop) and of A − BK {:.6}, |finite differences − analytic| ≤ {:.3e}",
         report.iterations,
         report.dare_residual,
+        spectral_radius(controller.model.a.as_ref())?,
         report.closed_loop_spectral_radius,
         report.linearisation_gap
     );
