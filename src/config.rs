@@ -207,6 +207,18 @@ pub fn positive(field: &str, value: f64) -> Result<(), ConfigError> {
     }
 }
 
+/// Checks that a count is at least 1.
+pub fn at_least_one(field: &str, value: usize) -> Result<(), ConfigError> {
+    if value >= 1 {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid {
+            field: field.into(),
+            message: "must be at least 1".into(),
+        })
+    }
+}
+
 /// The most parameters one network may have: 2²⁸ f32 values (1 GiB).
 pub const MAX_PARAMETERS: usize = 1 << 28;
 /// The most f32 values a replay buffer may hold when full: 2³² (16 GiB).

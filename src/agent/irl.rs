@@ -36,7 +36,7 @@ use faer::prelude::*;
 
 use super::QLearning;
 use super::tabular::{QLearningConfig, greedy, value_iteration};
-use crate::config::{ConfigError, in_range, positive};
+use crate::config::{ConfigError, at_least_one, in_range, positive};
 use crate::data::Demonstrations;
 use crate::env::Space;
 use crate::env::toy::TabularEnv;
@@ -571,12 +571,7 @@ impl IrlConfig {
         }
         positive("margin_tolerance", self.margin_tolerance)?;
         positive("value_iteration_tolerance", self.value_iteration_tolerance)?;
-        if self.max_iterations == 0 {
-            return Err(ConfigError::Invalid {
-                field: "max_iterations".into(),
-                message: "must be at least 1".into(),
-            });
-        }
+        at_least_one("max_iterations", self.max_iterations)?;
         Ok(())
     }
 }

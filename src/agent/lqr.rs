@@ -39,7 +39,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, Preset, positive};
+use crate::config::{ConfigError, Preset, at_least_one, positive};
 use crate::env::classic::{CartPole, Pendulum};
 use crate::env::{Action, Env, EnvSpec, Space};
 use crate::error::{Error, Result, check_observation};
@@ -541,12 +541,7 @@ impl LqrConfig {
     pub fn validate(&self, state_dim: usize, action_dim: usize) -> Result<(), ConfigError> {
         positive("finite_difference_step", self.finite_difference_step)?;
         positive("tolerance", self.tolerance)?;
-        if self.max_iterations == 0 {
-            return Err(ConfigError::Invalid {
-                field: "max_iterations".into(),
-                message: "must be at least 1".into(),
-            });
-        }
+        at_least_one("max_iterations", self.max_iterations)?;
         for (field, diagonal, dim, strict) in [
             ("state_cost", &self.state_cost, state_dim, false),
             ("action_cost", &self.action_cost, action_dim, true),
