@@ -268,7 +268,7 @@ fn config_sizes_are_bounded() {
         }
     }
     // Many layers each within the width limit still hold too many parameters between them.
-    let deep = format!("[{}]", vec!["16384"; 8].join(", "));
+    let deep = format!("[{}]", ["16384"; 8].join(", "));
     let pendulum = cinder::env::make("Pendulum-v1").unwrap();
     for (algo, text, field, on) in [
         (
