@@ -188,3 +188,47 @@ fn a_stale_actor_run_is_deterministic_and_learns_something() {
     // A uniform-random CartPole policy averages about 22.
     assert!(a > 40.0, "mean of the last 100 training returns: {a}");
 }
+
+fn actor_learner_run(
+    actors: usize,
+    lag: usize,
+    correction: OffPolicyCorrection,
+    steps: u64,
+) -> Vec<f64> {
+    use cinder::train::actor_learner::{ActorLearnerConfig, run};
+    let env = make("CartPole-v1").unwrap();
+    let config = ReinforceConfig {
+        seed: 5,
+        policy_lag: lag,
+        off_policy_correction: correction,
+        ..ReinforceConfig::default()
+    };
+    let mut agent = Reinforce::new(config, env.as_ref(), &Backend::Flex.device()).unwrap();
+    let mut eval_env = make("CartPole-v1").unwrap();
+    let report = run(
+        &mut agent,
+        &|| make("CartPole-v1").map_err(Into::into),
+        eval_env.as_mut(),
+        &ActorLearnerConfig {
+            actors,
+            lag,
+            total_steps: steps,
+            eval_freq: 5_000,
+            eval_episodes: 3,
+        },
+    )
+    .unwrap();
+    assert!(report.steps >= steps && report.updates > 0);
+    assert_eq!(agent.steps_trained(), report.steps);
+    report.evaluations.iter().map(|(_, e)| e.mean).collect()
+}
+
+#[test]
+fn actor_threads_give_the_same_run_whatever_their_number() {
+    let one = actor_learner_run(1, 2, OffPolicyCorrection::Vtrace, 15_000);
+    let three = actor_learner_run(3, 2, OffPolicyCorrection::Vtrace, 15_000);
+    assert_eq!(one, three, "the thread count changed the run");
+    assert!(one.len() >= 3);
+    // It learns: a uniform-random policy scores about 22.
+    assert!(one.iter().any(|&r| r > 60.0), "{one:?}");
+}

@@ -213,6 +213,38 @@ pub struct ReinforceNetworks {
     pub value: Option<Mlp>,
 }
 
+/// A frozen copy of a REINFORCE policy that samples actions with their log-probabilities: what
+/// an actor thread runs.
+#[derive(Clone, Debug)]
+pub struct ActorPolicy {
+    policy: Policy,
+    encoder: ObservationEncoder,
+    devices: Devices,
+    clamp: (f64, f64),
+    action_space: Space,
+}
+
+impl ActorPolicy {
+    /// A sampled action for `observation`: the unclipped sample (what the learner trains on),
+    /// its log-probability, and the action sent to the env (clipped to the bounds).
+    pub fn sample(
+        &self,
+        observation: &[f32],
+        rng: &mut impl rand::Rng,
+    ) -> Result<(Vec<f32>, f64, Action)> {
+        let x = self.encoder.encode_one(observation)?;
+        let x = self.devices.tensor(&x, self.encoder.dim(), false);
+        let out = to_vec(self.policy.output(x));
+        let log_std = self.policy.log_std(self.clamp);
+        let sample = self
+            .policy
+            .choose(out.clone(), log_std.as_deref(), false, rng);
+        let log_prob = self.policy.log_prob_of(&out, log_std.as_deref(), &sample);
+        let action = self.action_space.clip(&sample);
+        Ok((sample, log_prob, action))
+    }
+}
+
 /// A REINFORCE agent.
 pub struct Reinforce {
     config: ReinforceConfig,
@@ -420,6 +452,25 @@ impl Reinforce {
             *w *= rho;
         }
         Ok((weights, targets))
+    }
+
+    /// A copy of the current policy for an actor on another thread
+    /// ([`crate::train::actor_learner`]).
+    pub fn actor(&self) -> ActorPolicy {
+        ActorPolicy {
+            policy: self.acting.clone(),
+            encoder: self.encoder.clone(),
+            devices: self.devices.clone(),
+            clamp: (self.config.log_std_min, self.config.log_std_max),
+            action_space: self.info.action_space.clone(),
+        }
+    }
+
+    /// One learner update from episodes collected elsewhere (by actors running older copies
+    /// of the policy, whose log-probabilities the steps carry); counts their env steps.
+    pub fn learn_from(&mut self, episodes: &[Episode]) -> Result<Vec<Loss>> {
+        self.info.steps += episodes.iter().map(|e| e.steps.len() as u64).sum::<u64>();
+        self.update(episodes)
     }
 
     /// V-trace targets and advantages of one episode for the current policy, from the

@@ -6,6 +6,7 @@
 //! `eval_freq` steps run a deterministic evaluation on a separate env instance. Metrics go to
 //! `metrics.csv` in the run directory, with the final checkpoint beside it.
 
+pub mod actor_learner;
 mod metrics;
 pub mod noise;
 pub mod resume;
