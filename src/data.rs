@@ -161,16 +161,46 @@ impl Demonstrations {
             .take_while(|&&e| (e as usize) < k)
             .count();
         let (o, a) = (self.obs_dim(), self.act_dim());
-        Self {
-            observations: self.observations[..n * o].to_vec(),
-            actions: self.actions[..n * a].to_vec(),
-            rewards: self.rewards[..n].to_vec(),
-            next_observations: self.next_observations[..n * o].to_vec(),
-            terminated: self.terminated[..n].to_vec(),
-            truncated: self.truncated[..n].to_vec(),
-            episode: self.episode[..n].to_vec(),
-            ..self.clone()
+        // Clamped: the fields are public, so a hand-built table may be inconsistent.
+        fn head<T: Clone>(v: &[T], len: usize) -> Vec<T> {
+            v[..len.min(v.len())].to_vec()
         }
+        Self {
+            env: self.env.clone(),
+            observation_space: self.observation_space.clone(),
+            action_space: self.action_space.clone(),
+            source: self.source.clone(),
+            observations: head(&self.observations, n * o),
+            actions: head(&self.actions, n * a),
+            rewards: head(&self.rewards, n),
+            next_observations: head(&self.next_observations, n * o),
+            terminated: head(&self.terminated, n),
+            truncated: head(&self.truncated, n),
+            episode: head(&self.episode, n),
+        }
+    }
+
+    /// Checks that every column has one row per transition (the fields are public, so a
+    /// table built by hand may not).
+    pub fn check_shapes(&self, path: &Path) -> Result<()> {
+        let n = self.len();
+        let (o, a) = (self.obs_dim(), self.act_dim());
+        for (name, got, expected) in [
+            ("observations", self.observations.len(), n * o),
+            ("actions", self.actions.len(), n * a),
+            ("next_observations", self.next_observations.len(), n * o),
+            ("terminated", self.terminated.len(), n),
+            ("truncated", self.truncated.len(), n),
+            ("episode", self.episode.len(), n),
+        ] {
+            if got != expected {
+                return Err(bad(
+                    path,
+                    format!("`{name}` holds {got} values; {n} transitions need {expected}"),
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// Checks that the demonstrations were recorded in spaces equal to `env`'s.
@@ -199,6 +229,7 @@ impl Demonstrations {
 
     /// Writes the table to `path` atomically.
     pub fn write(&self, path: &Path) -> Result<()> {
+        self.check_shapes(path)?;
         let n = self.len();
         let le_f32 = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
         let le_i64 =

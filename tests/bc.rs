@@ -130,6 +130,26 @@ fn bad_demonstration_files_are_refused_with_a_reason() {
         .to_string();
     assert!(e.contains("row 2"), "{e}");
 
+    // A hand-built table whose columns disagree is refused, not sliced out of bounds.
+    let mut short = demos.clone();
+    short.actions.pop();
+    let e = short
+        .write(&tmp("short.safetensors"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("`actions`"), "{e}");
+    let env = make("CartPole-v1").unwrap();
+    let e = Bc::from_demonstrations(
+        BcConfig::default(),
+        &short,
+        env.as_ref(),
+        &Backend::Flex.device(),
+    )
+    .err()
+    .expect("refused")
+    .to_string();
+    assert!(e.contains("`actions`"), "{e}");
+
     // Building a BC agent on a missing file is an error, not a panic.
     let env = make("CartPole-v1").unwrap();
     let config = BcConfig {

@@ -191,6 +191,7 @@ impl Bc {
         device: &Device,
     ) -> Result<Self> {
         demos.check_env(env, &config.demos)?;
+        demos.check_shapes(&config.demos)?;
         if demos.is_empty() {
             return Err(Error::Demonstrations {
                 path: config.demos.clone(),
