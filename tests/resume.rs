@@ -267,6 +267,36 @@ fn diffsr_resumes_bit_identically() {
     );
 }
 
+const BILINEAR_SMALL: &str = "learning_starts = 100\nbatch_size = 16\nfeature_dim = 8\n\
+                              phi_hidden = [16]\nmu_hidden = [16]\ncritic_fourier = 16\n\
+                              critic_hidden = [16]\nactor_arch = [16]";
+
+#[test]
+fn ctrlsr_resumes_bit_identically() {
+    check_resume_is_exact(
+        &Case {
+            algo: "ctrlsr",
+            env: "Pendulum-v1",
+            window: None,
+            agent: BILINEAR_SMALL,
+        },
+        600,
+    );
+}
+
+#[test]
+fn speder_resumes_bit_identically() {
+    check_resume_is_exact(
+        &Case {
+            algo: "speder",
+            env: "Pendulum-v1",
+            window: None,
+            agent: BILINEAR_SMALL,
+        },
+        600,
+    );
+}
+
 #[test]
 fn mulvrep_resumes_bit_identically() {
     check_resume_is_exact(

@@ -29,6 +29,7 @@ use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
+pub use super::actor_critic::FourierCritics;
 use super::actor_critic::{
     Actor, ActorAndCritics, Exploration, continuous_spaces, critic_regression_loss, critic_target,
     smoothed_target_action,
@@ -40,9 +41,7 @@ use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, positi
 use crate::env::{Action, Env, standard_normals};
 use crate::error::{Result, check_observation};
 use crate::nn::{Activation, FusedAdam, MlpConfig, frozen_autodiff, polyak_update, to_vec};
-use crate::repr::score::{
-    FourierHead, NoiseSchedule, ScoreBatch, ScoreModel, ScoreModelConfig, level_features,
-};
+use crate::repr::score::{NoiseSchedule, ScoreBatch, ScoreModel, ScoreModelConfig, level_features};
 use crate::train::TrainingState;
 use crate::train::noise::NoiseConfig;
 
@@ -222,20 +221,6 @@ impl DiffSrConfig {
     }
 }
 
-/// Twin critics, each a [`FourierHead`] on `ψ(s, a)`.
-#[derive(Module, Debug)]
-pub struct FourierCritics {
-    /// One head per critic.
-    pub nets: Vec<FourierHead>,
-}
-
-impl FourierCritics {
-    /// Each critic's `[batch, 1]` values for features `ψ`.
-    pub fn forward(&self, psi: Tensor<2>) -> Vec<Tensor<2>> {
-        self.nets.iter().map(|q| q.forward(psi.clone())).collect()
-    }
-}
-
 /// The networks a Diff-SR checkpoint holds.
 #[derive(Module, Debug)]
 pub struct DiffSrNetworks {
@@ -291,19 +276,14 @@ impl DiffSr {
             net: MlpConfig::new(obs_dim, &config.actor_arch, act_dim, Activation::Relu)
                 .init(&mut rng, device),
         };
-        let critics = FourierCritics {
-            nets: (0..2)
-                .map(|_| {
-                    FourierHead::new(
-                        config.feature_dim,
-                        config.critic_fourier,
-                        &config.critic_hidden,
-                        &mut rng,
-                        device,
-                    )
-                })
-                .collect(),
-        };
+        let critics = FourierCritics::init(
+            2,
+            config.feature_dim,
+            config.critic_fourier,
+            &config.critic_hidden,
+            &mut rng,
+            device,
+        );
         DiffSrNetworks {
             model_ema: model.clone(),
             model,

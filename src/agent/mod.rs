@@ -3,6 +3,7 @@
 
 pub mod actor_critic;
 pub mod bc;
+pub mod ctrlsr;
 pub mod ddpg;
 pub mod diffsr;
 pub mod dqn;
@@ -13,6 +14,7 @@ mod random;
 mod registry;
 pub mod reinforce;
 pub mod sac;
+pub mod speder;
 pub mod tabular;
 pub mod td3;
 
@@ -20,6 +22,7 @@ use std::path::Path;
 
 pub use actor_critic::{ActorCritic, ActorCriticConfig};
 pub use bc::{Bc, BcConfig};
+pub use ctrlsr::{CtrlSr, CtrlSrConfig};
 pub use ddpg::Ddpg;
 pub use diffsr::{DiffSr, DiffSrConfig};
 pub use dqn::{Dqn, DqnConfig};
@@ -29,6 +32,7 @@ pub use random::{RandomAgent, RandomConfig};
 pub use registry::{ALGORITHMS, build, load, required_window};
 pub use reinforce::{Reinforce, ReinforceConfig};
 pub use sac::{Sac, SacConfig};
+pub use speder::{Speder, SpederConfig};
 pub use tabular::{QLearning, QLearningConfig};
 pub use td3::Td3;
 

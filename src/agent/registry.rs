@@ -5,9 +5,10 @@ use std::path::Path;
 use burn::tensor::Device;
 
 use super::{
-    ActorCritic, ActorCriticConfig, Agent, Bc, BcConfig, Ddpg, DiffSr, DiffSrConfig, Dqn,
-    DqnConfig, MuLvRep, MuLvRepConfig, Powr, PowrConfig, QLearning, QLearningConfig, RandomAgent,
-    RandomConfig, Reinforce, ReinforceConfig, Sac, SacConfig, Td3, ddpg, td3,
+    ActorCritic, ActorCriticConfig, Agent, Bc, BcConfig, CtrlSr, CtrlSrConfig, Ddpg, DiffSr,
+    DiffSrConfig, Dqn, DqnConfig, MuLvRep, MuLvRepConfig, Powr, PowrConfig, QLearning,
+    QLearningConfig, RandomAgent, RandomConfig, Reinforce, ReinforceConfig, Sac, SacConfig, Speder,
+    SpederConfig, Td3, ddpg, td3,
 };
 use crate::checkpoint::Checkpoint;
 use crate::config::{ConfigError, Preset, merge_onto, parse_table};
@@ -17,6 +18,7 @@ use crate::error::Result;
 /// The algorithm ids `build` and `load` know.
 pub const ALGORITHMS: &[&str] = &[
     Bc::ID,
+    CtrlSr::ID,
     Ddpg::ID,
     DiffSr::ID,
     Dqn::ID,
@@ -26,6 +28,7 @@ pub const ALGORITHMS: &[&str] = &[
     RandomAgent::ID,
     Reinforce::ID,
     Sac::ID,
+    Speder::ID,
     Td3::ID,
 ];
 
@@ -120,6 +123,16 @@ pub fn build(
             config.seed = seeded(config.seed);
             Ok(Box::new(DiffSr::new(config, env, device)?))
         }
+        CtrlSr::ID => {
+            let mut config: CtrlSrConfig = parse_table(&table, &source)?;
+            config.seed = seeded(config.seed);
+            Ok(Box::new(CtrlSr::new(config, env, device)?))
+        }
+        Speder::ID => {
+            let mut config: SpederConfig = parse_table(&table, &source)?;
+            config.seed = seeded(config.seed);
+            Ok(Box::new(Speder::new(config, env, device)?))
+        }
         MuLvRep::ID => {
             let mut config: MuLvRepConfig = parse_table(&table, &source)?;
             config.seed = seeded(config.seed);
@@ -175,6 +188,8 @@ pub fn load(path: &Path, device: &Device) -> Result<Box<dyn Agent>> {
         Reinforce::ID => Ok(Box::new(Reinforce::load(path, device)?)),
         MuLvRep::ID => Ok(Box::new(MuLvRep::load(path, device)?)),
         DiffSr::ID => Ok(Box::new(DiffSr::load(path, device)?)),
+        CtrlSr::ID => Ok(Box::new(CtrlSr::load(path, device)?)),
+        Speder::ID => Ok(Box::new(Speder::load(path, device)?)),
         Powr::ID => Ok(Box::new(Powr::load(path, device)?)),
         QLearning::ID => Ok(Box::new(QLearning::load(path, device)?)),
         Sac::ID => Ok(Box::new(Sac::load(path, device)?)),

@@ -1,7 +1,11 @@
 //! Representation learners used by representation-based agents: the latent-variable model
 //! trained by an ELBO (LV-Rep / μLV-Rep), the score-based spectral representation (Diff-SR),
-//! and the kernel conditional-mean-embedding world model of POWR.
+//! the factored model `φ(s, a)ᵀ μ(s')` with its contrastive (CTRL-SR) and spectral (SPEDER)
+//! losses, and the kernel conditional-mean-embedding world model of POWR.
 
+pub mod bilinear;
+pub mod contrastive;
 pub mod elbo;
 pub mod kernel;
 pub mod score;
+pub mod spectral;

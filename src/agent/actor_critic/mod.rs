@@ -16,12 +16,15 @@
 //! - [`td`]: [`critic_target`], [`smoothed_target_action`], [`critic_regression_loss`].
 //! - [`exploration`]: [`ActionScaler`] (Box bounds ↔ `[-1, 1]`), [`Exploration`] (warm-up, noise,
 //!   recording transitions) and [`continuous_spaces`].
+//! - [`bilinear`]: [`BilinearTd3`](bilinear::BilinearTd3), TD3 on the EMA features of a learned
+//!   factorisation `φ(s, a)ᵀ μ(s')`, which CTRL-SR and SPEDER run with their own objectives.
 //! - [`deterministic`]: [`ActorCritic`], the agent on raw observations that DDPG and TD3 run,
 //!   and its [`ActorCriticConfig`].
 //!
 //! The actor's loss reaches a critic only as a function of its input: agents evaluate the critic
 //! through a `no_grad` copy, so its parameters get no gradient from it.
 
+pub mod bilinear;
 pub mod deterministic;
 pub mod exploration;
 pub mod networks;
@@ -29,5 +32,5 @@ pub mod td;
 
 pub use deterministic::{ActorCritic, ActorCriticConfig, ActorCriticNetworks};
 pub use exploration::{ActionScaler, Exploration, continuous_spaces};
-pub use networks::{Actor, ActorAndCritics, ActorTarget, Critics, NoActorTarget};
+pub use networks::{Actor, ActorAndCritics, ActorTarget, Critics, FourierCritics, NoActorTarget};
 pub use td::{critic_regression_loss, critic_target, min_q, smoothed_target_action};

@@ -8,6 +8,7 @@ use rand::Rng;
 
 use crate::error::Result;
 use crate::nn::{Activation, FusedAdam, Mlp, MlpConfig, hard_update, polyak_update};
+use crate::repr::score::FourierHead;
 use crate::train::TrainingState;
 
 /// The deterministic policy `μ_ω(x) = tanh(MLP(x)) ∈ [-1, 1]^m`.
@@ -57,6 +58,37 @@ impl Critics {
     /// The first critic only (the deterministic actor's objective).
     pub fn first(&self, x: Tensor<2>, a: Tensor<2>) -> Tensor<2> {
         self.nets[0].forward(Tensor::cat(vec![x, a], 1))
+    }
+}
+
+/// Twin critics, each a [`FourierHead`] on learned features `ψ(s, a)` (Diff-SR, CTRL-SR,
+/// SPEDER).
+#[derive(Module, Debug)]
+pub struct FourierCritics {
+    /// One head per critic.
+    pub nets: Vec<FourierHead>,
+}
+
+impl FourierCritics {
+    /// `n` heads `d → 2·fourier → hidden → 1`, drawn in turn from `rng`.
+    pub fn init(
+        n: usize,
+        feature_dim: usize,
+        fourier: usize,
+        hidden: &[usize],
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
+        Self {
+            nets: (0..n)
+                .map(|_| FourierHead::new(feature_dim, fourier, hidden, rng, device))
+                .collect(),
+        }
+    }
+
+    /// Each critic's `[batch, 1]` values for features `ψ`.
+    pub fn forward(&self, psi: Tensor<2>) -> Vec<Tensor<2>> {
+        self.nets.iter().map(|q| q.forward(psi.clone())).collect()
     }
 }
 

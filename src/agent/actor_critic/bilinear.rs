@@ -1,0 +1,595 @@
+//! TD3 on a learned factored representation `T(s' | s, a) = φ(s, a)ᵀ μ(s')`
+//! ([`repr::bilinear`](crate::repr::bilinear)): the agent CTRL-SR and SPEDER share, which differ
+//! only in the [`BilinearObjective`] that fits `φ, μ` (see [`ctrlsr`](crate::agent::ctrlsr) and
+//! [`speder`](crate::agent::speder) for their equations).
+//!
+//! Each env step after the warm-up:
+//!
+//! ```text
+//!   representation:  min_{φ,μ,θ_r}  L_obj(Φ, M) + c_r · mean (φ(s,a)ᵀθ_r − r)²     (replay batch)
+//!   EMA copy:        φ̄ ← (1 − τ_φ) φ̄ + τ_φ φ
+//!   critics:         Q_i(s, a) = w_i([sin, cos](W_i LayerNorm(φ̄(s, a))))
+//!                    y = r + γ (1 − d) min_i Q_i⁻(φ̄(s', a')),   a' = TD3's smoothed μ_ω⁻(s')
+//!   actor (delayed): min_ω −mean Q_1(φ̄(s, μ_ω(s)))
+//! ```
+//!
+//! As for Diff-SR: the critics read the **EMA** features `φ̄`, which follow the online `φ` (never a
+//! frozen copy), and **no critic or actor gradient reaches `φ`** — it learns from its own
+//! objective and the reward head only. The actor reaches the action through frozen copies of
+//! `φ̄` and the first critic.
+
+use std::marker::PhantomData;
+use std::path::Path;
+
+use burn::module::Module;
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor};
+use rand::SeedableRng;
+use rand::rngs::Xoshiro256PlusPlus;
+use serde::{Deserialize, Serialize};
+
+use super::{
+    Actor, ActorAndCritics, Exploration, FourierCritics, continuous_spaces, critic_regression_loss,
+    critic_target, smoothed_target_action,
+};
+use crate::agent::{ActInfo, Agent, AgentInfo, Experience, Loss};
+use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
+use crate::checkpoint::{self, Checkpoint, Layout};
+use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, positive, widths};
+use crate::env::{Action, Env, EnvError, standard_normals};
+use crate::error::{Result, check_observation};
+use crate::nn::{Activation, FusedAdam, MlpConfig, frozen_autodiff, polyak_update, to_vec};
+use crate::repr::bilinear::{BilinearModel, BilinearModelConfig};
+use crate::train::TrainingState;
+use crate::train::noise::NoiseConfig;
+
+/// The loss that fits `φ` and `μ` on a batch: what distinguishes CTRL-SR from SPEDER.
+pub trait BilinearObjective: Send + Sync + 'static {
+    /// Algorithm id (CLI, checkpoints, presets).
+    const ID: &'static str;
+    /// Name of the objective's value in the metrics.
+    const LOSS: &'static str;
+    /// The objective (`[1]`, to minimise) for `Φ = [φ(s_i, a_i)]` and `M = [μ(s'_i)]`
+    /// (`[B, d]` each, row `i` one transition).
+    fn loss(phi: Tensor<2>, mu: Tensor<2>) -> Tensor<1>;
+}
+
+/// Hyperparameters of CTRL-SR and SPEDER. The defaults are the Pendulum-v1 presets' values.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BilinearConfig {
+    /// Seed of every random stream.
+    pub seed: u64,
+    /// Feature dimension d of `φ` and `μ`.
+    pub feature_dim: usize,
+    /// Hidden widths of the `φ(s, a)` network.
+    pub phi_hidden: Vec<usize>,
+    /// Hidden widths of the `μ(s')` network.
+    pub mu_hidden: Vec<usize>,
+    /// Weight `c_r` of the reward error in the representation loss.
+    pub reward_coef: f64,
+    /// Adam step size of the representation.
+    pub repr_learning_rate: f64,
+    /// Representation steps per env step.
+    pub repr_updates_per_step: usize,
+    /// EMA coefficient `τ_φ` of the feature copy the critics read.
+    pub feature_tau: f64,
+    /// Fourier width of each critic (`W ∈ R^{fourier × d}`).
+    pub critic_fourier: usize,
+    /// Hidden widths of each critic's head `w` after the Fourier features (`[]`: linear).
+    pub critic_hidden: Vec<usize>,
+    /// Adam step size of actor and critics.
+    pub learning_rate: f64,
+    /// Hidden widths of the actor.
+    pub actor_arch: Vec<usize>,
+    /// Replay capacity.
+    pub buffer_size: usize,
+    /// Uniform-random steps before learning.
+    pub learning_starts: u64,
+    /// Minibatch size (also the number of in-batch samples of the objectives; at least 2).
+    pub batch_size: usize,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Polyak τ of actor and critic targets.
+    pub tau: f64,
+    /// Actor and target updates every this many critic updates.
+    pub policy_delay: u64,
+    /// Target-policy smoothing noise σ.
+    pub target_policy_noise: f64,
+    /// Its clip.
+    pub target_noise_clip: f64,
+    /// Exploration noise.
+    pub action_noise: NoiseConfig,
+}
+
+impl Default for BilinearConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            feature_dim: 64,
+            phi_hidden: vec![128, 128],
+            mu_hidden: vec![128, 128],
+            reward_coef: 0.1,
+            repr_learning_rate: 3e-4,
+            repr_updates_per_step: 1,
+            feature_tau: 0.005,
+            critic_fourier: 128,
+            critic_hidden: vec![128],
+            learning_rate: 1e-3,
+            actor_arch: vec![256, 256],
+            buffer_size: 1_000_000,
+            learning_starts: 5_000,
+            batch_size: 256,
+            gamma: 0.98,
+            tau: 0.005,
+            policy_delay: 2,
+            target_policy_noise: 0.2,
+            target_noise_clip: 0.5,
+            action_noise: NoiseConfig::Gaussian { sigma: 0.1 },
+        }
+    }
+}
+
+impl BilinearConfig {
+    /// The `[agent]` table of the embedded preset `<algo>-<env>` (`algo`: `ctrlsr` or `speder`).
+    pub fn from_preset(algo: &str, env: &str) -> Result<Self> {
+        Ok(Preset::embedded(algo, env)?.agent_config()?)
+    }
+
+    /// Checks value ranges.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for (field, v) in [
+            ("feature_dim", self.feature_dim),
+            ("critic_fourier", self.critic_fourier),
+        ] {
+            widths(field, &[v])?;
+        }
+        widths("phi_hidden", &self.phi_hidden)?;
+        widths("mu_hidden", &self.mu_hidden)?;
+        widths("critic_hidden", &self.critic_hidden)?;
+        widths("actor_arch", &self.actor_arch)?;
+        positive("buffer_size", self.buffer_size as f64)?;
+        buffer_size(self.buffer_size, 1, self.batch_size)?;
+        if self.batch_size < 2 {
+            return Err(ConfigError::Invalid {
+                field: "batch_size".into(),
+                message: format!(
+                    "{} is too small: the objective needs another row's next state (at least 2)",
+                    self.batch_size
+                ),
+            });
+        }
+        positive("policy_delay", self.policy_delay as f64)?;
+        positive("learning_rate", self.learning_rate)?;
+        positive("repr_learning_rate", self.repr_learning_rate)?;
+        in_range("gamma", self.gamma, 0.0, 1.0)?;
+        fraction("tau", self.tau)?;
+        fraction("feature_tau", self.feature_tau)?;
+        in_range("reward_coef", self.reward_coef, 0.0, f64::INFINITY)?;
+        in_range(
+            "target_policy_noise",
+            self.target_policy_noise,
+            0.0,
+            f64::INFINITY,
+        )?;
+        in_range(
+            "target_noise_clip",
+            self.target_noise_clip,
+            0.0,
+            f64::INFINITY,
+        )?;
+        Ok(())
+    }
+
+    /// The representation's sizes for a state of `state_dim` and actions of `action_dim`.
+    pub fn model(&self, state_dim: usize, action_dim: usize) -> BilinearModelConfig {
+        BilinearModelConfig {
+            state_dim,
+            action_dim,
+            feature_dim: self.feature_dim,
+            phi_hidden: self.phi_hidden.clone(),
+            mu_hidden: self.mu_hidden.clone(),
+            activation: Activation::Elu,
+        }
+    }
+}
+
+/// The networks a CTRL-SR or SPEDER checkpoint holds.
+#[derive(Module, Debug)]
+pub struct BilinearNetworks {
+    /// The representation `φ, μ, θ_r`.
+    pub model: BilinearModel,
+    /// Its EMA copy, which the actor and critics read.
+    pub model_ema: BilinearModel,
+    /// The actor on the state.
+    pub actor: Actor,
+    /// The critics on `φ̄(s, a)`.
+    pub critics: FourierCritics,
+}
+
+/// The values of one representation step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReprLosses {
+    /// The objective `L_obj(Φ, M)`.
+    pub objective: f64,
+    /// The reward head's mean squared error.
+    pub reward: f64,
+}
+
+/// TD3 on the features of a [`BilinearModel`] fitted by the objective `O`, for a Box
+/// observation and a bounded Box action space.
+pub struct BilinearTd3<O: BilinearObjective> {
+    config: BilinearConfig,
+    info: AgentInfo,
+    exploration: Exploration,
+    obs_dim: usize,
+    act_dim: usize,
+    devices: Devices,
+    model: BilinearModel,
+    model_ema: BilinearModel,
+    heads: ActorAndCritics<Actor, FourierCritics, Actor>,
+    repr_optimizer: ModuleOptimizer,
+    replay: ReplayBuffer,
+    rng: Xoshiro256PlusPlus,
+    updates: u64,
+    objective: PhantomData<O>,
+}
+
+impl<O: BilinearObjective> BilinearTd3<O> {
+    /// Algorithm id.
+    pub const ID: &'static str = O::ID;
+
+    /// A fresh agent for `env`.
+    pub fn new(config: BilinearConfig, env: &dyn Env, device: &Device) -> Result<Self> {
+        let info = AgentInfo::new(O::ID, env, config.seed);
+        Self::build(config, info, device, None)
+    }
+
+    fn init_networks(
+        config: &BilinearConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        device: &Device,
+    ) -> BilinearNetworks {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
+        let model = BilinearModel::new(&config.model(obs_dim, act_dim), &mut rng, device);
+        let actor = Actor {
+            net: MlpConfig::new(obs_dim, &config.actor_arch, act_dim, Activation::Relu)
+                .init(&mut rng, device),
+        };
+        let critics = FourierCritics::init(
+            2,
+            config.feature_dim,
+            config.critic_fourier,
+            &config.critic_hidden,
+            &mut rng,
+            device,
+        );
+        BilinearNetworks {
+            model_ema: model.clone(),
+            model,
+            actor,
+            critics,
+        }
+    }
+
+    fn build(
+        config: BilinearConfig,
+        info: AgentInfo,
+        device: &Device,
+        networks: Option<BilinearNetworks>,
+    ) -> Result<Self> {
+        config.validate()?;
+        let (scaler, obs_dim, act_dim) = continuous_spaces(&info)?;
+        let devices = Devices::new(device);
+        let n = match networks {
+            Some(n) => n,
+            None => Self::init_networks(&config, obs_dim, act_dim, &devices.autodiff),
+        };
+        Ok(Self {
+            model_ema: n.model_ema.valid(),
+            model: n.model,
+            heads: ActorAndCritics::new(n.actor, n.critics, 1e-8),
+            repr_optimizer: FusedAdam::new(1e-8).init(),
+            replay: ReplayBuffer::new(
+                config.buffer_size,
+                obs_dim,
+                act_dim,
+                config.seed.wrapping_add(1),
+            ),
+            exploration: Exploration::new(
+                scaler,
+                &config.action_noise,
+                act_dim,
+                config.seed.wrapping_add(2),
+            ),
+            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
+            config,
+            info,
+            obs_dim,
+            act_dim,
+            devices,
+            updates: 0,
+            objective: PhantomData,
+        })
+    }
+
+    /// The config.
+    pub fn config(&self) -> &BilinearConfig {
+        &self.config
+    }
+
+    /// The representation being trained.
+    pub fn model(&self) -> &BilinearModel {
+        &self.model
+    }
+
+    /// Its EMA copy, which the critics and the actor's loss read.
+    pub fn model_ema(&self) -> &BilinearModel {
+        &self.model_ema
+    }
+
+    /// The critics.
+    pub fn critics(&self) -> &FourierCritics {
+        &self.heads.critics
+    }
+
+    /// The replay buffer.
+    pub fn replay(&self) -> &ReplayBuffer {
+        &self.replay
+    }
+
+    /// The actor's scaled action for one observation.
+    pub fn policy(&self, observation: &[f32]) -> Result<Vec<f32>> {
+        check_observation(observation, self.obs_dim)?;
+        let x = self.devices.tensor(observation, self.obs_dim, false);
+        Ok(to_vec(self.heads.acting.forward(x)))
+    }
+
+    /// `φ̄(s, a)` of the EMA representation for one observation and env action.
+    pub fn features(&self, observation: &[f32], action: &[f32]) -> Result<Vec<f32>> {
+        Ok(to_vec(self.ema_features(observation, action)?))
+    }
+
+    fn ema_features(&self, observation: &[f32], action: &[f32]) -> Result<Tensor<2>> {
+        check_observation(observation, self.obs_dim)?;
+        if action.len() != self.act_dim {
+            return Err(EnvError::ActionShape {
+                expected: self.act_dim,
+                got: action.len(),
+            }
+            .into());
+        }
+        if let Some(index) = action.iter().position(|a| !a.is_finite()) {
+            return Err(EnvError::NonFiniteAction {
+                index,
+                value: action[index],
+            }
+            .into());
+        }
+        let x = self.devices.tensor(observation, self.obs_dim, false);
+        let a = self
+            .devices
+            .tensor(&self.exploration.scaler.scale(action), self.act_dim, false);
+        Ok(self.model_ema.features(x, a))
+    }
+
+    /// The critics' values for one observation and env action.
+    pub fn q_values(&self, observation: &[f32], action: &[f32]) -> Result<Vec<f32>> {
+        let phi = self.ema_features(observation, action)?;
+        Ok(self
+            .heads
+            .critics
+            .valid()
+            .forward(phi)
+            .into_iter()
+            .flat_map(to_vec)
+            .collect())
+    }
+
+    /// The representation's loss on a batch (on the autodiff device): the objective, the reward
+    /// error, and `objective + reward_coef · reward` to minimise.
+    pub fn representation_loss(&self, batch: &ReplayBatch) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
+        let phi = self.model.features(
+            self.devices.tensor(&batch.observations, self.obs_dim, true),
+            self.devices.tensor(&batch.actions, self.act_dim, true),
+        );
+        let mu = self.model.next_features(self.devices.tensor(
+            &batch.next_observations,
+            self.obs_dim,
+            true,
+        ));
+        let objective = O::loss(phi.clone(), mu);
+        let reward = self
+            .model
+            .reward_error(phi, self.devices.tensor(&batch.rewards, 1, true));
+        let total = objective.clone() + reward.clone().mul_scalar(self.config.reward_coef);
+        (objective, reward, total)
+    }
+
+    /// One Adam step of the representation on a batch, then the EMA update of its copy.
+    pub fn representation_step(&mut self, batch: &ReplayBatch) -> ReprLosses {
+        let (objective, reward, total) = self.representation_loss(batch);
+        let values = ReprLosses {
+            objective: objective.into_scalar::<f32>() as f64,
+            reward: reward.into_scalar::<f32>() as f64,
+        };
+        if self.heads.skips(total.clone().into_scalar::<f32>() as f64) {
+            return values;
+        }
+        let grads = GradientsParams::from_grads(total.backward(), &self.model);
+        let model = std::mem::replace(&mut self.model, self.model_ema.clone());
+        self.model = self
+            .repr_optimizer
+            .step(self.config.repr_learning_rate, model, grads);
+        let ema = std::mem::replace(&mut self.model_ema, self.model.valid());
+        self.model_ema = polyak_update(ema, &self.model, self.config.feature_tau);
+        values
+    }
+
+    /// TD3's step on the EMA features; returns the losses.
+    pub fn actor_critic_step(&mut self, batch: &ReplayBatch) -> Vec<Loss> {
+        self.updates += 1;
+        let (b, m) = (batch.size, self.act_dim);
+        let next_obs = self
+            .devices
+            .tensor(&batch.next_observations, self.obs_dim, false);
+        let smoothing: Vec<f32> = standard_normals(&mut self.rng, b * m)
+            .into_iter()
+            .map(|e| e * self.config.target_policy_noise as f32)
+            .collect();
+        let next_action = smoothed_target_action(
+            self.heads.actor_target.forward(next_obs.clone()),
+            self.devices.tensor(&smoothing, m, false),
+            self.config.target_noise_clip,
+        );
+        let next_q = self
+            .heads
+            .critics_target
+            .forward(self.model_ema.features(next_obs, next_action));
+        let y = critic_target(
+            self.devices.tensor(&batch.rewards, 1, false),
+            self.devices.tensor(&batch.terminated, 1, false),
+            next_q,
+            self.config.gamma,
+        )
+        .autodiff();
+        let phi = self
+            .model_ema
+            .features(
+                self.devices
+                    .tensor(&batch.observations, self.obs_dim, false),
+                self.devices.tensor(&batch.actions, m, false),
+            )
+            .autodiff();
+        let critic_loss = critic_regression_loss(self.heads.critics.forward(phi), &y);
+        let critic_loss = self
+            .heads
+            .step_critics(critic_loss, self.config.learning_rate);
+        let mut losses = vec![("critic", critic_loss)];
+
+        if self.updates.is_multiple_of(self.config.policy_delay) {
+            let obs = self.devices.tensor(&batch.observations, self.obs_dim, true);
+            let frozen_model = frozen_autodiff(&self.model_ema);
+            let frozen_critics = self.heads.critics.clone().no_grad();
+            let phi = frozen_model.features(obs.clone(), self.heads.actor.forward(obs));
+            let actor_loss = frozen_critics.nets[0].forward(phi).mean().neg();
+            let actor_loss = self.heads.step_actor(actor_loss, self.config.learning_rate);
+            losses.push(("actor", actor_loss));
+            self.heads.update_targets(self.config.tau);
+        }
+        self.heads.refresh_acting();
+        losses
+    }
+
+    fn networks(&self) -> BilinearNetworks {
+        BilinearNetworks {
+            model: self.model.clone(),
+            model_ema: frozen_autodiff(&self.model_ema),
+            actor: self.heads.actor.clone(),
+            critics: self.heads.critics.clone(),
+        }
+    }
+
+    /// Rebuilds a saved agent (a file of another algorithm is an error).
+    pub fn load(path: &Path, device: &Device) -> Result<Self> {
+        let ckpt = Checkpoint::read(path)?;
+        let (info, config): (AgentInfo, BilinearConfig) = AgentInfo::read(&ckpt, O::ID)?;
+        config.validate()?;
+        let autodiff = device.clone().inner().autodiff();
+        let skeleton = Self::init_networks(
+            &config,
+            info.observation_space.flat_dim(),
+            info.action_space.flat_dim(),
+            &autodiff,
+        );
+        let networks = ckpt.load_into(skeleton)?;
+        Self::build(config, info, device, Some(networks))
+    }
+}
+
+impl<O: BilinearObjective> Agent for BilinearTd3<O> {
+    fn info(&self) -> &AgentInfo {
+        &self.info
+    }
+
+    fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
+        let scaled = self.policy(observation)?;
+        Ok(self.exploration.action(scaled, deterministic))
+    }
+
+    fn inspect(&mut self, observation: &[f32]) -> Result<ActInfo> {
+        Ok(self.exploration.inspect(&self.policy(observation)?))
+    }
+
+    fn explore(&mut self, observation: &[f32]) -> Result<Action> {
+        if self.info.steps < self.config.learning_starts {
+            check_observation(observation, self.obs_dim)?;
+            return Ok(self.exploration.uniform(&mut self.rng));
+        }
+        self.act(observation, false)
+    }
+
+    fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
+        self.exploration
+            .record(&mut self.replay, e, self.obs_dim, O::ID)?;
+        self.info.steps += 1;
+        if self.info.steps <= self.config.learning_starts {
+            return Ok(Vec::new());
+        }
+        let mut losses = Vec::new();
+        let mut batch = None;
+        for _ in 0..self.config.repr_updates_per_step {
+            let b = self.replay.sample(self.config.batch_size);
+            let values = self.representation_step(&b);
+            losses.extend([(O::LOSS, values.objective), ("reward", values.reward)]);
+            batch = Some(b);
+        }
+        let batch = batch.unwrap_or_else(|| self.replay.sample(self.config.batch_size));
+        losses.extend(self.actor_critic_step(&batch));
+        Ok(losses)
+    }
+
+    fn loss_names(&self) -> Vec<&'static str> {
+        vec![O::LOSS, "reward", "critic", "actor"]
+    }
+
+    fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
+        let metadata = self.info.metadata(&self.config);
+        Ok(checkpoint::write(
+            &self.networks(),
+            &metadata,
+            path,
+            layout,
+        )?)
+    }
+
+    fn skip_non_finite_updates(&mut self) -> Result<()> {
+        self.heads.skip_non_finite = true;
+        Ok(())
+    }
+
+    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
+        state.put_value("agent.steps", &self.info.steps);
+        state.put_value("agent.updates", &self.updates);
+        state.put_value("agent.rng", &self.rng);
+        state.put_module("model", &self.model)?;
+        state.put_module("model_ema", &self.model_ema)?;
+        state.put_optimizer("repr_optimizer", &self.repr_optimizer)?;
+        self.exploration.save_state(state);
+        self.replay.save_state(state, "replay");
+        self.heads.save_state(state)
+    }
+
+    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
+        self.info.steps = state.value("agent.steps")?;
+        self.updates = state.value("agent.updates")?;
+        self.rng = state.value("agent.rng")?;
+        self.model = state.module("model", self.model.clone())?;
+        self.model_ema = state.module("model_ema", self.model_ema.clone())?;
+        self.repr_optimizer = state.optimizer("repr_optimizer", self.repr_optimizer.clone())?;
+        self.exploration.load_state(state)?;
+        self.replay.load_state(state, "replay")?;
+        self.heads.load_state(state)
+    }
+}
