@@ -29,10 +29,10 @@ fn both_terms_equal_their_formulas_on_a_hand_made_batch() {
     let attract = -2.0 * (0..4).map(|i| dot(&PHI[i], &MU[i])).sum::<f64>() / b;
     // E[(φ(s,a)ᵀμ(s̃'))²] over the 12 independent pairs i ≠ j.
     let mut repel = 0.0;
-    for i in 0..4 {
-        for j in 0..4 {
+    for (i, phi) in PHI.iter().enumerate() {
+        for (j, mu) in MU.iter().enumerate() {
             if i != j {
-                repel += dot(&PHI[i], &MU[j]).powi(2);
+                repel += dot(phi, mu).powi(2);
             }
         }
     }
