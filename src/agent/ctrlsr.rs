@@ -10,9 +10,8 @@
 //!
 //! so that `exp(φᵀμ)` learns the density ratio `T(s' | s, a) / ρ'(s')` and the reward stays in
 //! the span of `φ`. The critics `Q_i = w_i([sin, cos](W_i LayerNorm(φ̄)))` read an **EMA copy**
-//! `φ̄ ← (1 − τ_φ) φ̄ + τ_φ φ` of the features — the authors' code makes a target copy and never
-//! updates it (its critics read the features at initialisation for the whole run); here the copy
-//! follows, and `tests/ctrlsr.rs` checks it moves by exactly that formula. TD3 on top, as
+//! `φ̄ ← (1 − τ_φ) φ̄ + τ_φ φ` of the features — the authors' code keeps a frozen target copy that
+//! is never updated (issue 16); here the copy follows, and `tests/ctrlsr.rs` checks it moves by exactly that formula. TD3 on top, as
 //! [`actor_critic::bilinear`](super::actor_critic::bilinear) describes; no critic gradient
 //! reaches `φ`.
 
@@ -36,5 +35,5 @@ impl BilinearObjective for InfoNce {
     }
 }
 
-/// A CTRL-SR agent: `CtrlSr::new(CtrlSrConfig::from_preset("ctrlsr", "Pendulum-v1")?, …)`.
+/// A CTRL-SR agent: `CtrlSr::new(CtrlSr::preset("Pendulum-v1")?, &env, &device)`.
 pub type CtrlSr = BilinearTd3<InfoNce>;

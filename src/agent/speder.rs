@@ -36,5 +36,5 @@ impl BilinearObjective for Spectral {
     }
 }
 
-/// A SPEDER agent: `Speder::new(SpederConfig::from_preset("speder", "Pendulum-v1")?, …)`.
+/// A SPEDER agent: `Speder::new(Speder::preset("Pendulum-v1")?, &env, &device)`.
 pub type Speder = BilinearTd3<Spectral>;

@@ -239,6 +239,11 @@ impl<O: BilinearObjective> BilinearTd3<O> {
     /// Algorithm id.
     pub const ID: &'static str = O::ID;
 
+    /// The `[agent]` table of the embedded preset `<id>-<env>` (`CtrlSr::preset("Pendulum-v1")`).
+    pub fn preset(env: &str) -> Result<BilinearConfig> {
+        BilinearConfig::from_preset(O::ID, env)
+    }
+
     /// A fresh agent for `env`.
     pub fn new(config: BilinearConfig, env: &dyn Env, device: &Device) -> Result<Self> {
         let info = AgentInfo::new(O::ID, env, config.seed);
