@@ -15,6 +15,8 @@
 //! `y = r + γ(1 − d) min_i Q_i⁻(ψ_ema(s', a'))` with a smoothed target action `a'`, the actor
 //! `μ_ω(s)` on the raw state every `policy_delay` updates, Polyak targets.
 //!
+//! The TD3 part is [`FeatureTd3`], shared with CTRL-SR and SPEDER.
+//!
 //! Choices, as in the authors' code (`back_critic_grad = false`): the critics read `ψ` from the
 //! **EMA** copy and **no critic gradient reaches ψ** (it learns from score matching and the
 //! reward head only); the actor's loss `−mean Q_1(ψ_ema(s, μ_ω(s)))` reaches the action through
@@ -23,24 +25,22 @@
 use std::path::Path;
 
 use burn::module::Module;
-use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::optim::ModuleOptimizer;
 use burn::tensor::{Device, Tensor};
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 pub use super::actor_critic::FourierCritics;
-use super::actor_critic::{
-    Actor, ActorAndCritics, Exploration, continuous_spaces, critic_regression_loss, critic_target,
-    smoothed_target_action,
-};
+use super::actor_critic::features::{FeatureTd3, Features, Td3Settings};
+use super::actor_critic::{Actor, continuous_spaces};
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
 use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, positive, widths};
 use crate::env::{Action, Env, standard_normals};
-use crate::error::{Result, check_observation};
-use crate::nn::{Activation, FusedAdam, MlpConfig, frozen_autodiff, polyak_update, to_vec};
+use crate::error::Result;
+use crate::nn::{Activation, FusedAdam, MlpConfig, frozen_autodiff, to_vec};
 use crate::repr::score::{NoiseSchedule, ScoreBatch, ScoreModel, ScoreModelConfig, level_features};
 use crate::train::TrainingState;
 use crate::train::noise::NoiseConfig;
@@ -238,18 +238,17 @@ pub struct DiffSrNetworks {
 pub struct DiffSr {
     config: DiffSrConfig,
     info: AgentInfo,
-    exploration: Exploration,
     schedule: NoiseSchedule,
-    obs_dim: usize,
-    act_dim: usize,
-    devices: Devices,
     model: ScoreModel,
     model_ema: ScoreModel,
-    heads: ActorAndCritics<Actor, FourierCritics, Actor>,
     repr_optimizer: ModuleOptimizer,
-    replay: ReplayBuffer,
-    rng: Xoshiro256PlusPlus,
-    updates: u64,
+    core: FeatureTd3,
+}
+
+impl Features for ScoreModel {
+    fn features(&self, states: Tensor<2>, actions: Tensor<2>) -> Tensor<2> {
+        ScoreModel::features(self, states, actions)
+    }
 }
 
 impl DiffSr {
@@ -299,38 +298,43 @@ impl DiffSr {
         networks: Option<DiffSrNetworks>,
     ) -> Result<Self> {
         config.validate()?;
-        let (scaler, obs_dim, act_dim) = continuous_spaces(&info)?;
+        let (_, obs_dim, act_dim) = continuous_spaces(&info)?;
         let devices = Devices::new(device);
         let n = match networks {
             Some(n) => n,
             None => Self::init_networks(&config, obs_dim, act_dim, &devices.autodiff),
         };
+        let core = FeatureTd3::new(
+            &info,
+            n.actor,
+            n.critics,
+            config.buffer_size,
+            &config.action_noise,
+            config.seed,
+            devices,
+        )?;
         Ok(Self {
             schedule: NoiseSchedule::vp(config.noise_levels),
             model_ema: n.model_ema.valid(),
             model: n.model,
-            heads: ActorAndCritics::new(n.actor, n.critics, 1e-8),
             repr_optimizer: FusedAdam::new(1e-8).init(),
-            replay: ReplayBuffer::new(
-                config.buffer_size,
-                obs_dim,
-                act_dim,
-                config.seed.wrapping_add(1),
-            ),
-            exploration: Exploration::new(
-                scaler,
-                &config.action_noise,
-                act_dim,
-                config.seed.wrapping_add(2),
-            ),
-            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
+            core,
             config,
             info,
-            obs_dim,
-            act_dim,
-            devices,
-            updates: 0,
         })
+    }
+
+    /// TD3's settings.
+    fn td3(&self) -> Td3Settings {
+        let c = &self.config;
+        Td3Settings {
+            learning_rate: c.learning_rate,
+            gamma: c.gamma,
+            tau: c.tau,
+            policy_delay: c.policy_delay,
+            target_policy_noise: c.target_policy_noise,
+            target_noise_clip: c.target_noise_clip,
+        }
     }
 
     /// The config.
@@ -345,7 +349,7 @@ impl DiffSr {
 
     /// The critics.
     pub fn critics(&self) -> &FourierCritics {
-        &self.heads.critics
+        &self.core.heads.critics
     }
 
     /// The noise schedule.
@@ -355,41 +359,26 @@ impl DiffSr {
 
     /// The replay buffer.
     pub fn replay(&self) -> &ReplayBuffer {
-        &self.replay
+        &self.core.replay
     }
 
     /// The actor's scaled action for one observation.
     pub fn policy(&self, observation: &[f32]) -> Result<Vec<f32>> {
-        check_observation(observation, self.obs_dim)?;
-        let x = self.devices.tensor(observation, self.obs_dim, false);
-        Ok(to_vec(self.heads.acting.forward(x)))
+        self.core.policy(observation)
     }
 
     /// `ψ(s, a)` of the EMA representation for one observation and env action.
     pub fn features(&self, observation: &[f32], action: &[f32]) -> Result<Vec<f32>> {
-        Ok(to_vec(self.ema_features(observation, action)?))
-    }
-
-    fn ema_features(&self, observation: &[f32], action: &[f32]) -> Result<Tensor<2>> {
-        check_observation(observation, self.obs_dim)?;
-        let x = self.devices.tensor(observation, self.obs_dim, false);
-        let a = self
-            .devices
-            .tensor(&self.exploration.scaler.scale(action), self.act_dim, false);
-        Ok(self.model_ema.features(x, a))
+        Ok(to_vec(self.core.features_of(
+            &self.model_ema,
+            observation,
+            action,
+        )?))
     }
 
     /// The critics' values for one observation and env action.
     pub fn q_values(&self, observation: &[f32], action: &[f32]) -> Result<Vec<f32>> {
-        let psi = self.ema_features(observation, action)?;
-        Ok(self
-            .heads
-            .critics
-            .valid()
-            .forward(psi)
-            .into_iter()
-            .flat_map(to_vec)
-            .collect())
+        self.core.q_values(&self.model_ema, observation, action)
     }
 
     /// The score objective's inputs for a batch, with one noise level per row drawn uniformly
@@ -397,22 +386,23 @@ impl DiffSr {
     pub fn score_batch(&mut self, batch: &ReplayBatch) -> ScoreBatch {
         let b = batch.size;
         let dim = self.config.level_dim;
+        let n = self.core.obs_dim;
+        let rng = &mut self.core.rng;
         let t: Vec<usize> = (0..b)
-            .map(|_| self.rng.random_range(0..self.schedule.len()))
+            .map(|_| rng.random_range(0..self.schedule.len()))
             .collect();
         let levels: Vec<f32> = t.iter().map(|&i| self.schedule.levels[i] as f32).collect();
         let features: Vec<f32> = t.iter().flat_map(|&i| level_features(i + 1, dim)).collect();
-        let noise = standard_normals(&mut self.rng, b * self.obs_dim);
+        let noise = standard_normals(rng, b * n);
+        let d = &self.core.devices;
         ScoreBatch {
-            states: self.devices.tensor(&batch.observations, self.obs_dim, true),
-            actions: self.devices.tensor(&batch.actions, self.act_dim, true),
-            next_states: self
-                .devices
-                .tensor(&batch.next_observations, self.obs_dim, true),
-            rewards: self.devices.tensor(&batch.rewards, 1, true),
-            levels: self.devices.tensor(&levels, 1, true),
-            level_features: self.devices.tensor(&features, dim, true),
-            noise: self.devices.tensor(&noise, self.obs_dim, true),
+            states: d.tensor(&batch.observations, n, true),
+            actions: d.tensor(&batch.actions, self.core.act_dim, true),
+            next_states: d.tensor(&batch.next_observations, n, true),
+            rewards: d.tensor(&batch.rewards, 1, true),
+            levels: d.tensor(&levels, 1, true),
+            level_features: d.tensor(&features, dim, true),
+            noise: d.tensor(&noise, n, true),
         }
     }
 
@@ -425,82 +415,29 @@ impl DiffSr {
             terms.per_sample.mean().into_scalar::<f32>() as f64,
             terms.reward.into_scalar::<f32>() as f64,
         );
-        if self.heads.skip_non_finite
-            && !(terms.loss.clone().into_scalar::<f32>() as f64).is_finite()
-        {
-            return values;
-        }
-        let grads = GradientsParams::from_grads(terms.loss.backward(), &self.model);
-        let model = std::mem::replace(&mut self.model, self.model_ema.clone());
-        self.model = self
-            .repr_optimizer
-            .step(self.config.score_learning_rate, model, grads);
-        let ema = std::mem::replace(&mut self.model_ema, self.model.valid());
-        self.model_ema = polyak_update(ema, &self.model, self.config.feature_tau);
+        self.core.representation_step(
+            &mut self.model,
+            &mut self.model_ema,
+            &mut self.repr_optimizer,
+            terms.loss,
+            self.config.score_learning_rate,
+            self.config.feature_tau,
+        );
         values
     }
 
     /// TD3's step on the EMA representation; returns the losses.
     pub fn actor_critic_step(&mut self, batch: &ReplayBatch) -> Vec<Loss> {
-        self.updates += 1;
-        let (b, m) = (batch.size, self.act_dim);
-        let next_obs = self
-            .devices
-            .tensor(&batch.next_observations, self.obs_dim, false);
-        let smoothing: Vec<f32> = standard_normals(&mut self.rng, b * m)
-            .into_iter()
-            .map(|e| e * self.config.target_policy_noise as f32)
-            .collect();
-        let next_action = smoothed_target_action(
-            self.heads.actor_target.forward(next_obs.clone()),
-            self.devices.tensor(&smoothing, m, false),
-            self.config.target_noise_clip,
-        );
-        let next_q = self
-            .heads
-            .critics_target
-            .forward(self.model_ema.features(next_obs, next_action));
-        let y = critic_target(
-            self.devices.tensor(&batch.rewards, 1, false),
-            self.devices.tensor(&batch.terminated, 1, false),
-            next_q,
-            self.config.gamma,
-        )
-        .autodiff();
-        let psi = self
-            .model_ema
-            .features(
-                self.devices
-                    .tensor(&batch.observations, self.obs_dim, false),
-                self.devices.tensor(&batch.actions, m, false),
-            )
-            .autodiff();
-        let critic_loss = critic_regression_loss(self.heads.critics.forward(psi), &y);
-        let critic_loss = self
-            .heads
-            .step_critics(critic_loss, self.config.learning_rate);
-        let mut losses = vec![("critic", critic_loss)];
-
-        if self.updates.is_multiple_of(self.config.policy_delay) {
-            let obs = self.devices.tensor(&batch.observations, self.obs_dim, true);
-            let frozen_model = frozen_autodiff(&self.model_ema);
-            let frozen_critics = self.heads.critics.clone().no_grad();
-            let psi = frozen_model.features(obs.clone(), self.heads.actor.forward(obs));
-            let actor_loss = frozen_critics.nets[0].forward(psi).mean().neg();
-            let actor_loss = self.heads.step_actor(actor_loss, self.config.learning_rate);
-            losses.push(("actor", actor_loss));
-            self.heads.update_targets(self.config.tau);
-        }
-        self.heads.refresh_acting();
-        losses
+        let settings = self.td3();
+        self.core.step(&self.model_ema, batch, &settings)
     }
 
     fn networks(&self) -> DiffSrNetworks {
         DiffSrNetworks {
             model: self.model.clone(),
             model_ema: frozen_autodiff(&self.model_ema),
-            actor: self.heads.actor.clone(),
-            critics: self.heads.critics.clone(),
+            actor: self.core.heads.actor.clone(),
+            critics: self.core.heads.critics.clone(),
         }
     }
 
@@ -527,25 +464,20 @@ impl Agent for DiffSr {
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
-        let scaled = self.policy(observation)?;
-        Ok(self.exploration.action(scaled, deterministic))
+        self.core.act(observation, deterministic)
     }
 
     fn inspect(&mut self, observation: &[f32]) -> Result<ActInfo> {
-        Ok(self.exploration.inspect(&self.policy(observation)?))
+        self.core.inspect(observation)
     }
 
     fn explore(&mut self, observation: &[f32]) -> Result<Action> {
-        if self.info.steps < self.config.learning_starts {
-            check_observation(observation, self.obs_dim)?;
-            return Ok(self.exploration.uniform(&mut self.rng));
-        }
-        self.act(observation, false)
+        self.core
+            .explore(observation, self.info.steps, self.config.learning_starts)
     }
 
     fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
-        self.exploration
-            .record(&mut self.replay, e, self.obs_dim, Self::ID)?;
+        self.core.record(e, Self::ID)?;
         self.info.steps += 1;
         if self.info.steps <= self.config.learning_starts {
             return Ok(Vec::new());
@@ -553,12 +485,12 @@ impl Agent for DiffSr {
         let mut losses = Vec::new();
         let mut batch = None;
         for _ in 0..self.config.repr_updates_per_step {
-            let b = self.replay.sample(self.config.batch_size);
+            let b = self.core.replay.sample(self.config.batch_size);
             let (score, reward) = self.representation_step(&b);
             losses.extend([("score", score), ("reward", reward)]);
             batch = Some(b);
         }
-        let batch = batch.unwrap_or_else(|| self.replay.sample(self.config.batch_size));
+        let batch = batch.unwrap_or_else(|| self.core.replay.sample(self.config.batch_size));
         losses.extend(self.actor_critic_step(&batch));
         Ok(losses)
     }
@@ -578,31 +510,23 @@ impl Agent for DiffSr {
     }
 
     fn skip_non_finite_updates(&mut self) -> Result<()> {
-        self.heads.skip_non_finite = true;
+        self.core.heads.skip_non_finite = true;
         Ok(())
     }
 
     fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
         state.put_value("agent.steps", &self.info.steps);
-        state.put_value("agent.updates", &self.updates);
-        state.put_value("agent.rng", &self.rng);
         state.put_module("model", &self.model)?;
         state.put_module("model_ema", &self.model_ema)?;
         state.put_optimizer("repr_optimizer", &self.repr_optimizer)?;
-        self.exploration.save_state(state);
-        self.replay.save_state(state, "replay");
-        self.heads.save_state(state)
+        self.core.save_state(state)
     }
 
     fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
         self.info.steps = state.value("agent.steps")?;
-        self.updates = state.value("agent.updates")?;
-        self.rng = state.value("agent.rng")?;
         self.model = state.module("model", self.model.clone())?;
         self.model_ema = state.module("model_ema", self.model_ema.clone())?;
         self.repr_optimizer = state.optimizer("repr_optimizer", self.repr_optimizer.clone())?;
-        self.exploration.load_state(state)?;
-        self.replay.load_state(state, "replay")?;
-        self.heads.load_state(state)
+        self.core.load_state(state)
     }
 }

@@ -13,32 +13,30 @@
 //!   actor (delayed): min_ω −mean Q_1(φ̄(s, μ_ω(s)))
 //! ```
 //!
-//! As for Diff-SR: the critics read the **EMA** features `φ̄`, which follow the online `φ` (never a
-//! frozen copy), and **no critic or actor gradient reaches `φ`** — it learns from its own
-//! objective and the reward head only. The actor reaches the action through frozen copies of
-//! `φ̄` and the first critic.
+//! As for Diff-SR (the TD3 part is [`FeatureTd3`], which both run): the critics read the **EMA**
+//! features `φ̄`, which follow the online `φ` (never a frozen copy), and **no critic or actor
+//! gradient reaches `φ`** — it learns from its own objective and the reward head only. The actor
+//! reaches the action through frozen copies of `φ̄` and the first critic.
 
 use std::marker::PhantomData;
 use std::path::Path;
 
 use burn::module::Module;
-use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::optim::ModuleOptimizer;
 use burn::tensor::{Device, Tensor};
 use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
-use super::{
-    Actor, ActorAndCritics, Exploration, FourierCritics, continuous_spaces, critic_regression_loss,
-    critic_target, smoothed_target_action,
-};
+use super::features::{FeatureTd3, Features, Td3Settings};
+use super::{Actor, FourierCritics, continuous_spaces};
 use crate::agent::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
 use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, positive, widths};
-use crate::env::{Action, Env, EnvError, standard_normals};
-use crate::error::{Result, check_observation};
-use crate::nn::{Activation, FusedAdam, MlpConfig, frozen_autodiff, polyak_update, to_vec};
+use crate::env::{Action, Env};
+use crate::error::Result;
+use crate::nn::{Activation, FusedAdam, MlpConfig, frozen_autodiff, to_vec};
 use crate::repr::bilinear::{BilinearModel, BilinearModelConfig};
 use crate::train::TrainingState;
 use crate::train::noise::NoiseConfig;
@@ -181,6 +179,18 @@ impl BilinearConfig {
         Ok(())
     }
 
+    /// TD3's settings.
+    pub fn td3(&self) -> Td3Settings {
+        Td3Settings {
+            learning_rate: self.learning_rate,
+            gamma: self.gamma,
+            tau: self.tau,
+            policy_delay: self.policy_delay,
+            target_policy_noise: self.target_policy_noise,
+            target_noise_clip: self.target_noise_clip,
+        }
+    }
+
     /// The representation's sizes for a state of `state_dim` and actions of `action_dim`.
     pub fn model(&self, state_dim: usize, action_dim: usize) -> BilinearModelConfig {
         BilinearModelConfig {
@@ -191,6 +201,12 @@ impl BilinearConfig {
             mu_hidden: self.mu_hidden.clone(),
             activation: Activation::Elu,
         }
+    }
+}
+
+impl Features for BilinearModel {
+    fn features(&self, states: Tensor<2>, actions: Tensor<2>) -> Tensor<2> {
+        BilinearModel::features(self, states, actions)
     }
 }
 
@@ -221,17 +237,10 @@ pub struct ReprLosses {
 pub struct BilinearTd3<O: BilinearObjective> {
     config: BilinearConfig,
     info: AgentInfo,
-    exploration: Exploration,
-    obs_dim: usize,
-    act_dim: usize,
-    devices: Devices,
     model: BilinearModel,
     model_ema: BilinearModel,
-    heads: ActorAndCritics<Actor, FourierCritics, Actor>,
     repr_optimizer: ModuleOptimizer,
-    replay: ReplayBuffer,
-    rng: Xoshiro256PlusPlus,
-    updates: u64,
+    core: FeatureTd3,
     objective: PhantomData<O>,
 }
 
@@ -285,36 +294,33 @@ impl<O: BilinearObjective> BilinearTd3<O> {
         networks: Option<BilinearNetworks>,
     ) -> Result<Self> {
         config.validate()?;
-        let (scaler, obs_dim, act_dim) = continuous_spaces(&info)?;
+        continuous_spaces(&info)?;
         let devices = Devices::new(device);
         let n = match networks {
             Some(n) => n,
-            None => Self::init_networks(&config, obs_dim, act_dim, &devices.autodiff),
+            None => Self::init_networks(
+                &config,
+                info.observation_space.flat_dim(),
+                info.action_space.flat_dim(),
+                &devices.autodiff,
+            ),
         };
+        let core = FeatureTd3::new(
+            &info,
+            n.actor,
+            n.critics,
+            config.buffer_size,
+            &config.action_noise,
+            config.seed,
+            devices,
+        )?;
         Ok(Self {
             model_ema: n.model_ema.valid(),
             model: n.model,
-            heads: ActorAndCritics::new(n.actor, n.critics, 1e-8),
             repr_optimizer: FusedAdam::new(1e-8).init(),
-            replay: ReplayBuffer::new(
-                config.buffer_size,
-                obs_dim,
-                act_dim,
-                config.seed.wrapping_add(1),
-            ),
-            exploration: Exploration::new(
-                scaler,
-                &config.action_noise,
-                act_dim,
-                config.seed.wrapping_add(2),
-            ),
-            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
+            core,
             config,
             info,
-            obs_dim,
-            act_dim,
-            devices,
-            updates: 0,
             objective: PhantomData,
         })
     }
@@ -336,78 +342,48 @@ impl<O: BilinearObjective> BilinearTd3<O> {
 
     /// The critics.
     pub fn critics(&self) -> &FourierCritics {
-        &self.heads.critics
+        &self.core.heads.critics
     }
 
     /// The replay buffer.
     pub fn replay(&self) -> &ReplayBuffer {
-        &self.replay
+        &self.core.replay
     }
 
     /// The actor's scaled action for one observation.
     pub fn policy(&self, observation: &[f32]) -> Result<Vec<f32>> {
-        check_observation(observation, self.obs_dim)?;
-        let x = self.devices.tensor(observation, self.obs_dim, false);
-        Ok(to_vec(self.heads.acting.forward(x)))
+        self.core.policy(observation)
     }
 
     /// `φ̄(s, a)` of the EMA representation for one observation and env action.
     pub fn features(&self, observation: &[f32], action: &[f32]) -> Result<Vec<f32>> {
-        Ok(to_vec(self.ema_features(observation, action)?))
-    }
-
-    fn ema_features(&self, observation: &[f32], action: &[f32]) -> Result<Tensor<2>> {
-        check_observation(observation, self.obs_dim)?;
-        if action.len() != self.act_dim {
-            return Err(EnvError::ActionShape {
-                expected: self.act_dim,
-                got: action.len(),
-            }
-            .into());
-        }
-        if let Some(index) = action.iter().position(|a| !a.is_finite()) {
-            return Err(EnvError::NonFiniteAction {
-                index,
-                value: action[index],
-            }
-            .into());
-        }
-        let x = self.devices.tensor(observation, self.obs_dim, false);
-        let a = self
-            .devices
-            .tensor(&self.exploration.scaler.scale(action), self.act_dim, false);
-        Ok(self.model_ema.features(x, a))
+        Ok(to_vec(self.core.features_of(
+            &self.model_ema,
+            observation,
+            action,
+        )?))
     }
 
     /// The critics' values for one observation and env action.
     pub fn q_values(&self, observation: &[f32], action: &[f32]) -> Result<Vec<f32>> {
-        let phi = self.ema_features(observation, action)?;
-        Ok(self
-            .heads
-            .critics
-            .valid()
-            .forward(phi)
-            .into_iter()
-            .flat_map(to_vec)
-            .collect())
+        self.core.q_values(&self.model_ema, observation, action)
     }
 
     /// The representation's loss on a batch (on the autodiff device): the objective, the reward
     /// error, and `objective + reward_coef · reward` to minimise.
     pub fn representation_loss(&self, batch: &ReplayBatch) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
+        let (d, n, m) = (&self.core.devices, self.core.obs_dim, self.core.act_dim);
         let phi = self.model.features(
-            self.devices.tensor(&batch.observations, self.obs_dim, true),
-            self.devices.tensor(&batch.actions, self.act_dim, true),
+            d.tensor(&batch.observations, n, true),
+            d.tensor(&batch.actions, m, true),
         );
-        let mu = self.model.next_features(self.devices.tensor(
-            &batch.next_observations,
-            self.obs_dim,
-            true,
-        ));
+        let mu = self
+            .model
+            .next_features(d.tensor(&batch.next_observations, n, true));
         let objective = O::loss(phi.clone(), mu);
         let reward = self
             .model
-            .reward_error(phi, self.devices.tensor(&batch.rewards, 1, true));
+            .reward_error(phi, d.tensor(&batch.rewards, 1, true));
         let total = objective.clone() + reward.clone().mul_scalar(self.config.reward_coef);
         (objective, reward, total)
     }
@@ -419,80 +395,28 @@ impl<O: BilinearObjective> BilinearTd3<O> {
             objective: objective.into_scalar::<f32>() as f64,
             reward: reward.into_scalar::<f32>() as f64,
         };
-        if self.heads.skips(total.clone().into_scalar::<f32>() as f64) {
-            return values;
-        }
-        let grads = GradientsParams::from_grads(total.backward(), &self.model);
-        let model = std::mem::replace(&mut self.model, self.model_ema.clone());
-        self.model = self
-            .repr_optimizer
-            .step(self.config.repr_learning_rate, model, grads);
-        let ema = std::mem::replace(&mut self.model_ema, self.model.valid());
-        self.model_ema = polyak_update(ema, &self.model, self.config.feature_tau);
+        self.core.representation_step(
+            &mut self.model,
+            &mut self.model_ema,
+            &mut self.repr_optimizer,
+            total,
+            self.config.repr_learning_rate,
+            self.config.feature_tau,
+        );
         values
     }
 
     /// TD3's step on the EMA features; returns the losses.
     pub fn actor_critic_step(&mut self, batch: &ReplayBatch) -> Vec<Loss> {
-        self.updates += 1;
-        let (b, m) = (batch.size, self.act_dim);
-        let next_obs = self
-            .devices
-            .tensor(&batch.next_observations, self.obs_dim, false);
-        let smoothing: Vec<f32> = standard_normals(&mut self.rng, b * m)
-            .into_iter()
-            .map(|e| e * self.config.target_policy_noise as f32)
-            .collect();
-        let next_action = smoothed_target_action(
-            self.heads.actor_target.forward(next_obs.clone()),
-            self.devices.tensor(&smoothing, m, false),
-            self.config.target_noise_clip,
-        );
-        let next_q = self
-            .heads
-            .critics_target
-            .forward(self.model_ema.features(next_obs, next_action));
-        let y = critic_target(
-            self.devices.tensor(&batch.rewards, 1, false),
-            self.devices.tensor(&batch.terminated, 1, false),
-            next_q,
-            self.config.gamma,
-        )
-        .autodiff();
-        let phi = self
-            .model_ema
-            .features(
-                self.devices
-                    .tensor(&batch.observations, self.obs_dim, false),
-                self.devices.tensor(&batch.actions, m, false),
-            )
-            .autodiff();
-        let critic_loss = critic_regression_loss(self.heads.critics.forward(phi), &y);
-        let critic_loss = self
-            .heads
-            .step_critics(critic_loss, self.config.learning_rate);
-        let mut losses = vec![("critic", critic_loss)];
-
-        if self.updates.is_multiple_of(self.config.policy_delay) {
-            let obs = self.devices.tensor(&batch.observations, self.obs_dim, true);
-            let frozen_model = frozen_autodiff(&self.model_ema);
-            let frozen_critics = self.heads.critics.clone().no_grad();
-            let phi = frozen_model.features(obs.clone(), self.heads.actor.forward(obs));
-            let actor_loss = frozen_critics.nets[0].forward(phi).mean().neg();
-            let actor_loss = self.heads.step_actor(actor_loss, self.config.learning_rate);
-            losses.push(("actor", actor_loss));
-            self.heads.update_targets(self.config.tau);
-        }
-        self.heads.refresh_acting();
-        losses
+        self.core.step(&self.model_ema, batch, &self.config.td3())
     }
 
     fn networks(&self) -> BilinearNetworks {
         BilinearNetworks {
             model: self.model.clone(),
             model_ema: frozen_autodiff(&self.model_ema),
-            actor: self.heads.actor.clone(),
-            critics: self.heads.critics.clone(),
+            actor: self.core.heads.actor.clone(),
+            critics: self.core.heads.critics.clone(),
         }
     }
 
@@ -519,25 +443,20 @@ impl<O: BilinearObjective> Agent for BilinearTd3<O> {
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
-        let scaled = self.policy(observation)?;
-        Ok(self.exploration.action(scaled, deterministic))
+        self.core.act(observation, deterministic)
     }
 
     fn inspect(&mut self, observation: &[f32]) -> Result<ActInfo> {
-        Ok(self.exploration.inspect(&self.policy(observation)?))
+        self.core.inspect(observation)
     }
 
     fn explore(&mut self, observation: &[f32]) -> Result<Action> {
-        if self.info.steps < self.config.learning_starts {
-            check_observation(observation, self.obs_dim)?;
-            return Ok(self.exploration.uniform(&mut self.rng));
-        }
-        self.act(observation, false)
+        self.core
+            .explore(observation, self.info.steps, self.config.learning_starts)
     }
 
     fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
-        self.exploration
-            .record(&mut self.replay, e, self.obs_dim, O::ID)?;
+        self.core.record(e, O::ID)?;
         self.info.steps += 1;
         if self.info.steps <= self.config.learning_starts {
             return Ok(Vec::new());
@@ -545,12 +464,12 @@ impl<O: BilinearObjective> Agent for BilinearTd3<O> {
         let mut losses = Vec::new();
         let mut batch = None;
         for _ in 0..self.config.repr_updates_per_step {
-            let b = self.replay.sample(self.config.batch_size);
+            let b = self.core.replay.sample(self.config.batch_size);
             let values = self.representation_step(&b);
             losses.extend([(O::LOSS, values.objective), ("reward", values.reward)]);
             batch = Some(b);
         }
-        let batch = batch.unwrap_or_else(|| self.replay.sample(self.config.batch_size));
+        let batch = batch.unwrap_or_else(|| self.core.replay.sample(self.config.batch_size));
         losses.extend(self.actor_critic_step(&batch));
         Ok(losses)
     }
@@ -570,31 +489,23 @@ impl<O: BilinearObjective> Agent for BilinearTd3<O> {
     }
 
     fn skip_non_finite_updates(&mut self) -> Result<()> {
-        self.heads.skip_non_finite = true;
+        self.core.heads.skip_non_finite = true;
         Ok(())
     }
 
     fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
         state.put_value("agent.steps", &self.info.steps);
-        state.put_value("agent.updates", &self.updates);
-        state.put_value("agent.rng", &self.rng);
         state.put_module("model", &self.model)?;
         state.put_module("model_ema", &self.model_ema)?;
         state.put_optimizer("repr_optimizer", &self.repr_optimizer)?;
-        self.exploration.save_state(state);
-        self.replay.save_state(state, "replay");
-        self.heads.save_state(state)
+        self.core.save_state(state)
     }
 
     fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
         self.info.steps = state.value("agent.steps")?;
-        self.updates = state.value("agent.updates")?;
-        self.rng = state.value("agent.rng")?;
         self.model = state.module("model", self.model.clone())?;
         self.model_ema = state.module("model_ema", self.model_ema.clone())?;
         self.repr_optimizer = state.optimizer("repr_optimizer", self.repr_optimizer.clone())?;
-        self.exploration.load_state(state)?;
-        self.replay.load_state(state, "replay")?;
-        self.heads.load_state(state)
+        self.core.load_state(state)
     }
 }

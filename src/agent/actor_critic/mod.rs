@@ -18,6 +18,8 @@
 //!   recording transitions) and [`continuous_spaces`].
 //! - [`bilinear`]: [`BilinearTd3`](bilinear::BilinearTd3), TD3 on the EMA features of a learned
 //!   factorisation `φ(s, a)ᵀ μ(s')`, which CTRL-SR and SPEDER run with their own objectives.
+//! - [`features`]: [`FeatureTd3`](features::FeatureTd3), TD3 with random-Fourier critics on the
+//!   EMA copy of any learned representation `ψ(s, a)` (Diff-SR, CTRL-SR, SPEDER).
 //! - [`deterministic`]: [`ActorCritic`], the agent on raw observations that DDPG and TD3 run,
 //!   and its [`ActorCriticConfig`].
 //!
@@ -27,6 +29,7 @@
 pub mod bilinear;
 pub mod deterministic;
 pub mod exploration;
+pub mod features;
 pub mod networks;
 pub mod td;
 

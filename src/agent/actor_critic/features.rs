@@ -1,0 +1,285 @@
+//! TD3 on learned features `ψ(s, a)`: the part Diff-SR, CTRL-SR and SPEDER share. Each agent
+//! keeps its representation, its EMA copy and its own loss; [`FeatureTd3`] holds the rest
+//! (actor, random-Fourier critics and their targets, replay, exploration, the random stream)
+//! and runs
+//!
+//! ```text
+//!   EMA copy:        ψ̄ ← (1 − τ_ψ) ψ̄ + τ_ψ ψ            (after each representation step)
+//!   critics:         Q_i(s, a) = w_i([sin, cos](W_i LayerNorm(ψ̄(s, a))))
+//!                    y = r + γ (1 − d) min_i Q_i⁻(ψ̄(s', a')),   a' = TD3's smoothed μ_ω⁻(s')
+//!   actor (delayed): min_ω −mean Q_1(ψ̄(s, μ_ω(s)))
+//! ```
+//!
+//! The critics read the EMA features off the autodiff graph, so **no critic gradient reaches
+//! the representation**; the actor reaches the action through frozen copies of `ψ̄` and the
+//! first critic.
+
+use burn::module::Module;
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::tensor::Tensor;
+use rand::SeedableRng;
+use rand::rngs::Xoshiro256PlusPlus;
+
+use super::{
+    Actor, ActorAndCritics, Exploration, FourierCritics, continuous_spaces, critic_regression_loss,
+    critic_target, smoothed_target_action,
+};
+use crate::agent::{ActInfo, AgentInfo, Experience, Loss};
+use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
+use crate::env::{Action, EnvError, standard_normals};
+use crate::error::{Result, check_observation};
+use crate::nn::{frozen_autodiff, polyak_update, to_vec};
+use crate::train::TrainingState;
+use crate::train::noise::NoiseConfig;
+
+/// A representation whose features of `(s, a)` the critics read.
+pub trait Features: Module {
+    /// `ψ(s, a)`, `[batch, d]`, for states `[batch, |s|]` and scaled actions `[batch, m]`.
+    fn features(&self, states: Tensor<2>, actions: Tensor<2>) -> Tensor<2>;
+}
+
+/// TD3's settings for [`FeatureTd3::step`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Td3Settings {
+    /// Adam step size of actor and critics.
+    pub learning_rate: f64,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Polyak τ of actor and critic targets.
+    pub tau: f64,
+    /// Actor and target updates every this many critic updates.
+    pub policy_delay: u64,
+    /// Target-policy smoothing noise σ.
+    pub target_policy_noise: f64,
+    /// Its clip.
+    pub target_noise_clip: f64,
+}
+
+/// Actor, critics on features, replay, exploration and the agent's random stream.
+pub struct FeatureTd3 {
+    /// Env bounds ↔ `[-1, 1]` and exploration noise.
+    pub exploration: Exploration,
+    /// Observation width.
+    pub obs_dim: usize,
+    /// Action width.
+    pub act_dim: usize,
+    /// The autodiff and plain devices.
+    pub devices: Devices,
+    /// Actor, critics, their targets and optimisers.
+    pub heads: ActorAndCritics<Actor, FourierCritics, Actor>,
+    /// The replay buffer.
+    pub replay: ReplayBuffer,
+    /// Warm-up actions, smoothing noise (and whatever else the agent draws).
+    pub rng: Xoshiro256PlusPlus,
+    /// TD3 updates so far.
+    pub updates: u64,
+}
+
+impl FeatureTd3 {
+    /// For `info`'s spaces (a Box observation, a bounded Box action; an `UnsupportedSpace`
+    /// error otherwise): replay seeded `seed + 1`, noise `seed + 2`, the stream `seed + 3`.
+    pub fn new(
+        info: &AgentInfo,
+        actor: Actor,
+        critics: FourierCritics,
+        buffer_size: usize,
+        noise: &NoiseConfig,
+        seed: u64,
+        devices: Devices,
+    ) -> Result<Self> {
+        let (scaler, obs_dim, act_dim) = continuous_spaces(info)?;
+        Ok(Self {
+            exploration: Exploration::new(scaler, noise, act_dim, seed.wrapping_add(2)),
+            heads: ActorAndCritics::new(actor, critics, 1e-8),
+            replay: ReplayBuffer::new(buffer_size, obs_dim, act_dim, seed.wrapping_add(1)),
+            rng: Xoshiro256PlusPlus::seed_from_u64(seed.wrapping_add(3)),
+            obs_dim,
+            act_dim,
+            devices,
+            updates: 0,
+        })
+    }
+
+    /// The actor's scaled action for one observation.
+    pub fn policy(&self, observation: &[f32]) -> Result<Vec<f32>> {
+        check_observation(observation, self.obs_dim)?;
+        let x = self.devices.tensor(observation, self.obs_dim, false);
+        Ok(to_vec(self.heads.acting.forward(x)))
+    }
+
+    /// The env action for one observation, with exploration noise unless `deterministic`.
+    pub fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
+        let scaled = self.policy(observation)?;
+        Ok(self.exploration.action(scaled, deterministic))
+    }
+
+    /// What `Agent::inspect` reports.
+    pub fn inspect(&self, observation: &[f32]) -> Result<ActInfo> {
+        Ok(self.exploration.inspect(&self.policy(observation)?))
+    }
+
+    /// Uniform actions before `learning_starts` env steps, then the noisy policy.
+    pub fn explore(
+        &mut self,
+        observation: &[f32],
+        steps: u64,
+        learning_starts: u64,
+    ) -> Result<Action> {
+        if steps < learning_starts {
+            check_observation(observation, self.obs_dim)?;
+            return Ok(self.exploration.uniform(&mut self.rng));
+        }
+        self.act(observation, false)
+    }
+
+    /// Checks and stores a transition of `algorithm`'s agent.
+    pub fn record(&mut self, e: &Experience<'_>, algorithm: &str) -> Result<()> {
+        self.exploration
+            .record(&mut self.replay, e, self.obs_dim, algorithm)
+    }
+
+    /// `ψ(s, a)` of `model` for one observation and env action (typed errors for a wrong
+    /// length or a non-finite value).
+    pub fn features_of<M: Features>(
+        &self,
+        model: &M,
+        observation: &[f32],
+        action: &[f32],
+    ) -> Result<Tensor<2>> {
+        check_observation(observation, self.obs_dim)?;
+        if action.len() != self.act_dim {
+            return Err(EnvError::ActionShape {
+                expected: self.act_dim,
+                got: action.len(),
+            }
+            .into());
+        }
+        if let Some(index) = action.iter().position(|a| !a.is_finite()) {
+            return Err(EnvError::NonFiniteAction {
+                index,
+                value: action[index],
+            }
+            .into());
+        }
+        let x = self.devices.tensor(observation, self.obs_dim, false);
+        let a = self
+            .devices
+            .tensor(&self.exploration.scaler.scale(action), self.act_dim, false);
+        Ok(model.features(x, a))
+    }
+
+    /// The critics' values on `model`'s features for one observation and env action.
+    pub fn q_values<M: Features>(
+        &self,
+        model: &M,
+        observation: &[f32],
+        action: &[f32],
+    ) -> Result<Vec<f32>> {
+        let psi = self.features_of(model, observation, action)?;
+        Ok(self
+            .heads
+            .critics
+            .valid()
+            .forward(psi)
+            .into_iter()
+            .flat_map(to_vec)
+            .collect())
+    }
+
+    /// One TD3 step on the features of `model_ema` (off the autodiff graph); returns the
+    /// losses.
+    pub fn step<M: Features>(
+        &mut self,
+        model_ema: &M,
+        batch: &ReplayBatch,
+        s: &Td3Settings,
+    ) -> Vec<Loss> {
+        self.updates += 1;
+        let (b, m) = (batch.size, self.act_dim);
+        let next_obs = self
+            .devices
+            .tensor(&batch.next_observations, self.obs_dim, false);
+        let smoothing: Vec<f32> = standard_normals(&mut self.rng, b * m)
+            .into_iter()
+            .map(|e| e * s.target_policy_noise as f32)
+            .collect();
+        let next_action = smoothed_target_action(
+            self.heads.actor_target.forward(next_obs.clone()),
+            self.devices.tensor(&smoothing, m, false),
+            s.target_noise_clip,
+        );
+        let next_q = self
+            .heads
+            .critics_target
+            .forward(model_ema.features(next_obs, next_action));
+        let y = critic_target(
+            self.devices.tensor(&batch.rewards, 1, false),
+            self.devices.tensor(&batch.terminated, 1, false),
+            next_q,
+            s.gamma,
+        )
+        .autodiff();
+        let psi = model_ema
+            .features(
+                self.devices
+                    .tensor(&batch.observations, self.obs_dim, false),
+                self.devices.tensor(&batch.actions, m, false),
+            )
+            .autodiff();
+        let critic_loss = critic_regression_loss(self.heads.critics.forward(psi), &y);
+        let critic_loss = self.heads.step_critics(critic_loss, s.learning_rate);
+        let mut losses = vec![("critic", critic_loss)];
+
+        if self.updates.is_multiple_of(s.policy_delay) {
+            let obs = self.devices.tensor(&batch.observations, self.obs_dim, true);
+            let frozen_model = frozen_autodiff(model_ema);
+            let frozen_critics = self.heads.critics.clone().no_grad();
+            let psi = frozen_model.features(obs.clone(), self.heads.actor.forward(obs));
+            let actor_loss = frozen_critics.nets[0].forward(psi).mean().neg();
+            let actor_loss = self.heads.step_actor(actor_loss, s.learning_rate);
+            losses.push(("actor", actor_loss));
+            self.heads.update_targets(s.tau);
+        }
+        self.heads.refresh_acting();
+        losses
+    }
+
+    /// One Adam step of `model` on `loss` (unless it is not finite and skipping is on), then
+    /// the EMA `ema ← (1 − tau) ema + tau model`.
+    pub fn representation_step<M: Module>(
+        &self,
+        model: &mut M,
+        ema: &mut M,
+        optimizer: &mut ModuleOptimizer,
+        loss: Tensor<1>,
+        learning_rate: f64,
+        tau: f64,
+    ) {
+        if self.heads.skips(loss.clone().into_scalar::<f32>() as f64) {
+            return;
+        }
+        let grads = GradientsParams::from_grads(loss.backward(), model);
+        let owned = std::mem::replace(model, ema.clone());
+        *model = optimizer.step(learning_rate, owned, grads);
+        let old = std::mem::replace(ema, model.valid());
+        *ema = polyak_update(old, model, tau);
+    }
+
+    /// Adds the TD3 counter, the random stream, exploration noise, replay and the heads.
+    pub fn save_state(&self, state: &mut TrainingState) -> Result<()> {
+        state.put_value("agent.updates", &self.updates);
+        state.put_value("agent.rng", &self.rng);
+        self.exploration.save_state(state);
+        self.replay.save_state(state, "replay");
+        self.heads.save_state(state)
+    }
+
+    /// Restores what [`save_state`](Self::save_state) wrote.
+    pub fn load_state(&mut self, state: &TrainingState) -> Result<()> {
+        self.updates = state.value("agent.updates")?;
+        self.rng = state.value("agent.rng")?;
+        self.exploration.load_state(state)?;
+        self.replay.load_state(state, "replay")?;
+        self.heads.load_state(state)
+    }
+}
