@@ -164,3 +164,15 @@ pub fn round_trips_and_repeats<O: BilinearObjective, Other: BilinearObjective>(d
         "a batch of one has no negatives"
     );
 }
+
+/// The shipped `models/<id>-Pendulum-v1.safetensors` reaches −200 over 10 fresh episodes.
+pub fn shipped_model_swings_up_the_pendulum<O: BilinearObjective>() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("models")
+        .join(format!("{}-Pendulum-v1.safetensors", O::ID));
+    let device = cinder::config::Backend::Flex.device();
+    let mut agent = BilinearTd3::<O>::load(&path, &device).unwrap();
+    let mut env = make("Pendulum-v1").unwrap();
+    let result = cinder::train::evaluate(&mut agent, env.as_mut(), 10, 0, true).unwrap();
+    assert!(result.mean >= -200.0, "{}", result.mean);
+}
