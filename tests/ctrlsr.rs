@@ -90,3 +90,8 @@ fn representation_steps_leave_the_critics_alone_and_td3_steps_leave_phi_alone() 
 fn checkpoints_round_trip_and_seeds_repeat() {
     bilinear::round_trips_and_repeats::<InfoNce, Spectral>(&Backend::Flex.device());
 }
+
+#[test]
+fn the_shipped_model_swings_up_the_pendulum() {
+    bilinear::shipped_model_swings_up_the_pendulum::<InfoNce>();
+}
