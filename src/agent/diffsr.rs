@@ -32,7 +32,7 @@ use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 pub use super::actor_critic::FourierCritics;
-use super::actor_critic::features::{FeatureTd3, Features, Td3Settings};
+use super::actor_critic::features::{FeatureTd3, Features, HeadSizes, Td3Settings};
 use super::actor_critic::{Actor, continuous_spaces};
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
@@ -40,7 +40,7 @@ use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, positive, widths};
 use crate::env::{Action, Env, standard_normals};
 use crate::error::Result;
-use crate::nn::{Activation, FusedAdam, MlpConfig, frozen_autodiff, to_vec};
+use crate::nn::{Activation, FusedAdam, frozen_autodiff, to_vec};
 use crate::repr::score::{NoiseSchedule, ScoreBatch, ScoreModel, ScoreModelConfig, level_features};
 use crate::train::TrainingState;
 use crate::train::noise::NoiseConfig;
@@ -271,18 +271,15 @@ impl DiffSr {
     ) -> DiffSrNetworks {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
         let model = ScoreModel::new(&config.score_model(obs_dim, act_dim), &mut rng, device);
-        let actor = Actor {
-            net: MlpConfig::new(obs_dim, &config.actor_arch, act_dim, Activation::Relu)
-                .init(&mut rng, device),
-        };
-        let critics = FourierCritics::init(
-            2,
-            config.feature_dim,
-            config.critic_fourier,
-            &config.critic_hidden,
-            &mut rng,
-            device,
-        );
+        let (actor, critics) = HeadSizes {
+            obs_dim,
+            act_dim,
+            actor_arch: &config.actor_arch,
+            feature_dim: config.feature_dim,
+            critic_fourier: config.critic_fourier,
+            critic_hidden: &config.critic_hidden,
+        }
+        .init(&mut rng, device);
         DiffSrNetworks {
             model_ema: model.clone(),
             model,

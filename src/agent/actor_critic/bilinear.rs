@@ -28,7 +28,7 @@ use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
-use super::features::{FeatureTd3, Features, Td3Settings};
+use super::features::{FeatureTd3, Features, HeadSizes, Td3Settings};
 use super::{Actor, FourierCritics, continuous_spaces};
 use crate::agent::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
@@ -36,7 +36,7 @@ use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, positive, widths};
 use crate::env::{Action, Env};
 use crate::error::Result;
-use crate::nn::{Activation, FusedAdam, MlpConfig, frozen_autodiff, to_vec};
+use crate::nn::{Activation, FusedAdam, frozen_autodiff, to_vec};
 use crate::repr::bilinear::{BilinearModel, BilinearModelConfig};
 use crate::train::TrainingState;
 use crate::train::noise::NoiseConfig;
@@ -267,18 +267,15 @@ impl<O: BilinearObjective> BilinearTd3<O> {
     ) -> BilinearNetworks {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
         let model = BilinearModel::new(&config.model(obs_dim, act_dim), &mut rng, device);
-        let actor = Actor {
-            net: MlpConfig::new(obs_dim, &config.actor_arch, act_dim, Activation::Relu)
-                .init(&mut rng, device),
-        };
-        let critics = FourierCritics::init(
-            2,
-            config.feature_dim,
-            config.critic_fourier,
-            &config.critic_hidden,
-            &mut rng,
-            device,
-        );
+        let (actor, critics) = HeadSizes {
+            obs_dim,
+            act_dim,
+            actor_arch: &config.actor_arch,
+            feature_dim: config.feature_dim,
+            critic_fourier: config.critic_fourier,
+            critic_hidden: &config.critic_hidden,
+        }
+        .init(&mut rng, device);
         BilinearNetworks {
             model_ema: model.clone(),
             model,

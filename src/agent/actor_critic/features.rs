@@ -16,9 +16,9 @@
 
 use burn::module::Module;
 use burn::optim::{GradientsParams, ModuleOptimizer};
-use burn::tensor::Tensor;
-use rand::SeedableRng;
+use burn::tensor::{Device, Tensor};
 use rand::rngs::Xoshiro256PlusPlus;
+use rand::{Rng, SeedableRng};
 
 use super::{
     Actor, ActorAndCritics, Exploration, FourierCritics, continuous_spaces, critic_regression_loss,
@@ -28,7 +28,7 @@ use crate::agent::{ActInfo, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
 use crate::env::{Action, EnvError, standard_normals};
 use crate::error::{Result, check_observation};
-use crate::nn::{frozen_autodiff, polyak_update, to_vec};
+use crate::nn::{Activation, MlpConfig, frozen_autodiff, polyak_update, to_vec};
 use crate::train::TrainingState;
 use crate::train::noise::NoiseConfig;
 
@@ -53,6 +53,48 @@ pub struct Td3Settings {
     pub target_policy_noise: f64,
     /// Its clip.
     pub target_noise_clip: f64,
+}
+
+/// Sizes of the actor `|s| → actor_arch → m` (ReLU) and the two random-Fourier critics on
+/// `d` features.
+#[derive(Clone, Copy, Debug)]
+pub struct HeadSizes<'a> {
+    /// Observation width `|s|`.
+    pub obs_dim: usize,
+    /// Action width `m`.
+    pub act_dim: usize,
+    /// Hidden widths of the actor.
+    pub actor_arch: &'a [usize],
+    /// Feature dimension `d`.
+    pub feature_dim: usize,
+    /// Fourier width of each critic.
+    pub critic_fourier: usize,
+    /// Hidden widths of each critic's head.
+    pub critic_hidden: &'a [usize],
+}
+
+impl HeadSizes<'_> {
+    /// The actor, then the two critics, drawn in turn from `rng`.
+    pub fn init(&self, rng: &mut impl Rng, device: &Device) -> (Actor, FourierCritics) {
+        let actor = Actor {
+            net: MlpConfig::new(
+                self.obs_dim,
+                self.actor_arch,
+                self.act_dim,
+                Activation::Relu,
+            )
+            .init(rng, device),
+        };
+        let critics = FourierCritics::init(
+            2,
+            self.feature_dim,
+            self.critic_fourier,
+            self.critic_hidden,
+            rng,
+            device,
+        );
+        (actor, critics)
+    }
 }
 
 /// Actor, critics on features, replay, exploration and the agent's random stream.
