@@ -1,0 +1,512 @@
+//! TD3 on a learned factored representation `T(s' | s, a) = φ(s, a)ᵀ μ(s')`
+//! ([`repr::bilinear`](crate::repr::bilinear)): the agent CTRL-SR and SPEDER share, which differ
+//! only in the [`BilinearObjective`] that fits `φ, μ` (see [`ctrlsr`](crate::agent::ctrlsr) and
+//! [`speder`](crate::agent::speder) for their equations).
+//!
+//! Each env step after the warm-up:
+//!
+//! ```text
+//!   representation:  min_{φ,μ,θ_r}  L_obj(Φ, M) + c_r · mean (φ(s,a)ᵀθ_r − r)²     (replay batch)
+//!   EMA copy:        φ̄ ← (1 − τ_φ) φ̄ + τ_φ φ
+//!   critics:         Q_i(s, a) = w_i([sin, cos](W_i LayerNorm(φ̄(s, a))))
+//!                    y = r + γ (1 − d) min_i Q_i⁻(φ̄(s', a')),   a' = TD3's smoothed μ_ω⁻(s')
+//!   actor (delayed): min_ω −mean Q_1(φ̄(s, μ_ω(s)))
+//! ```
+//!
+//! As for Diff-SR (the TD3 part is [`FeatureTd3`], which both run): the critics read the **EMA**
+//! features `φ̄`, which follow the online `φ` (never a frozen copy), and **no critic or actor
+//! gradient reaches `φ`** — it learns from its own objective and the reward head only. The actor
+//! reaches the action through frozen copies of `φ̄` and the first critic.
+
+use std::marker::PhantomData;
+use std::path::Path;
+
+use burn::module::Module;
+use burn::optim::ModuleOptimizer;
+use burn::tensor::{Device, Tensor};
+use rand::SeedableRng;
+use rand::rngs::Xoshiro256PlusPlus;
+use serde::{Deserialize, Serialize};
+
+use super::features::{FeatureTd3, Features, HeadSizes, Td3Settings};
+use super::{Actor, FourierCritics, continuous_spaces};
+use crate::agent::{ActInfo, Agent, AgentInfo, Experience, Loss};
+use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
+use crate::checkpoint::{self, Checkpoint, Layout};
+use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, positive, widths};
+use crate::env::{Action, Env};
+use crate::error::Result;
+use crate::nn::{Activation, FusedAdam, first_non_finite, frozen_autodiff, to_vec};
+use crate::repr::bilinear::{BilinearModel, BilinearModelConfig};
+use crate::train::TrainingState;
+use crate::train::noise::NoiseConfig;
+
+/// The loss that fits `φ` and `μ` on a batch: what distinguishes CTRL-SR from SPEDER.
+pub trait BilinearObjective: Send + Sync + 'static {
+    /// Algorithm id (CLI, checkpoints, presets).
+    const ID: &'static str;
+    /// Name of the objective's value in the metrics.
+    const LOSS: &'static str;
+    /// The objective (`[1]`, to minimise) for `Φ = [φ(s_i, a_i)]` and `M = [μ(s'_i)]`
+    /// (`[B, d]` each, row `i` one transition).
+    fn loss(phi: Tensor<2>, mu: Tensor<2>) -> Tensor<1>;
+}
+
+/// Hyperparameters of CTRL-SR and SPEDER. The defaults are the Pendulum-v1 presets' values.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BilinearConfig {
+    /// Seed of every random stream.
+    pub seed: u64,
+    /// Feature dimension d of `φ` and `μ`.
+    pub feature_dim: usize,
+    /// Hidden widths of the `φ(s, a)` network.
+    pub phi_hidden: Vec<usize>,
+    /// Hidden widths of the `μ(s')` network.
+    pub mu_hidden: Vec<usize>,
+    /// Weight `c_r` of the reward error in the representation loss.
+    pub reward_coef: f64,
+    /// Adam step size of the representation.
+    pub repr_learning_rate: f64,
+    /// Representation steps per env step.
+    pub repr_updates_per_step: usize,
+    /// EMA coefficient `τ_φ` of the feature copy the critics read.
+    pub feature_tau: f64,
+    /// Fourier width of each critic (`W ∈ R^{fourier × d}`).
+    pub critic_fourier: usize,
+    /// Hidden widths of each critic's head `w` after the Fourier features (`[]`: linear).
+    pub critic_hidden: Vec<usize>,
+    /// Adam step size of actor and critics.
+    pub learning_rate: f64,
+    /// Hidden widths of the actor.
+    pub actor_arch: Vec<usize>,
+    /// Replay capacity.
+    pub buffer_size: usize,
+    /// Uniform-random steps before learning.
+    pub learning_starts: u64,
+    /// Minibatch size (also the number of in-batch samples of the objectives; at least 2).
+    pub batch_size: usize,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Polyak τ of actor and critic targets.
+    pub tau: f64,
+    /// Actor and target updates every this many critic updates.
+    pub policy_delay: u64,
+    /// Target-policy smoothing noise σ.
+    pub target_policy_noise: f64,
+    /// Its clip.
+    pub target_noise_clip: f64,
+    /// Exploration noise.
+    pub action_noise: NoiseConfig,
+}
+
+impl Default for BilinearConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            feature_dim: 64,
+            phi_hidden: vec![128, 128],
+            mu_hidden: vec![128, 128],
+            reward_coef: 0.1,
+            repr_learning_rate: 3e-4,
+            repr_updates_per_step: 1,
+            feature_tau: 0.005,
+            critic_fourier: 128,
+            critic_hidden: vec![128],
+            learning_rate: 1e-3,
+            actor_arch: vec![256, 256],
+            buffer_size: 1_000_000,
+            learning_starts: 5_000,
+            batch_size: 256,
+            gamma: 0.98,
+            tau: 0.005,
+            policy_delay: 2,
+            target_policy_noise: 0.2,
+            target_noise_clip: 0.5,
+            action_noise: NoiseConfig::Gaussian { sigma: 0.1 },
+        }
+    }
+}
+
+impl BilinearConfig {
+    /// The `[agent]` table of the embedded preset `<algo>-<env>` (`algo`: `ctrlsr` or `speder`).
+    pub fn from_preset(algo: &str, env: &str) -> Result<Self> {
+        Ok(Preset::embedded(algo, env)?.agent_config()?)
+    }
+
+    /// Checks value ranges.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        for (field, v) in [
+            ("feature_dim", self.feature_dim),
+            ("critic_fourier", self.critic_fourier),
+        ] {
+            widths(field, &[v])?;
+        }
+        widths("phi_hidden", &self.phi_hidden)?;
+        widths("mu_hidden", &self.mu_hidden)?;
+        widths("critic_hidden", &self.critic_hidden)?;
+        widths("actor_arch", &self.actor_arch)?;
+        positive("buffer_size", self.buffer_size as f64)?;
+        buffer_size(self.buffer_size, 1, self.batch_size)?;
+        if self.batch_size < 2 {
+            return Err(ConfigError::Invalid {
+                field: "batch_size".into(),
+                message: format!(
+                    "{} is too small: the objective needs another row's next state (at least 2)",
+                    self.batch_size
+                ),
+            });
+        }
+        positive("policy_delay", self.policy_delay as f64)?;
+        positive("learning_rate", self.learning_rate)?;
+        positive("repr_learning_rate", self.repr_learning_rate)?;
+        in_range("gamma", self.gamma, 0.0, 1.0)?;
+        fraction("tau", self.tau)?;
+        fraction("feature_tau", self.feature_tau)?;
+        in_range("reward_coef", self.reward_coef, 0.0, f64::INFINITY)?;
+        in_range(
+            "target_policy_noise",
+            self.target_policy_noise,
+            0.0,
+            f64::INFINITY,
+        )?;
+        in_range(
+            "target_noise_clip",
+            self.target_noise_clip,
+            0.0,
+            f64::INFINITY,
+        )?;
+        Ok(())
+    }
+
+    /// TD3's settings.
+    pub fn td3(&self) -> Td3Settings {
+        Td3Settings {
+            learning_rate: self.learning_rate,
+            gamma: self.gamma,
+            tau: self.tau,
+            policy_delay: self.policy_delay,
+            target_policy_noise: self.target_policy_noise,
+            target_noise_clip: self.target_noise_clip,
+        }
+    }
+
+    /// The representation's sizes for a state of `state_dim` and actions of `action_dim`.
+    pub fn model(&self, state_dim: usize, action_dim: usize) -> BilinearModelConfig {
+        BilinearModelConfig {
+            state_dim,
+            action_dim,
+            feature_dim: self.feature_dim,
+            phi_hidden: self.phi_hidden.clone(),
+            mu_hidden: self.mu_hidden.clone(),
+            activation: Activation::Elu,
+        }
+    }
+}
+
+impl Features for BilinearModel {
+    fn features(&self, states: Tensor<2>, actions: Tensor<2>) -> Tensor<2> {
+        BilinearModel::features(self, states, actions)
+    }
+}
+
+/// The networks a CTRL-SR or SPEDER checkpoint holds.
+#[derive(Module, Debug)]
+pub struct BilinearNetworks {
+    /// The representation `φ, μ, θ_r`.
+    pub model: BilinearModel,
+    /// Its EMA copy, which the actor and critics read.
+    pub model_ema: BilinearModel,
+    /// The actor on the state.
+    pub actor: Actor,
+    /// The critics on `φ̄(s, a)`.
+    pub critics: FourierCritics,
+}
+
+/// The values of one representation step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReprLosses {
+    /// The objective `L_obj(Φ, M)`.
+    pub objective: f64,
+    /// The reward head's mean squared error.
+    pub reward: f64,
+}
+
+/// TD3 on the features of a [`BilinearModel`] fitted by the objective `O`, for a Box
+/// observation and a bounded Box action space.
+pub struct BilinearTd3<O: BilinearObjective> {
+    config: BilinearConfig,
+    info: AgentInfo,
+    model: BilinearModel,
+    model_ema: BilinearModel,
+    repr_optimizer: ModuleOptimizer,
+    core: FeatureTd3,
+    objective: PhantomData<O>,
+}
+
+impl<O: BilinearObjective> BilinearTd3<O> {
+    /// Algorithm id.
+    pub const ID: &'static str = O::ID;
+
+    /// The `[agent]` table of the embedded preset `<id>-<env>` (`CtrlSr::preset("Pendulum-v1")`).
+    pub fn preset(env: &str) -> Result<BilinearConfig> {
+        BilinearConfig::from_preset(O::ID, env)
+    }
+
+    /// A fresh agent for `env`.
+    pub fn new(config: BilinearConfig, env: &dyn Env, device: &Device) -> Result<Self> {
+        let info = AgentInfo::new(O::ID, env, config.seed);
+        Self::build(config, info, device, None)
+    }
+
+    fn init_networks(
+        config: &BilinearConfig,
+        obs_dim: usize,
+        act_dim: usize,
+        device: &Device,
+    ) -> BilinearNetworks {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
+        let model = BilinearModel::new(&config.model(obs_dim, act_dim), &mut rng, device);
+        let (actor, critics) = HeadSizes {
+            obs_dim,
+            act_dim,
+            actor_arch: &config.actor_arch,
+            feature_dim: config.feature_dim,
+            critic_fourier: config.critic_fourier,
+            critic_hidden: &config.critic_hidden,
+        }
+        .init(&mut rng, device);
+        BilinearNetworks {
+            model_ema: model.clone(),
+            model,
+            actor,
+            critics,
+        }
+    }
+
+    fn build(
+        config: BilinearConfig,
+        info: AgentInfo,
+        device: &Device,
+        networks: Option<BilinearNetworks>,
+    ) -> Result<Self> {
+        config.validate()?;
+        continuous_spaces(&info)?;
+        let devices = Devices::new(device);
+        let n = match networks {
+            Some(n) => n,
+            None => Self::init_networks(
+                &config,
+                info.observation_space.flat_dim(),
+                info.action_space.flat_dim(),
+                &devices.autodiff,
+            ),
+        };
+        let core = FeatureTd3::new(
+            &info,
+            n.actor,
+            n.critics,
+            config.buffer_size,
+            &config.action_noise,
+            config.seed,
+            devices,
+        )?;
+        Ok(Self {
+            model_ema: n.model_ema.valid(),
+            model: n.model,
+            repr_optimizer: FusedAdam::new(1e-8).init(),
+            core,
+            config,
+            info,
+            objective: PhantomData,
+        })
+    }
+
+    /// The config.
+    pub fn config(&self) -> &BilinearConfig {
+        &self.config
+    }
+
+    /// The representation being trained.
+    pub fn model(&self) -> &BilinearModel {
+        &self.model
+    }
+
+    /// Its EMA copy, which the critics and the actor's loss read.
+    pub fn model_ema(&self) -> &BilinearModel {
+        &self.model_ema
+    }
+
+    /// The critics.
+    pub fn critics(&self) -> &FourierCritics {
+        &self.core.heads.critics
+    }
+
+    /// The replay buffer.
+    pub fn replay(&self) -> &ReplayBuffer {
+        &self.core.replay
+    }
+
+    /// The actor's scaled action for one observation.
+    pub fn policy(&self, observation: &[f32]) -> Result<Vec<f32>> {
+        self.core.policy(observation)
+    }
+
+    /// `φ̄(s, a)` of the EMA representation for one observation and env action.
+    pub fn features(&self, observation: &[f32], action: &[f32]) -> Result<Vec<f32>> {
+        Ok(to_vec(self.core.features_of(
+            &self.model_ema,
+            observation,
+            action,
+        )?))
+    }
+
+    /// The critics' values for one observation and env action.
+    pub fn q_values(&self, observation: &[f32], action: &[f32]) -> Result<Vec<f32>> {
+        self.core.q_values(&self.model_ema, observation, action)
+    }
+
+    /// The representation's loss on a batch (on the autodiff device): the objective, the reward
+    /// error, and `objective + reward_coef · reward` to minimise.
+    pub fn representation_loss(&self, batch: &ReplayBatch) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
+        let (d, n, m) = (&self.core.devices, self.core.obs_dim, self.core.act_dim);
+        let phi = self.model.features(
+            d.tensor(&batch.observations, n, true),
+            d.tensor(&batch.actions, m, true),
+        );
+        let mu = self
+            .model
+            .next_features(d.tensor(&batch.next_observations, n, true));
+        let objective = O::loss(phi.clone(), mu);
+        let reward = self
+            .model
+            .reward_error(phi, d.tensor(&batch.rewards, 1, true));
+        let total = objective.clone() + reward.clone().mul_scalar(self.config.reward_coef);
+        (objective, reward, total)
+    }
+
+    /// One Adam step of the representation on a batch, then the EMA update of its copy.
+    pub fn representation_step(&mut self, batch: &ReplayBatch) -> ReprLosses {
+        let (objective, reward, total) = self.representation_loss(batch);
+        let values = ReprLosses {
+            objective: objective.into_scalar::<f32>() as f64,
+            reward: reward.into_scalar::<f32>() as f64,
+        };
+        self.core.representation_step(
+            &mut self.model,
+            &mut self.model_ema,
+            &mut self.repr_optimizer,
+            total,
+            self.config.repr_learning_rate,
+            self.config.feature_tau,
+        );
+        values
+    }
+
+    /// TD3's step on the EMA features; returns the losses.
+    pub fn actor_critic_step(&mut self, batch: &ReplayBatch) -> Vec<Loss> {
+        self.core.step(&self.model_ema, batch, &self.config.td3())
+    }
+
+    fn networks(&self) -> BilinearNetworks {
+        BilinearNetworks {
+            model: self.model.clone(),
+            model_ema: frozen_autodiff(&self.model_ema),
+            actor: self.core.heads.actor.clone(),
+            critics: self.core.heads.critics.clone(),
+        }
+    }
+
+    /// Rebuilds a saved agent (a file of another algorithm is an error).
+    pub fn load(path: &Path, device: &Device) -> Result<Self> {
+        let ckpt = Checkpoint::read(path)?;
+        let (info, config): (AgentInfo, BilinearConfig) = AgentInfo::read(&ckpt, O::ID)?;
+        config.validate()?;
+        let autodiff = device.clone().inner().autodiff();
+        let skeleton = Self::init_networks(
+            &config,
+            info.observation_space.flat_dim(),
+            info.action_space.flat_dim(),
+            &autodiff,
+        );
+        let networks = ckpt.load_into(skeleton)?;
+        Self::build(config, info, device, Some(networks))
+    }
+}
+
+impl<O: BilinearObjective> Agent for BilinearTd3<O> {
+    fn info(&self) -> &AgentInfo {
+        &self.info
+    }
+
+    fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
+        self.core.act(observation, deterministic)
+    }
+
+    fn inspect(&mut self, observation: &[f32]) -> Result<ActInfo> {
+        self.core.inspect(observation)
+    }
+
+    fn explore(&mut self, observation: &[f32]) -> Result<Action> {
+        self.core
+            .explore(observation, self.info.steps, self.config.learning_starts)
+    }
+
+    fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
+        self.core.record(e, O::ID)?;
+        self.info.steps += 1;
+        if self.info.steps <= self.config.learning_starts {
+            return Ok(Vec::new());
+        }
+        let mut losses = Vec::new();
+        let mut batch = None;
+        for _ in 0..self.config.repr_updates_per_step {
+            let b = self.core.replay.sample(self.config.batch_size);
+            let values = self.representation_step(&b);
+            losses.extend([(O::LOSS, values.objective), ("reward", values.reward)]);
+            batch = Some(b);
+        }
+        let batch = batch.unwrap_or_else(|| self.core.replay.sample(self.config.batch_size));
+        losses.extend(self.actor_critic_step(&batch));
+        Ok(losses)
+    }
+
+    fn loss_names(&self) -> Vec<&'static str> {
+        vec![O::LOSS, "reward", "critic", "actor"]
+    }
+
+    fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
+        let metadata = self.info.metadata(&self.config);
+        Ok(checkpoint::write(
+            &self.networks(),
+            &metadata,
+            path,
+            layout,
+        )?)
+    }
+
+    fn non_finite_parameter(&self) -> Option<String> {
+        first_non_finite(&self.networks())
+    }
+
+    fn skip_non_finite_updates(&mut self) -> Result<()> {
+        self.core.heads.skip_non_finite = true;
+        Ok(())
+    }
+
+    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
+        state.put_value("agent.steps", &self.info.steps);
+        state.put_module("model", &self.model)?;
+        state.put_module("model_ema", &self.model_ema)?;
+        state.put_optimizer("repr_optimizer", &self.repr_optimizer)?;
+        self.core.save_state(state)
+    }
+
+    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
+        self.info.steps = state.value("agent.steps")?;
+        self.model = state.module("model", self.model.clone())?;
+        self.model_ema = state.module("model_ema", self.model_ema.clone())?;
+        self.repr_optimizer = state.optimizer("repr_optimizer", self.repr_optimizer.clone())?;
+        self.core.load_state(state)
+    }
+}
