@@ -4,7 +4,10 @@
 //! The loop: act (exploring) → step the env → hand the transition to the agent, which stores
 //! it and updates when its schedule says so → on episode end log the return and reset → every
 //! `eval_freq` steps run a deterministic evaluation on a separate env instance. Metrics go to
-//! `metrics.csv` in the run directory, with the final checkpoint beside it.
+//! `metrics.csv` in the run directory, with the final checkpoint beside it. Offline learners
+//! ([`Agent::learns_offline`]: behaviour cloning, LQR) run fit rounds instead of env steps, with
+//! the same metrics, evaluations and checkpoints; [`actor_learner`] runs REINFORCE with actor
+//! threads, IMPALA-style.
 
 pub mod actor_learner;
 mod metrics;
