@@ -213,8 +213,8 @@ enum BenchCommand {
         #[arg(long, default_value_t = 300)]
         steps: usize,
     },
-    /// Milliseconds per learning step of the off-policy presets (TD3, μLV-Rep, Diff-SR), in
-    /// one run so they compare as ratios.
+    /// Milliseconds per learning step of the off-policy presets (TD3, SAC, μLV-Rep, Diff-SR,
+    /// CTRL-SR, SPEDER), in one run so they compare as ratios.
     Updates {
         /// Timed steps per agent (after a 1,000-step warm-up).
         #[arg(long, default_value_t = 500)]
@@ -639,6 +639,8 @@ fn run(command: Command) -> Result<ExitCode, Error> {
                     ("sac-Pendulum-v1", toml::Table::new()),
                     ("mulvrep-PendulumNoVel-v1", toml::Table::new()),
                     ("diffsr-Pendulum-v1", toml::Table::new()),
+                    ("ctrlsr-Pendulum-v1", toml::Table::new()),
+                    ("speder-Pendulum-v1", toml::Table::new()),
                     ("diffsr-Pendulum-v1", diffsr_large),
                 ];
                 for (name, overrides) in cases {
