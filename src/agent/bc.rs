@@ -239,14 +239,7 @@ impl Bc {
         policy: Option<Policy>,
     ) -> Result<Self> {
         config.validate()?;
-        if let Some((low, high)) = info.action_space.bounds()
-            && low.iter().chain(high).any(|v| !v.is_finite())
-        {
-            return Err(Error::UnsupportedSpace {
-                algorithm: Self::ID.into(),
-                what: "an unbounded Box action space".into(),
-            });
-        }
+        Policy::check_action_space(Self::ID, &info.action_space)?;
         let encoder = ObservationEncoder::new(&info.observation_space);
         let devices = Devices::new(device);
         let policy = match policy {

@@ -40,7 +40,7 @@ use crate::buffer::{Devices, Episode, EpisodeBuffer, EpisodeStep, gae, reward_to
 use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, in_range, positive, widths};
 use crate::env::{Action, Env, Space};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::estimate::{VTrace, vtrace};
 use crate::nn::{
     Activation, FusedAdam, Mlp, MlpConfig, Policy, clip_grad_norm, first_non_finite, to_vec,
@@ -234,12 +234,7 @@ impl ActorPolicy {
     ) -> Result<(Vec<f32>, f64, Action)> {
         let x = self.encoder.encode_one(observation)?;
         let x = self.devices.tensor(&x, self.encoder.dim(), false);
-        let out = to_vec(self.policy.output(x));
-        let log_std = self.policy.log_std(self.clamp);
-        let sample = self
-            .policy
-            .choose(out.clone(), log_std.as_deref(), false, rng);
-        let log_prob = self.policy.log_prob_of(&out, log_std.as_deref(), &sample);
+        let (sample, log_prob) = self.policy.sample_with_log_prob(x, self.clamp, rng);
         let action = self.action_space.clip(&sample);
         Ok((sample, log_prob, action))
     }
@@ -307,14 +302,7 @@ impl Reinforce {
         networks: Option<ReinforceNetworks>,
     ) -> Result<Self> {
         config.validate()?;
-        if let Some((low, high)) = info.action_space.bounds()
-            && low.iter().chain(high).any(|v| !v.is_finite())
-        {
-            return Err(Error::UnsupportedSpace {
-                algorithm: Self::ID.into(),
-                what: "an unbounded Box action space".into(),
-            });
-        }
+        Policy::check_action_space(Self::ID, &info.action_space)?;
         let encoder = ObservationEncoder::new(&info.observation_space);
         let devices = Devices::new(device);
         let networks = match networks {
@@ -633,10 +621,8 @@ impl Agent for Reinforce {
         let actor = self.stale.front().unwrap_or(&self.acting);
         let x = self.encoder.encode_one(observation)?;
         let x = self.devices.tensor(&x, self.encoder.dim(), false);
-        let out = to_vec(actor.output(x));
-        let log_std = actor.log_std((self.config.log_std_min, self.config.log_std_max));
-        let a = actor.choose(out.clone(), log_std.as_deref(), false, &mut self.rng);
-        let log_prob = actor.log_prob_of(&out, log_std.as_deref(), &a);
+        let clamp = (self.config.log_std_min, self.config.log_std_max);
+        let (a, log_prob) = actor.sample_with_log_prob(x, clamp, &mut self.rng);
         self.pending = Some((a.clone(), log_prob));
         Ok(self.clip_to_space(&a))
     }

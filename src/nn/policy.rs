@@ -183,6 +183,36 @@ impl Policy {
         }
     }
 
+    /// A sample (unclipped) for one encoded observation `x` (`[1, n]`) with its log-probability
+    /// under this policy, `log σ` clamped to `clamp`: what an actor records for an off-policy
+    /// learner.
+    pub fn sample_with_log_prob(
+        &self,
+        x: Tensor<2>,
+        clamp: (f64, f64),
+        rng: &mut impl Rng,
+    ) -> (Vec<f32>, f64) {
+        let out = to_vec(self.output(x));
+        let log_std = self.log_std(clamp);
+        let sample = self.choose(out.clone(), log_std.as_deref(), false, rng);
+        let log_prob = self.log_prob_of(&out, log_std.as_deref(), &sample);
+        (sample, log_prob)
+    }
+
+    /// Refuses an action space these policies cannot act in: a Box with an infinite bound
+    /// (its samples are clipped to the bounds).
+    pub fn check_action_space(algorithm: &str, action_space: &Space) -> crate::Result<()> {
+        if let Some((low, high)) = action_space.bounds()
+            && low.iter().chain(high).any(|v| !v.is_finite())
+        {
+            return Err(crate::Error::UnsupportedSpace {
+                algorithm: algorithm.into(),
+                what: "an unbounded Box action space".into(),
+            });
+        }
+        Ok(())
+    }
+
     /// `log π(u | x)` on the host, from one observation's [`output`](Policy::output) and the
     /// flat action `u` (`[index]` for Categorical).
     pub fn log_prob_of(&self, output: &[f32], log_std: Option<&[f32]>, action: &[f32]) -> f64 {
