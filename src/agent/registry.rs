@@ -8,7 +8,7 @@ use super::{
     ActorCritic, ActorCriticConfig, Agent, Bc, BcConfig, CtrlSr, CtrlSrConfig, Ddpg, DiffSr,
     DiffSrConfig, Dqn, DqnConfig, Lqr, LqrConfig, MuLvRep, MuLvRepConfig, MuLvRepDiscrete, Powr,
     PowrConfig, QLearning, QLearningConfig, RandomAgent, RandomConfig, Reinforce, ReinforceConfig,
-    Sac, SacConfig, Speder, SpederConfig, Td3, ddpg, td3,
+    Sac, SacConfig, Spede, SpedeConfig, Speder, SpederConfig, Td3, ddpg, td3,
 };
 use crate::checkpoint::Checkpoint;
 use crate::config::{ConfigError, Preset, merge_onto, parse_table};
@@ -29,6 +29,7 @@ pub const ALGORITHMS: &[&str] = &[
     RandomAgent::ID,
     Reinforce::ID,
     Sac::ID,
+    Spede::ID,
     Speder::ID,
     Td3::ID,
 ];
@@ -134,6 +135,11 @@ pub fn build(
             config.seed = seeded(config.seed);
             Ok(Box::new(CtrlSr::new(config, env, device)?))
         }
+        Spede::ID => {
+            let mut config: SpedeConfig = parse_table(&table, &source)?;
+            config.seed = seeded(config.seed);
+            Ok(Box::new(Spede::new(config, env, device)?))
+        }
         Speder::ID => {
             let mut config: SpederConfig = parse_table(&table, &source)?;
             config.seed = seeded(config.seed);
@@ -210,6 +216,7 @@ pub fn load(path: &Path, device: &Device) -> Result<Box<dyn Agent>> {
         DiffSr::ID => Ok(Box::new(DiffSr::load(path, device)?)),
         Lqr::ID => Ok(Box::new(Lqr::load(path, device)?)),
         CtrlSr::ID => Ok(Box::new(CtrlSr::load(path, device)?)),
+        Spede::ID => Ok(Box::new(Spede::load(path, device)?)),
         Speder::ID => Ok(Box::new(Speder::load(path, device)?)),
         Powr::ID => Ok(Box::new(Powr::load(path, device)?)),
         QLearning::ID => Ok(Box::new(QLearning::load(path, device)?)),

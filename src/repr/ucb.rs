@@ -16,7 +16,7 @@
 //! `refresh` updates so rounding cannot accumulate, or from fresh features of the whole replay
 //! ([`UcbBonus::rebuild`]) when the representation has moved since the features were added.
 
-use faer::Mat;
+use faer::{Mat, Side};
 use serde::{Deserialize, Serialize};
 
 use super::kernel::{KernelError, cholesky_solve};
@@ -159,6 +159,23 @@ impl UcbBonus {
         let inverse = cholesky_solve(gram.as_ref(), identity.as_ref())?;
         self.inverse = (0..d * d).map(|k| inverse[(k / d, k % d)]).collect();
         Ok(())
+    }
+
+    /// A draw `ξ ~ N(0, Σ⁻¹)` from standard normals `g` (`d` of them): `ξ = Σ⁻¹ L g` with
+    /// `Σ = L Lᵀ` (Cholesky), whose covariance is `Σ⁻¹ L Lᵀ Σ⁻¹ = Σ⁻¹` — the posterior spread
+    /// of linear weights fitted on these features, for Thompson sampling.
+    pub fn posterior_draw(&self, normals: &[f64]) -> Result<Vec<f64>, KernelError> {
+        self.check(normals.len(), "standard normals")?;
+        let d = self.dim;
+        let gram = Mat::from_fn(d, d, |i, j| self.gram[i * d + j]);
+        let llt = gram
+            .llt(Side::Lower)
+            .map_err(|_| KernelError::NotPositiveDefinite { what: "Σ" })?;
+        let lower = llt.L();
+        let lg: Vec<f64> = (0..d)
+            .map(|i| (0..=i).map(|j| lower[(i, j)] * normals[j]).sum())
+            .collect();
+        Ok(self.inverse_times(&lg))
     }
 
     /// The bonus `α sqrt(φᵀ Σ⁻¹ φ)` of one feature vector.

@@ -34,8 +34,8 @@ use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
 use super::{
-    Actor, ActorAndCritics, Exploration, FourierCritics, continuous_spaces, critic_regression_loss,
-    critic_target, smoothed_target_action,
+    Actor, ActorAndCritics, Exploration, FeatureCritics, FourierCritics, continuous_spaces,
+    critic_regression_loss, critic_target, smoothed_target_action,
 };
 use crate::agent::{ActInfo, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
@@ -155,8 +155,9 @@ impl HeadSizes<'_> {
     }
 }
 
-/// Actor, critics on features, replay, exploration and the agent's random stream.
-pub struct FeatureTd3 {
+/// Actor, critics on features (random-Fourier heads unless `C` says otherwise), replay,
+/// exploration and the agent's random stream.
+pub struct FeatureTd3<C: FeatureCritics = FourierCritics> {
     /// Env bounds ↔ `[-1, 1]` and exploration noise.
     pub exploration: Exploration,
     /// Observation width.
@@ -166,14 +167,15 @@ pub struct FeatureTd3 {
     /// The autodiff and plain devices.
     pub devices: Devices,
     /// Actor, critics, their targets and optimisers.
-    pub heads: ActorAndCritics<Actor, FourierCritics, Actor>,
+    pub heads: ActorAndCritics<Actor, C, Actor>,
     /// The replay buffer.
     pub replay: ReplayBuffer,
     /// Warm-up actions, smoothing noise (and whatever else the agent draws).
     pub rng: Xoshiro256PlusPlus,
     /// TD3 updates so far.
     pub updates: u64,
-    /// The UCB bonus on the EMA features, when on.
+    /// The UCB bonus on the EMA features, when on (or `Σ` alone, when an agent tracks it for
+    /// its own use: [`track_features`](Self::track_features)).
     pub bonus: Option<UcbBonus>,
     /// Its settings.
     pub ucb: UcbConfig,
@@ -182,7 +184,7 @@ pub struct FeatureTd3 {
     in_bonus: u64,
 }
 
-impl FeatureTd3 {
+impl<C: FeatureCritics> FeatureTd3<C> {
     /// For `info`'s spaces (a Box observation, a bounded Box action; an `UnsupportedSpace`
     /// error otherwise): replay seeded `seed + 1`, noise `seed + 2`, the stream `seed + 3`; the
     /// bonus on `feature_dim`-dimensional features when `ucb.alpha > 0`.
@@ -190,7 +192,7 @@ impl FeatureTd3 {
     pub fn new(
         info: &AgentInfo,
         actor: Actor,
-        critics: FourierCritics,
+        critics: C,
         buffer_size: usize,
         noise: &NoiseConfig,
         seed: u64,
@@ -218,6 +220,20 @@ impl FeatureTd3 {
             devices,
             updates: 0,
         })
+    }
+
+    /// Keeps `Σ = λ I + Σ ψ̄ψ̄ᵀ` over the replay up to date at every update even when the UCB
+    /// bonus is off (`α = 0`: then nothing is added to the TD target), for an agent that uses
+    /// `Σ` otherwise (SPEDE's posterior over its linear critic).
+    pub fn track_features(&mut self, feature_dim: usize) -> Result<()> {
+        if self.bonus.is_none() {
+            let ucb = &self.ucb;
+            self.bonus = Some(
+                UcbBonus::new(feature_dim, ucb.lambda, ucb.alpha, ucb.refresh)
+                    .map_err(Error::Kernel)?,
+            );
+        }
+        Ok(())
     }
 
     /// The actor's scaled action for one observation.
@@ -256,7 +272,7 @@ impl FeatureTd3 {
     /// batch's mean bonus when the bonus is on (the names [`step`](Self::step) reports).
     pub fn loss_names(&self, agent_losses: &[&'static str]) -> Vec<&'static str> {
         let mut names = agent_losses.to_vec();
-        if self.bonus.is_some() {
+        if self.ucb.alpha > 0.0 {
             names.push("ucb_bonus");
         }
         names
@@ -349,7 +365,7 @@ impl FeatureTd3 {
         observation: &[f32],
         action: &[f32],
     ) -> Result<Option<f64>> {
-        let Some(bonus) = &self.bonus else {
+        let Some(bonus) = self.bonus.as_ref().filter(|_| self.ucb.alpha > 0.0) else {
             return Ok(None);
         };
         let phi = to_vec(self.features_of(model, observation, action)?);
@@ -368,7 +384,7 @@ impl FeatureTd3 {
             .heads
             .critics
             .valid()
-            .forward(psi)
+            .values(psi)
             .into_iter()
             .flat_map(to_vec)
             .collect())
@@ -399,17 +415,19 @@ impl FeatureTd3 {
         let next_q = self
             .heads
             .critics_target
-            .forward(model_ema.features(next_obs, next_action));
+            .values(model_ema.features(next_obs, next_action));
         let psi = model_ema.features(
             self.devices
                 .tensor(&batch.observations, self.obs_dim, false),
             self.devices.tensor(&batch.actions, m, false),
         );
+        if self.bonus.is_some() {
+            self.update_bonus(model_ema)?;
+        }
         let mut mean_bonus = None;
-        let rewards = match self.bonus.is_some() {
+        let rewards = match self.bonus.is_some() && self.ucb.alpha > 0.0 {
             false => batch.rewards.clone(),
             true => {
-                self.update_bonus(model_ema)?;
                 let bonus = self.bonus.as_ref().expect("the bonus is on");
                 let bonuses = bonus.bonuses(&to_vec(psi.clone())).map_err(Error::Kernel)?;
                 mean_bonus = Some(bonuses.iter().sum::<f64>() / bonuses.len().max(1) as f64);
@@ -428,7 +446,7 @@ impl FeatureTd3 {
             s.gamma,
         )
         .autodiff();
-        let critic_loss = critic_regression_loss(self.heads.critics.forward(psi.autodiff()), &y);
+        let critic_loss = critic_regression_loss(self.heads.critics.values(psi.autodiff()), &y);
         let critic_loss = self.heads.step_critics(critic_loss, s.learning_rate);
         let mut losses = vec![("critic", critic_loss)];
         if let Some(b) = mean_bonus {
@@ -440,7 +458,7 @@ impl FeatureTd3 {
             let frozen_model = frozen_autodiff(model_ema);
             let frozen_critics = self.heads.critics.clone().no_grad();
             let psi = frozen_model.features(obs.clone(), self.heads.actor.forward(obs));
-            let actor_loss = frozen_critics.nets[0].forward(psi).mean().neg();
+            let actor_loss = frozen_critics.first(psi).mean().neg();
             let actor_loss = self.heads.step_actor(actor_loss, s.learning_rate);
             losses.push(("actor", actor_loss));
             self.heads.update_targets(s.tau);

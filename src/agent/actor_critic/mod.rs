@@ -35,5 +35,8 @@ pub mod td;
 
 pub use deterministic::{ActorCritic, ActorCriticConfig, ActorCriticNetworks};
 pub use exploration::{ActionScaler, Exploration, continuous_spaces};
-pub use networks::{Actor, ActorAndCritics, ActorTarget, Critics, FourierCritics, NoActorTarget};
+pub use networks::{
+    Actor, ActorAndCritics, ActorTarget, Critics, FeatureCritics, FourierCritics, LinearCritics,
+    NoActorTarget,
+};
 pub use td::{critic_regression_loss, critic_target, min_q, smoothed_target_action};

@@ -91,6 +91,54 @@ impl FourierCritics {
     }
 }
 
+/// Critics that read features `ψ(s, a)` of a representation (what
+/// [`FeatureTd3`](super::features::FeatureTd3) trains): random-Fourier heads for Diff-SR,
+/// CTRL-SR and SPEDER, linear ones for SPEDE.
+pub trait FeatureCritics: Module {
+    /// Each critic's `[batch, 1]` values for features `ψ` `[batch, d]`.
+    fn values(&self, psi: Tensor<2>) -> Vec<Tensor<2>>;
+    /// The first critic only (the deterministic actor's objective).
+    fn first(&self, psi: Tensor<2>) -> Tensor<2>;
+}
+
+impl FeatureCritics for FourierCritics {
+    fn values(&self, psi: Tensor<2>) -> Vec<Tensor<2>> {
+        self.forward(psi)
+    }
+
+    fn first(&self, psi: Tensor<2>) -> Tensor<2> {
+        self.nets[0].forward(psi)
+    }
+}
+
+/// Critics linear in the features, `Q_i(s, a) = w_iᵀ φ(s, a) + c_i` (SPEDE's `Q`, linear in
+/// the random features of its dynamics model).
+#[derive(Module, Debug)]
+pub struct LinearCritics {
+    /// One linear map `d → 1` per critic.
+    pub nets: Vec<Mlp>,
+}
+
+impl LinearCritics {
+    /// `n` linear critics on `d`-dimensional features, drawn in turn from `rng`.
+    pub fn init(n: usize, feature_dim: usize, rng: &mut impl InitRng, device: &Device) -> Self {
+        let config = MlpConfig::new(feature_dim, &[], 1, Activation::Relu);
+        Self {
+            nets: (0..n).map(|_| config.init(rng, device)).collect(),
+        }
+    }
+}
+
+impl FeatureCritics for LinearCritics {
+    fn values(&self, psi: Tensor<2>) -> Vec<Tensor<2>> {
+        self.nets.iter().map(|q| q.forward(psi.clone())).collect()
+    }
+
+    fn first(&self, psi: Tensor<2>) -> Tensor<2> {
+        self.nets[0].forward(psi)
+    }
+}
+
 /// What the TD target keeps of an actor `A`: a deterministic actor's Polyak copy `μ_ω⁻`
 /// ([`Actor`] is its own target), or nothing ([`NoActorTarget`]: SAC samples its online actor at
 /// `x'`).

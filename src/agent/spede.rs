@@ -1,0 +1,629 @@
+//! SPEDE (Ren, Zhang, Szepesvári & Dai 2022, "A Free Lunch from the Noise: Provable and
+//! Practical Exploration for Representation Learning"): for Gaussian-noise dynamics
+//! `s' = f(s, a) + ε`, the random-Fourier features of the learned model's prediction are a
+//! linear-MDP representation ([`repr::dynamics`](crate::repr::dynamics)), `Q` is linear in them,
+//! and exploration is Thompson sampling from the posterior of the linear weights:
+//!
+//! ```text
+//!   model:      min_{f,r̂}  (1/(Bn)) Σ ‖f̃(s, a) − s̃'‖² + c_r (1/B) Σ (r̂(s, a) − r)²  (regression)
+//!   features:   ψ(s, a) = [cos(Ωᵀ f̃(s, a)), sin(Ωᵀ f̃(s, a)), r̂(s, a)],  Ω ~ N(0, σ⁻² I) fixed
+//!   critics:    Q_i(s, a) = w_iᵀ ψ̄(s, a) + c_i          (ψ̄: the model's EMA copy)
+//!               y = r + γ (1 − d) min_i Q_i⁻(s', a'),    a' = TD3's smoothed μ_ω⁻(s')
+//!   actor:      min_ω −mean Q_1(s, μ_ω(s))               (delayed; through ψ̄ and f̃)
+//!   posterior:  w ~ N(ŵ, β² Λ⁻¹),  Λ = λ I + Σ_{replay} ψ̄ ψ̄ᵀ
+//!   acting:     once per episode draw ξ ~ N(0, β² Λ⁻¹); each step take the best of the actor's
+//!               action and `candidates − 1` uniform ones under Q_1 + ξᵀψ̄, plus the action noise
+//! ```
+//!
+//! `ŵ` is the first critic's weights as TD trains them (the ridge fit's mean, by gradient
+//! steps); `Λ` is the precision of that regression, kept as the UCB bonus keeps `Σ`
+//! ([`repr::ucb`](crate::repr::ucb): rank-one updates, rebuilt from the current features every
+//! `ucb.rebuild_every` updates). The lecture's Thompson sampling draws the dynamics `f` per
+//! episode; the issue asks for the linear weights, which is randomised least-squares value
+//! iteration's form and needs no posterior over a neural `f`. The UCB bonus of the TD target
+//! (`ucb.alpha > 0`) is available too, on the same `Λ`.
+//!
+//! The critic and actor never move the model: it learns from its own regression only.
+
+use std::path::Path;
+
+use burn::module::Module;
+use burn::optim::ModuleOptimizer;
+use burn::tensor::{Device, Tensor};
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{RngExt, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use super::actor_critic::features::{FeatureTd3, Features, Td3Settings, UcbConfig};
+use super::actor_critic::{Actor, FeatureCritics, LinearCritics, continuous_spaces};
+use crate::agent::{ActInfo, Agent, AgentInfo, Experience, Loss};
+use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
+use crate::checkpoint::{self, Checkpoint, Layout};
+use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, positive, widths};
+use crate::env::{Action, Env, Space, standard_normal};
+use crate::error::{Error, Result, check_observation};
+use crate::nn::{Activation, FusedAdam, MlpConfig, first_non_finite, frozen_autodiff, to_vec};
+use crate::repr::dynamics::{RffDynamics, RffDynamicsConfig, box_standardisation, column_moments};
+use crate::train::TrainingState;
+use crate::train::noise::NoiseConfig;
+
+/// Thompson sampling of the linear critic's weights (the `thompson` table).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ThompsonConfig {
+    /// Posterior scale β of `ξ ~ N(0, β² Λ⁻¹)` (0: off — act by the actor and the noise).
+    pub scale: f64,
+    /// Actions compared under the sampled `Q` each step: the actor's and `candidates − 1`
+    /// uniform ones.
+    pub candidates: usize,
+}
+
+impl Default for ThompsonConfig {
+    fn default() -> Self {
+        Self {
+            scale: 1.0,
+            candidates: 32,
+        }
+    }
+}
+
+/// SPEDE's hyperparameters; the defaults are the Pendulum-v1 preset's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SpedeConfig {
+    /// Seed of every random stream.
+    pub seed: u64,
+    /// Random frequencies `m` (features `2m + 1`).
+    pub num_frequencies: usize,
+    /// Kernel bandwidth σ in standardised state units.
+    pub bandwidth: f64,
+    /// Hidden widths of the dynamics network and of the reward head.
+    pub model_hidden: Vec<usize>,
+    /// Weight `c_r` of the reward error in the model loss.
+    pub reward_coef: f64,
+    /// Adam step size of the model.
+    pub model_learning_rate: f64,
+    /// Model steps per env step.
+    pub model_updates_per_step: usize,
+    /// EMA coefficient of the model copy the critics read.
+    pub feature_tau: f64,
+    /// Thompson sampling.
+    pub thompson: ThompsonConfig,
+    /// Adam step size of actor and critics.
+    pub learning_rate: f64,
+    /// Hidden widths of the actor.
+    pub actor_arch: Vec<usize>,
+    /// Replay capacity.
+    pub buffer_size: usize,
+    /// Uniform-random steps before learning.
+    pub learning_starts: u64,
+    /// Minibatch size.
+    pub batch_size: usize,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Polyak τ of actor and critic targets.
+    pub tau: f64,
+    /// Actor and target updates every this many critic updates.
+    pub policy_delay: u64,
+    /// Target-policy smoothing noise σ.
+    pub target_policy_noise: f64,
+    /// Its clip.
+    pub target_noise_clip: f64,
+    /// Exploration noise.
+    pub action_noise: NoiseConfig,
+    /// `Λ`'s ridge λ and refresh schedule, and the optional UCB bonus in the TD target.
+    pub ucb: UcbConfig,
+}
+
+impl Default for SpedeConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            num_frequencies: 256,
+            bandwidth: 0.5,
+            model_hidden: vec![256, 256],
+            reward_coef: 1.0,
+            model_learning_rate: 1e-3,
+            model_updates_per_step: 1,
+            feature_tau: 0.005,
+            thompson: ThompsonConfig::default(),
+            learning_rate: 1e-3,
+            actor_arch: vec![256, 256],
+            buffer_size: 1_000_000,
+            learning_starts: 5_000,
+            batch_size: 256,
+            gamma: 0.98,
+            tau: 0.005,
+            policy_delay: 2,
+            target_policy_noise: 0.2,
+            target_noise_clip: 0.5,
+            action_noise: NoiseConfig::Gaussian { sigma: 0.1 },
+            ucb: UcbConfig::default(),
+        }
+    }
+}
+
+impl SpedeConfig {
+    /// The `[agent]` table of the embedded preset `spede-<env>`.
+    pub fn from_preset(env: &str) -> Result<Self> {
+        Ok(Preset::embedded(Spede::ID, env)?.agent_config()?)
+    }
+
+    /// Checks value ranges.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.ucb.validate()?;
+        widths("num_frequencies", &[self.num_frequencies])?;
+        widths("model_hidden", &self.model_hidden)?;
+        widths("actor_arch", &self.actor_arch)?;
+        positive("bandwidth", self.bandwidth)?;
+        positive("buffer_size", self.buffer_size as f64)?;
+        buffer_size(self.buffer_size, 1, self.batch_size)?;
+        positive("batch_size", self.batch_size as f64)?;
+        positive("policy_delay", self.policy_delay as f64)?;
+        positive("learning_rate", self.learning_rate)?;
+        positive("model_learning_rate", self.model_learning_rate)?;
+        positive("thompson.candidates", self.thompson.candidates as f64)?;
+        in_range("thompson.scale", self.thompson.scale, 0.0, 1e9)?;
+        in_range("gamma", self.gamma, 0.0, 1.0)?;
+        fraction("tau", self.tau)?;
+        fraction("feature_tau", self.feature_tau)?;
+        in_range("reward_coef", self.reward_coef, 0.0, f64::INFINITY)?;
+        in_range(
+            "target_policy_noise",
+            self.target_policy_noise,
+            0.0,
+            f64::INFINITY,
+        )?;
+        in_range(
+            "target_noise_clip",
+            self.target_noise_clip,
+            0.0,
+            f64::INFINITY,
+        )
+    }
+
+    /// TD3's settings.
+    pub fn td3(&self) -> Td3Settings {
+        Td3Settings {
+            learning_rate: self.learning_rate,
+            gamma: self.gamma,
+            tau: self.tau,
+            policy_delay: self.policy_delay,
+            target_policy_noise: self.target_policy_noise,
+            target_noise_clip: self.target_noise_clip,
+        }
+    }
+
+    /// The model's sizes for a state of `state_dim` and actions of `action_dim`.
+    pub fn model(&self, state_dim: usize, action_dim: usize) -> RffDynamicsConfig {
+        RffDynamicsConfig {
+            state_dim,
+            action_dim,
+            hidden: self.model_hidden.clone(),
+            num_frequencies: self.num_frequencies,
+            bandwidth: self.bandwidth,
+            activation: Activation::Elu,
+        }
+    }
+}
+
+impl Features for RffDynamics {
+    fn features(&self, states: Tensor<2>, actions: Tensor<2>) -> Tensor<2> {
+        RffDynamics::features(self, states, actions)
+    }
+}
+
+/// The networks a SPEDE checkpoint holds.
+#[derive(Module, Debug)]
+pub struct SpedeNetworks {
+    /// The dynamics model, reward head and random features.
+    pub model: RffDynamics,
+    /// Its EMA copy, which the actor and critics read.
+    pub model_ema: RffDynamics,
+    /// The actor on the state.
+    pub actor: Actor,
+    /// The linear critics on `ψ̄(s, a)`.
+    pub critics: LinearCritics,
+}
+
+/// The values of one model step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ModelLosses {
+    /// The dynamics regression `L_f`.
+    pub dynamics: f64,
+    /// The reward error `L_r`.
+    pub reward: f64,
+}
+
+/// A SPEDE agent for a Box observation and a bounded Box action space:
+/// `Spede::new(SpedeConfig::from_preset("Pendulum-v1")?, &env, &device)`.
+pub struct Spede {
+    config: SpedeConfig,
+    info: AgentInfo,
+    model: RffDynamics,
+    model_ema: RffDynamics,
+    model_optimizer: ModuleOptimizer,
+    core: FeatureTd3<LinearCritics>,
+    /// This episode's posterior draw `ξ` (`None`: draw at the next exploring step).
+    draw: Option<Vec<f32>>,
+    /// Thompson sampling's stream (draws and candidate actions).
+    thompson_rng: Xoshiro256PlusPlus,
+    /// Whether the standardisation still has components to take from the replay.
+    standardise_from_data: bool,
+}
+
+impl Spede {
+    /// Algorithm id.
+    pub const ID: &'static str = "spede";
+
+    /// A fresh agent for `env`.
+    pub fn new(config: SpedeConfig, env: &dyn Env, device: &Device) -> Result<Self> {
+        let info = AgentInfo::new(Self::ID, env, config.seed);
+        Self::build(config, info, device, None)
+    }
+
+    /// The standardisation of the observation Box: bounded components by their bounds, the
+    /// others `(0, 1)` until the replay's warm-up gives their moments.
+    fn standardisation(space: &Space) -> (Vec<f32>, Vec<f32>, bool) {
+        let Space::Box { low, high, .. } = space else {
+            return (Vec::new(), Vec::new(), false);
+        };
+        let per_component = box_standardisation(low, high);
+        let from_data = per_component.iter().any(Option::is_none);
+        let (center, scale) = per_component
+            .iter()
+            .map(|c| c.unwrap_or((0.0, 1.0)))
+            .unzip();
+        (center, scale, from_data)
+    }
+
+    fn init_networks(
+        config: &SpedeConfig,
+        info: &AgentInfo,
+        device: &Device,
+    ) -> (SpedeNetworks, bool) {
+        let (obs_dim, act_dim) = (
+            info.observation_space.flat_dim(),
+            info.action_space.flat_dim(),
+        );
+        let (center, scale, from_data) = Self::standardisation(&info.observation_space);
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
+        let model_config = config.model(obs_dim, act_dim);
+        let model = RffDynamics::new(&model_config, &center, &scale, &mut rng, device);
+        let actor = Actor {
+            net: MlpConfig::new(obs_dim, &config.actor_arch, act_dim, Activation::Relu)
+                .init(&mut rng, device),
+        };
+        let critics = LinearCritics::init(2, model_config.feature_dim(), &mut rng, device);
+        let networks = SpedeNetworks {
+            model_ema: model.clone(),
+            model,
+            actor,
+            critics,
+        };
+        (networks, from_data)
+    }
+
+    fn build(
+        config: SpedeConfig,
+        info: AgentInfo,
+        device: &Device,
+        networks: Option<SpedeNetworks>,
+    ) -> Result<Self> {
+        config.validate()?;
+        continuous_spaces(&info)?;
+        let devices = Devices::new(device);
+        let (fresh, from_data) = Self::init_networks(&config, &info, &devices.autodiff);
+        let loaded = networks.is_some();
+        let n = networks.unwrap_or(fresh);
+        let feature_dim = 2 * config.num_frequencies + 1;
+        let mut core = FeatureTd3::new(
+            &info,
+            n.actor,
+            n.critics,
+            config.buffer_size,
+            &config.action_noise,
+            config.seed,
+            devices,
+            &config.ucb,
+            feature_dim,
+        )?;
+        core.track_features(feature_dim)?;
+        Ok(Self {
+            model_ema: n.model_ema.valid(),
+            model: n.model,
+            model_optimizer: FusedAdam::new(1e-8).init(),
+            core,
+            draw: None,
+            thompson_rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(4)),
+            // A loaded model carries its standardisation.
+            standardise_from_data: from_data && !loaded,
+            config,
+            info,
+        })
+    }
+
+    /// The config.
+    pub fn config(&self) -> &SpedeConfig {
+        &self.config
+    }
+
+    /// The model being trained.
+    pub fn model(&self) -> &RffDynamics {
+        &self.model
+    }
+
+    /// Its EMA copy, which the critics and the actor's loss read.
+    pub fn model_ema(&self) -> &RffDynamics {
+        &self.model_ema
+    }
+
+    /// The critics.
+    pub fn critics(&self) -> &LinearCritics {
+        &self.core.heads.critics
+    }
+
+    /// The replay buffer.
+    pub fn replay(&self) -> &ReplayBuffer {
+        &self.core.replay
+    }
+
+    /// `Λ = λ I + Σ ψ̄ψ̄ᵀ` and its inverse, as of the last update.
+    pub fn precision(&self) -> &crate::repr::ucb::UcbBonus {
+        self.core
+            .bonus
+            .as_ref()
+            .expect("SPEDE always tracks its features")
+    }
+
+    /// This episode's posterior draw `ξ`, if one has been made.
+    pub fn posterior_draw(&self) -> Option<&[f32]> {
+        self.draw.as_deref()
+    }
+
+    /// The actor's scaled action for one observation.
+    pub fn policy(&self, observation: &[f32]) -> Result<Vec<f32>> {
+        self.core.policy(observation)
+    }
+
+    /// `ψ̄(s, a)` of the EMA model for one observation and env action.
+    pub fn features(&self, observation: &[f32], action: &[f32]) -> Result<Vec<f32>> {
+        Ok(to_vec(self.core.features_of(
+            &self.model_ema,
+            observation,
+            action,
+        )?))
+    }
+
+    /// The critics' values for one observation and env action.
+    pub fn q_values(&self, observation: &[f32], action: &[f32]) -> Result<Vec<f32>> {
+        self.core.q_values(&self.model_ema, observation, action)
+    }
+
+    /// The UCB bonus of one observation and env action (`None` unless `ucb.alpha > 0`).
+    pub fn exploration_bonus(&self, observation: &[f32], action: &[f32]) -> Result<Option<f64>> {
+        self.core
+            .exploration_bonus(&self.model_ema, observation, action)
+    }
+
+    /// The model's losses on a batch (autodiff): `L_f`, `L_r` and `L_f + c_r L_r`.
+    pub fn model_loss(&self, batch: &ReplayBatch) -> (Tensor<1>, Tensor<1>, Tensor<1>) {
+        let (d, n, m) = (&self.core.devices, self.core.obs_dim, self.core.act_dim);
+        let (dynamics, reward) = self.model.losses(
+            d.tensor(&batch.observations, n, true),
+            d.tensor(&batch.actions, m, true),
+            d.tensor(&batch.next_observations, n, true),
+            d.tensor(&batch.rewards, 1, true),
+        );
+        let total = dynamics.clone() + reward.clone().mul_scalar(self.config.reward_coef);
+        (dynamics, reward, total)
+    }
+
+    /// One Adam step of the model on a batch, then the EMA update of its copy.
+    pub fn model_step(&mut self, batch: &ReplayBatch) -> ModelLosses {
+        let (dynamics, reward, total) = self.model_loss(batch);
+        let values = ModelLosses {
+            dynamics: dynamics.into_scalar::<f32>() as f64,
+            reward: reward.into_scalar::<f32>() as f64,
+        };
+        self.core.representation_step(
+            &mut self.model,
+            &mut self.model_ema,
+            &mut self.model_optimizer,
+            total,
+            self.config.model_learning_rate,
+            self.config.feature_tau,
+        );
+        values
+    }
+
+    /// TD3's step on the EMA features; returns the losses.
+    pub fn actor_critic_step(&mut self, batch: &ReplayBatch) -> Result<Vec<Loss>> {
+        self.core.step(&self.model_ema, batch, &self.config.td3())
+    }
+
+    /// Standardises the unbounded observation components by the replay's moments (once, at
+    /// the first update).
+    fn standardise_unbounded(&mut self) {
+        let n = self.core.obs_dim;
+        let all: Vec<usize> = (0..self.core.replay.len()).collect();
+        let rows = self.core.replay.gather(&all);
+        let (mean, std) = column_moments(&rows.observations, n);
+        let (mut center, mut scale, _) = Self::standardisation(&self.info.observation_space);
+        let bounded = match &self.info.observation_space {
+            Space::Box { low, high, .. } => box_standardisation(low, high),
+            _ => Vec::new(),
+        };
+        for (i, b) in bounded.iter().enumerate() {
+            if b.is_none() {
+                center[i] = mean[i];
+                scale[i] = std[i];
+            }
+        }
+        self.model.set_standardisation(&center, &scale);
+        self.model_ema.set_standardisation(&center, &scale);
+        self.model_ema = self.model_ema.valid();
+        self.standardise_from_data = false;
+    }
+
+    /// A fresh posterior draw `ξ = β Λ⁻¹ L g` (`Λ = L Lᵀ`, `g ~ N(0, I)`).
+    fn draw_posterior(&mut self) -> Result<Vec<f32>> {
+        let precision = self.precision();
+        let normals: Vec<f64> = (0..precision.dim())
+            .map(|_| standard_normal(&mut self.thompson_rng))
+            .collect();
+        let xi = self
+            .precision()
+            .posterior_draw(&normals)
+            .map_err(Error::Kernel)?;
+        Ok(xi
+            .iter()
+            .map(|&v| (v * self.config.thompson.scale) as f32)
+            .collect())
+    }
+
+    /// The scaled action with the largest sampled value `Q_1 + ξᵀψ̄` among the actor's and
+    /// `candidates − 1` uniform ones.
+    fn thompson_action(&mut self, observation: &[f32], xi: &[f32]) -> Result<Vec<f32>> {
+        let (n, m) = (self.core.obs_dim, self.core.act_dim);
+        let k = self.config.thompson.candidates;
+        let mut actions = self.core.policy(observation)?;
+        actions.extend((0..(k - 1) * m).map(|_| self.thompson_rng.random_range(-1.0f32..=1.0)));
+        let observations: Vec<f32> = (0..k).flat_map(|_| observation.iter().copied()).collect();
+        let d = &self.core.devices;
+        let psi = self.model_ema.features(
+            d.tensor(&observations, n, false),
+            d.tensor(&actions, m, false),
+        );
+        let xi = d.tensor(xi, 1, false);
+        let sampled = self.core.heads.critics.valid().first(psi.clone()) + psi.matmul(xi);
+        let values = to_vec(sampled);
+        let best = values
+            .iter()
+            .enumerate()
+            .fold(0, |best, (i, v)| if *v > values[best] { i } else { best });
+        Ok(actions[best * m..(best + 1) * m].to_vec())
+    }
+
+    fn networks(&self) -> SpedeNetworks {
+        SpedeNetworks {
+            model: self.model.clone(),
+            model_ema: frozen_autodiff(&self.model_ema),
+            actor: self.core.heads.actor.clone(),
+            critics: self.core.heads.critics.clone(),
+        }
+    }
+
+    /// Rebuilds a saved agent (a file of another algorithm is an error).
+    pub fn load(path: &Path, device: &Device) -> Result<Self> {
+        let ckpt = Checkpoint::read(path)?;
+        let (info, config): (AgentInfo, SpedeConfig) = AgentInfo::read(&ckpt, Self::ID)?;
+        config.validate()?;
+        let autodiff = device.clone().inner().autodiff();
+        let (skeleton, _) = Self::init_networks(&config, &info, &autodiff);
+        let networks = ckpt.load_into(skeleton)?;
+        Self::build(config, info, device, Some(networks))
+    }
+}
+
+impl Agent for Spede {
+    fn info(&self) -> &AgentInfo {
+        &self.info
+    }
+
+    fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
+        self.core.act(observation, deterministic)
+    }
+
+    fn inspect(&mut self, observation: &[f32]) -> Result<ActInfo> {
+        self.core.inspect(observation)
+    }
+
+    fn explore(&mut self, observation: &[f32]) -> Result<Action> {
+        if self.info.steps < self.config.learning_starts || self.config.thompson.scale == 0.0 {
+            return self
+                .core
+                .explore(observation, self.info.steps, self.config.learning_starts);
+        }
+        check_observation(observation, self.core.obs_dim)?;
+        let xi = match self.draw.take() {
+            Some(xi) => xi,
+            None => self.draw_posterior()?,
+        };
+        let scaled = self.thompson_action(observation, &xi)?;
+        self.draw = Some(xi);
+        Ok(self.core.exploration.action(scaled, false))
+    }
+
+    fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
+        self.core.record(e, Self::ID)?;
+        self.info.steps += 1;
+        if e.terminated || e.truncated {
+            // Thompson sampling: one posterior draw per episode.
+            self.draw = None;
+        }
+        if self.info.steps <= self.config.learning_starts {
+            return Ok(Vec::new());
+        }
+        if self.standardise_from_data {
+            self.standardise_unbounded();
+        }
+        let mut losses = Vec::new();
+        let mut batch = None;
+        for _ in 0..self.config.model_updates_per_step {
+            let b = self.core.replay.sample(self.config.batch_size);
+            let values = self.model_step(&b);
+            losses.extend([("dynamics", values.dynamics), ("reward", values.reward)]);
+            batch = Some(b);
+        }
+        let batch = batch.unwrap_or_else(|| self.core.replay.sample(self.config.batch_size));
+        losses.extend(self.actor_critic_step(&batch)?);
+        Ok(losses)
+    }
+
+    fn loss_names(&self) -> Vec<&'static str> {
+        self.core
+            .loss_names(&["dynamics", "reward", "critic", "actor"])
+    }
+
+    fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
+        let metadata = self.info.metadata(&self.config);
+        Ok(checkpoint::write(
+            &self.networks(),
+            &metadata,
+            path,
+            layout,
+        )?)
+    }
+
+    fn non_finite_parameter(&self) -> Option<String> {
+        first_non_finite(&self.networks())
+    }
+
+    fn skip_non_finite_updates(&mut self) -> Result<()> {
+        self.core.heads.skip_non_finite = true;
+        Ok(())
+    }
+
+    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
+        state.put_value("agent.steps", &self.info.steps);
+        state.put_value("agent.thompson_draw", &self.draw);
+        state.put_value("agent.thompson_rng", &self.thompson_rng);
+        state.put_value("agent.standardise_from_data", &self.standardise_from_data);
+        state.put_module("model", &self.model)?;
+        state.put_module("model_ema", &self.model_ema)?;
+        state.put_optimizer("model_optimizer", &self.model_optimizer)?;
+        self.core.save_state(state)
+    }
+
+    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
+        self.info.steps = state.value("agent.steps")?;
+        self.draw = state.value("agent.thompson_draw")?;
+        self.thompson_rng = state.value("agent.thompson_rng")?;
+        self.standardise_from_data = state.value("agent.standardise_from_data")?;
+        self.model = state.module("model", self.model.clone())?;
+        self.model_ema = state.module("model_ema", self.model_ema.clone())?;
+        self.model_optimizer = state.optimizer("model_optimizer", self.model_optimizer.clone())?;
+        self.core.load_state(state)
+    }
+}
