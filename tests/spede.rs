@@ -1,6 +1,6 @@
 //! SPEDE: the random features against the Gaussian kernel they estimate, the dynamics
 //! regression and the reward error against their formulas, the posterior draw's covariance
-//! against `Λ⁻¹`, update isolation, Thompson sampling's per-episode draw, the standardisation of
+//! against `Λ⁻¹` (and the batched bonus against the per-row one), update isolation, Thompson sampling's per-episode draw, the standardisation of
 //! unbounded observations, checkpoints and determinism.
 
 mod common;

@@ -130,10 +130,14 @@ impl UcbBonus {
             updates: self.updates,
             ..Self::identity(d, self.lambda, self.alpha, self.refresh)
         };
-        for phi in features.chunks_exact(d) {
+        // Σ_i φ_iφ_iᵀ = Φᵀ Φ, one matrix product per block of rows.
+        for block in features.chunks(d * 4096) {
+            let rows = block.len() / d;
+            let phi = Mat::from_fn(rows, d, |i, j| f64::from(block[i * d + j]));
+            let outer = phi.transpose() * &phi;
             for i in 0..d {
                 for j in 0..d {
-                    self.gram[i * d + j] += f64::from(phi[i]) * f64::from(phi[j]);
+                    self.gram[i * d + j] += outer[(i, j)];
                 }
             }
         }
@@ -188,11 +192,25 @@ impl UcbBonus {
         Ok(self.alpha * quadratic.max(0.0).sqrt())
     }
 
-    /// The bonus of each row of `features` (row-major, `d` per row).
+    /// The bonus of each row of `features` (row-major, `d` per row): one matrix product
+    /// `Φ Σ⁻¹` for the whole batch, then each row's dot product with its `φ`.
     pub fn bonuses(&self, features: &[f32]) -> Result<Vec<f64>, KernelError> {
-        features
-            .chunks(self.dim.max(1))
-            .map(|phi| self.bonus(phi))
-            .collect()
+        let d = self.dim;
+        if d == 0 || !features.len().is_multiple_of(d) {
+            return features
+                .chunks(d.max(1))
+                .map(|phi| self.bonus(phi))
+                .collect();
+        }
+        let rows = features.len() / d;
+        let phi = Mat::from_fn(rows, d, |i, j| f64::from(features[i * d + j]));
+        let inverse = Mat::from_fn(d, d, |i, j| self.inverse[i * d + j]);
+        let product = &phi * &inverse;
+        Ok((0..rows)
+            .map(|i| {
+                let quadratic: f64 = (0..d).map(|j| product[(i, j)] * phi[(i, j)]).sum();
+                self.alpha * quadratic.max(0.0).sqrt()
+            })
+            .collect())
     }
 }
