@@ -285,6 +285,23 @@ fn ctrlsr_resumes_bit_identically() {
 }
 
 #[test]
+fn spede_with_thompson_sampling_and_the_bonus_resumes_bit_identically() {
+    // Interrupted mid-episode: the posterior draw and Λ must come back as they were.
+    check_resume_is_exact(
+        &Case {
+            algo: "spede",
+            env: "Pendulum-v1",
+            window: None,
+            agent: "learning_starts = 100\nbatch_size = 16\nnum_frequencies = 8\n\
+                    model_hidden = [16]\nactor_arch = [16]\n\
+                    thompson = { scale = 1.0, candidates = 4 }\n\
+                    ucb = { alpha = 0.5, refresh = 50, rebuild_every = 100 }",
+        },
+        600,
+    );
+}
+
+#[test]
 fn speder_resumes_bit_identically() {
     check_resume_is_exact(
         &Case {

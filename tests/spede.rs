@@ -168,7 +168,31 @@ fn posterior_draws_have_the_inverse_precision_as_covariance() {
     ] {
         precision.add(&phi).unwrap();
     }
-    let inverse = precision.inverse().to_vec();
+    // Λ⁻¹ from Λ itself (Gauss–Jordan in f64), independent of the incremental inverse.
+    let gram = precision.gram().to_vec();
+    let mut m: Vec<Vec<f64>> = (0..3)
+        .map(|i| {
+            let mut row = gram[i * 3..i * 3 + 3].to_vec();
+            row.extend((0..3).map(|j| f64::from(u8::from(i == j))));
+            row
+        })
+        .collect();
+    for c in 0..3 {
+        let pivot = m[c][c];
+        for v in m[c].iter_mut() {
+            *v /= pivot;
+        }
+        let pivot_row = m[c].clone();
+        for (r, row) in m.iter_mut().enumerate() {
+            if r != c {
+                let f = row[c];
+                for (x, p) in row.iter_mut().zip(&pivot_row) {
+                    *x -= f * p;
+                }
+            }
+        }
+    }
+    let inverse: Vec<f64> = m.iter().flat_map(|row| row[3..].to_vec()).collect();
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
     let n = 100_000;
     let mut second = [0.0f64; 9];
@@ -250,7 +274,7 @@ fn model_steps_leave_the_critics_alone_and_td3_steps_leave_the_model_alone() {
 }
 
 #[test]
-fn thompson_sampling_draws_once_per_episode_and_changes_the_action() {
+fn thompson_sampling_draws_once_per_episode_from_the_current_precision() {
     let device = Backend::Flex.device();
     let mut env = make("Pendulum-v1").unwrap();
     let mut agent = Spede::new(quick(0), env.as_ref(), &device).unwrap();
@@ -284,10 +308,20 @@ fn thompson_sampling_draws_once_per_episode_and_changes_the_action() {
         "an episode's end keeps the draw"
     );
     agent.explore(&obs).unwrap();
-    assert_ne!(agent.posterior_draw().unwrap(), &draw[..]);
-    // The draw follows Λ: with more data the spread shrinks (λ I alone at the start).
-    let spread: f64 = draw.iter().map(|&v| f64::from(v).powi(2)).sum();
-    assert!(spread.is_finite() && spread > 0.0);
+    let fresh = agent.posterior_draw().unwrap().to_vec();
+    assert_ne!(fresh, draw);
+    // The new draw follows the current Λ (301 transitions in it): ξᵀΛξ / β² is χ² with d = 33
+    // degrees of freedom (mean 33, sd 8). A draw from the prior λ I would give ≈ tr(Λ)/λ, in
+    // the thousands.
+    let gram = agent.precision().gram();
+    let quadratic: f64 = (0..33)
+        .map(|i| {
+            (0..33)
+                .map(|j| f64::from(fresh[i]) * gram[i * 33 + j] * f64::from(fresh[j]))
+                .sum::<f64>()
+        })
+        .sum();
+    assert!((5.0..100.0).contains(&quadratic), "ξᵀΛξ = {quadratic}");
     // Off (β = 0), exploring is the actor plus noise: no draw is made.
     let mut off = Spede::new(
         SpedeConfig {
@@ -304,6 +338,28 @@ fn thompson_sampling_draws_once_per_episode_and_changes_the_action() {
     off.learn(env.as_mut(), 300).unwrap();
     off.explore(&obs).unwrap();
     assert!(off.posterior_draw().is_none());
+}
+
+#[test]
+fn bounds_standardise_only_real_bounds_and_constant_columns_keep_scale_one() {
+    use cinder::repr::dynamics::box_standardisation;
+    let got = box_standardisation(
+        &[-1.2, -f32::MAX, f32::NEG_INFINITY, -1e5, 3.0],
+        &[0.6, f32::MAX, 1.0, 1e5, 3.0],
+    );
+    let (center, half) = got[0].unwrap();
+    assert!(
+        (center + 0.3).abs() < 1e-6 && (half - 0.9).abs() < 1e-6,
+        "{center}, {half}"
+    );
+    // Gymnasium's ±f32::MAX, an infinite bound, a 2·10⁵-wide box and an empty one are not
+    // bounds to scale by.
+    assert!(got[1..].iter().all(Option::is_none), "{got:?}");
+    let (mean, std) = column_moments(&[1.0, 5.0, 3.0, 5.0], 2);
+    assert_eq!(mean, vec![2.0, 5.0]);
+    assert_eq!(std, vec![1.0, 1.0], "a constant column keeps scale 1");
+    let (_, std) = column_moments(&[0.0, 2.0, 4.0], 1);
+    assert!((std[0] - (8.0f32 / 3.0).sqrt()).abs() < 1e-6);
 }
 
 #[test]
@@ -337,7 +393,16 @@ fn unbounded_observations_are_standardised_by_the_warm_up_data() {
             assert!((scale[i] - std[i]).abs() < 1e-6, "scale {i}");
         }
     }
-    assert_eq!(values(agent.model_ema()).last(), after.last());
+    // The EMA copy reads the same standardisation and frequencies (to rounding: it is blended).
+    let ema = values(agent.model_ema());
+    for k in 1..=3 {
+        for (e, m) in ema[ema.len() - k].iter().zip(&after[after.len() - k]) {
+            assert!(
+                (e - m).abs() <= 1e-6 * m.abs().max(1.0),
+                "EMA {e} vs model {m}"
+            );
+        }
+    }
 }
 
 #[test]

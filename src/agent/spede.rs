@@ -314,7 +314,9 @@ impl Spede {
         continuous_spaces(&info)?;
         let devices = Devices::new(device);
         let (fresh, from_data) = Self::init_networks(&config, &info, &devices.autodiff);
-        let loaded = networks.is_some();
+        // A model saved after the first update carries its standardisation; one saved during
+        // the warm-up still takes the unbounded components from data.
+        let standardised = networks.is_some() && info.steps > config.learning_starts;
         let n = networks.unwrap_or(fresh);
         let feature_dim = 2 * config.num_frequencies + 1;
         let mut core = FeatureTd3::new(
@@ -336,8 +338,7 @@ impl Spede {
             core,
             draw: None,
             thompson_rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(4)),
-            // A loaded model carries its standardisation.
-            standardise_from_data: from_data && !loaded,
+            standardise_from_data: from_data && !standardised,
             config,
             info,
         })
@@ -519,6 +520,7 @@ impl Spede {
         let ckpt = Checkpoint::read(path)?;
         let (info, config): (AgentInfo, SpedeConfig) = AgentInfo::read(&ckpt, Self::ID)?;
         config.validate()?;
+        continuous_spaces(&info)?;
         let autodiff = device.clone().inner().autodiff();
         let (skeleton, _) = Self::init_networks(&config, &info, &autodiff);
         let networks = ckpt.load_into(skeleton)?;
@@ -618,7 +620,20 @@ impl Agent for Spede {
 
     fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
         self.info.steps = state.value("agent.steps")?;
-        self.draw = state.value("agent.thompson_draw")?;
+        let draw: Option<Vec<f32>> = state.value("agent.thompson_draw")?;
+        if let Some(xi) = &draw
+            && xi.len() != 2 * self.config.num_frequencies + 1
+        {
+            return Err(Error::Config(ConfigError::Invalid {
+                field: "agent.thompson_draw".into(),
+                message: format!(
+                    "{} values in the saved posterior draw, the features have {}",
+                    xi.len(),
+                    2 * self.config.num_frequencies + 1
+                ),
+            }));
+        }
+        self.draw = draw;
         self.thompson_rng = state.value("agent.thompson_rng")?;
         self.standardise_from_data = state.value("agent.standardise_from_data")?;
         self.model = state.module("model", self.model.clone())?;

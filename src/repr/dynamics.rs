@@ -156,21 +156,25 @@ impl RffDynamics {
     }
 }
 
+/// Half-widths beyond this are not real bounds (Gymnasium writes `±f32::MAX` for "unbounded").
+const MAX_HALF_WIDTH: f32 = 1e4;
+
 /// The standardisation of a Box of bounds `low, high`: the centre and half-width of each
-/// bounded component, and `None` for a component with an infinite bound (to be taken from
-/// data).
+/// bounded component, and `None` for a component without real bounds (infinite, or wider than
+/// `2·10⁴`: to be taken from data).
 pub fn box_standardisation(low: &[f32], high: &[f32]) -> Vec<Option<(f32, f32)>> {
     low.iter()
         .zip(high)
         .map(|(&lo, &hi)| {
+            // In f32: ±f32::MAX bounds overflow to an infinite width, which is refused.
             let half = (hi - lo) / 2.0;
-            (lo.is_finite() && hi.is_finite() && half > 0.0).then_some(((lo + hi) / 2.0, half))
+            (half > 0.0 && half <= MAX_HALF_WIDTH).then_some(((lo + hi) / 2.0, half))
         })
         .collect()
 }
 
-/// Mean and standard deviation (floored at `1e-6`) of each column of `rows` (row-major, `n`
-/// per row).
+/// Mean and standard deviation of each column of `rows` (row-major, `n` per row); a column
+/// that does not vary (or a single row) gets scale 1, not a division by almost nothing.
 pub fn column_moments(rows: &[f32], n: usize) -> (Vec<f32>, Vec<f32>) {
     let count = (rows.len() / n.max(1)).max(1) as f64;
     let mut mean = vec![0.0f64; n];
@@ -187,6 +191,14 @@ pub fn column_moments(rows: &[f32], n: usize) -> (Vec<f32>, Vec<f32>) {
     }
     (
         mean.iter().map(|&m| m as f32).collect(),
-        var.iter().map(|&v| (v.sqrt() as f32).max(1e-6)).collect(),
+        var.iter()
+            .map(|&v| {
+                if v.sqrt() > 1e-6 {
+                    v.sqrt() as f32
+                } else {
+                    1.0
+                }
+            })
+            .collect(),
     )
 }

@@ -165,9 +165,10 @@ impl UcbBonus {
         Ok(())
     }
 
-    /// A draw `ξ ~ N(0, Σ⁻¹)` from standard normals `g` (`d` of them): `ξ = Σ⁻¹ L g` with
-    /// `Σ = L Lᵀ` (Cholesky), whose covariance is `Σ⁻¹ L Lᵀ Σ⁻¹ = Σ⁻¹` — the posterior spread
-    /// of linear weights fitted on these features, for Thompson sampling.
+    /// A draw `ξ ~ N(0, Σ⁻¹)` from standard normals `g` (`d` of them): `ξ` solves `Lᵀ ξ = g`
+    /// with `Σ = L Lᵀ` (Cholesky of `Σ` itself, not of the incrementally updated inverse), so
+    /// its covariance is `L⁻ᵀ L⁻¹ = Σ⁻¹` — the posterior spread of linear weights fitted on
+    /// these features, for Thompson sampling.
     pub fn posterior_draw(&self, normals: &[f64]) -> Result<Vec<f64>, KernelError> {
         self.check(normals.len(), "standard normals")?;
         let d = self.dim;
@@ -176,10 +177,13 @@ impl UcbBonus {
             .llt(Side::Lower)
             .map_err(|_| KernelError::NotPositiveDefinite { what: "Σ" })?;
         let lower = llt.L();
-        let lg: Vec<f64> = (0..d)
-            .map(|i| (0..=i).map(|j| lower[(i, j)] * normals[j]).sum())
-            .collect();
-        Ok(self.inverse_times(&lg))
+        // Back substitution: row i of Lᵀ ξ = g is Σ_{j ≥ i} L[j, i] ξ_j = g_i.
+        let mut xi = vec![0.0; d];
+        for i in (0..d).rev() {
+            let tail: f64 = (i + 1..d).map(|j| lower[(j, i)] * xi[j]).sum();
+            xi[i] = (normals[i] - tail) / lower[(i, i)];
+        }
+        Ok(xi)
     }
 
     /// The bonus `α sqrt(φᵀ Σ⁻¹ φ)` of one feature vector.
