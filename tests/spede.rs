@@ -470,3 +470,19 @@ fn checkpoints_round_trip_and_seeds_repeat() {
     let pendulum = make("Pendulum-v1").unwrap();
     assert!(Spede::new(no_candidates, pendulum.as_ref(), &device).is_err());
 }
+
+/// The shipped models: Pendulum-v1 swung up (≥ −200) and MountainCarContinuous-v0 solved (≥ 90)
+/// over 10 fresh episodes, rebuilt from the file alone.
+#[test]
+fn the_shipped_models_solve_their_tasks() {
+    let device = Backend::Flex.device();
+    for (env_id, threshold) in [("Pendulum-v1", -200.0), ("MountainCarContinuous-v0", 90.0)] {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("models")
+            .join(format!("spede-{env_id}.safetensors"));
+        let mut agent = Spede::load(&path, &device).unwrap();
+        let mut env = make(env_id).unwrap();
+        let result = cinder::train::evaluate(&mut agent, env.as_mut(), 10, 0, true).unwrap();
+        assert!(result.mean >= threshold, "{env_id}: {}", result.mean);
+    }
+}
