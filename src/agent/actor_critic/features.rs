@@ -1,11 +1,11 @@
-//! TD3 on learned features `ψ(s, a)`: the part Diff-SR, CTRL-SR and SPEDER share. Each agent
-//! keeps its representation, its EMA copy and its own loss; [`FeatureTd3`] holds the rest
-//! (actor, random-Fourier critics and their targets, replay, exploration, the random stream)
-//! and runs
+//! TD3 on learned features `ψ(s, a)`: the part Diff-SR, CTRL-SR, SPEDER and SPEDE share. Each
+//! agent keeps its representation, its EMA copy and its own loss; [`FeatureTd3`] holds the rest
+//! (actor, critics and their targets, replay, exploration, the random stream) and runs
 //!
 //! ```text
 //!   EMA copy:        ψ̄ ← (1 − τ_ψ) ψ̄ + τ_ψ ψ            (after each representation step)
-//!   critics:         Q_i(s, a) = w_i([sin, cos](W_i LayerNorm(ψ̄(s, a))))
+//!   critics:         Q_i(s, a) = w_i([sin, cos](W_i LayerNorm(ψ̄(s, a))))   (FourierCritics)
+//!                    or Q_i(s, a) = w_iᵀ ψ̄(s, a) + c_i                    (LinearCritics, SPEDE)
 //!                    y = r + γ (1 − d) min_i Q_i⁻(ψ̄(s', a')),   a' = TD3's smoothed μ_ω⁻(s')
 //!   actor (delayed): min_ω −mean Q_1(ψ̄(s, μ_ω(s)))
 //! ```
