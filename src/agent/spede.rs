@@ -19,9 +19,10 @@
 //! steps); `Λ` is the precision of that regression, kept as the UCB bonus keeps `Σ`
 //! ([`repr::ucb`](crate::repr::ucb): rank-one updates, rebuilt from the current features every
 //! `ucb.rebuild_every` updates). The lecture's Thompson sampling draws the dynamics `f` per
-//! episode; the issue asks for the linear weights, which is randomised least-squares value
-//! iteration's form and needs no posterior over a neural `f`. The UCB bonus of the TD target
-//! (`ucb.alpha > 0`) is available too, on the same `Λ`.
+//! episode; the issue asks for the linear weights (linear Thompson sampling on `Q`), which
+//! needs no posterior over a neural `f`. The draw acts only on the choice of action, not on the
+//! values backed up; the UCB bonus of the TD target (`ucb.alpha > 0`), on the same `Λ`, is
+//! backed up (docs/spede.md compares them on MountainCarContinuous).
 //!
 //! The critic and actor never move the model: it learns from its own regression only.
 
@@ -467,7 +468,7 @@ impl Spede {
         self.standardise_from_data = false;
     }
 
-    /// A fresh posterior draw `ξ = β Λ⁻¹ L g` (`Λ = L Lᵀ`, `g ~ N(0, I)`).
+    /// A fresh posterior draw `ξ = β L⁻ᵀ g` (`Λ = L Lᵀ`, `g ~ N(0, I)`): covariance `β² Λ⁻¹`.
     fn draw_posterior(&mut self) -> Result<Vec<f32>> {
         let precision = self.precision();
         let normals: Vec<f64> = (0..precision.dim())
