@@ -190,26 +190,22 @@ impl DiffSrConfig {
                 message: "must be even (cosine and sine features)".into(),
             });
         }
-        positive("policy_delay", self.policy_delay as f64)?;
-        positive("learning_rate", self.learning_rate)?;
         positive("score_learning_rate", self.score_learning_rate)?;
-        in_range("gamma", self.gamma, 0.0, 1.0)?;
-        fraction("tau", self.tau)?;
         fraction("feature_tau", self.feature_tau)?;
         in_range("reward_coef", self.reward_coef, 0.0, f64::INFINITY)?;
-        in_range(
-            "target_policy_noise",
-            self.target_policy_noise,
-            0.0,
-            f64::INFINITY,
-        )?;
-        in_range(
-            "target_noise_clip",
-            self.target_noise_clip,
-            0.0,
-            f64::INFINITY,
-        )?;
-        Ok(())
+        self.td3().validate()
+    }
+
+    /// TD3's settings.
+    pub fn td3(&self) -> Td3Settings {
+        Td3Settings {
+            learning_rate: self.learning_rate,
+            gamma: self.gamma,
+            tau: self.tau,
+            policy_delay: self.policy_delay,
+            target_policy_noise: self.target_policy_noise,
+            target_noise_clip: self.target_noise_clip,
+        }
     }
 
     /// The representation's sizes for a state of `state_dim` and actions of `action_dim`.
@@ -329,19 +325,6 @@ impl DiffSr {
         })
     }
 
-    /// TD3's settings.
-    fn td3(&self) -> Td3Settings {
-        let c = &self.config;
-        Td3Settings {
-            learning_rate: c.learning_rate,
-            gamma: c.gamma,
-            tau: c.tau,
-            policy_delay: c.policy_delay,
-            target_policy_noise: c.target_policy_noise,
-            target_noise_clip: c.target_noise_clip,
-        }
-    }
-
     /// The config.
     pub fn config(&self) -> &DiffSrConfig {
         &self.config
@@ -440,7 +423,7 @@ impl DiffSr {
 
     /// TD3's step on the EMA representation; returns the losses.
     pub fn actor_critic_step(&mut self, batch: &ReplayBatch) -> Result<Vec<Loss>> {
-        let settings = self.td3();
+        let settings = self.config.td3();
         self.core.step(&self.model_ema, batch, &settings)
     }
 

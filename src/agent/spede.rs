@@ -160,27 +160,12 @@ impl SpedeConfig {
         positive("buffer_size", self.buffer_size as f64)?;
         buffer_size(self.buffer_size, 1, self.batch_size)?;
         positive("batch_size", self.batch_size as f64)?;
-        positive("policy_delay", self.policy_delay as f64)?;
-        positive("learning_rate", self.learning_rate)?;
         positive("model_learning_rate", self.model_learning_rate)?;
         positive("thompson.candidates", self.thompson.candidates as f64)?;
         in_range("thompson.scale", self.thompson.scale, 0.0, 1e9)?;
-        in_range("gamma", self.gamma, 0.0, 1.0)?;
-        fraction("tau", self.tau)?;
         fraction("feature_tau", self.feature_tau)?;
         in_range("reward_coef", self.reward_coef, 0.0, f64::INFINITY)?;
-        in_range(
-            "target_policy_noise",
-            self.target_policy_noise,
-            0.0,
-            f64::INFINITY,
-        )?;
-        in_range(
-            "target_noise_clip",
-            self.target_noise_clip,
-            0.0,
-            f64::INFINITY,
-        )
+        self.td3().validate()
     }
 
     /// TD3's settings.

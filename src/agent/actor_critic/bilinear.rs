@@ -163,26 +163,10 @@ impl BilinearConfig {
                 ),
             });
         }
-        positive("policy_delay", self.policy_delay as f64)?;
-        positive("learning_rate", self.learning_rate)?;
         positive("repr_learning_rate", self.repr_learning_rate)?;
-        in_range("gamma", self.gamma, 0.0, 1.0)?;
-        fraction("tau", self.tau)?;
         fraction("feature_tau", self.feature_tau)?;
         in_range("reward_coef", self.reward_coef, 0.0, f64::INFINITY)?;
-        in_range(
-            "target_policy_noise",
-            self.target_policy_noise,
-            0.0,
-            f64::INFINITY,
-        )?;
-        in_range(
-            "target_noise_clip",
-            self.target_noise_clip,
-            0.0,
-            f64::INFINITY,
-        )?;
-        Ok(())
+        self.td3().validate()
     }
 
     /// TD3's settings.

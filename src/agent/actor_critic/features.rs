@@ -39,7 +39,7 @@ use super::{
 };
 use crate::agent::{ActInfo, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
-use crate::config::{ConfigError, in_range, positive};
+use crate::config::{ConfigError, fraction, in_range, positive};
 use crate::env::{Action, EnvError, standard_normals};
 use crate::error::{Error, Result, check_observation};
 use crate::nn::{Activation, InitRng, MlpConfig, frozen_autodiff, polyak_update, to_vec};
@@ -68,6 +68,28 @@ pub struct Td3Settings {
     pub target_policy_noise: f64,
     /// Its clip.
     pub target_noise_clip: f64,
+}
+
+impl Td3Settings {
+    /// Checks value ranges (the error names the config field).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        positive("policy_delay", self.policy_delay as f64)?;
+        positive("learning_rate", self.learning_rate)?;
+        in_range("gamma", self.gamma, 0.0, 1.0)?;
+        fraction("tau", self.tau)?;
+        in_range(
+            "target_policy_noise",
+            self.target_policy_noise,
+            0.0,
+            f64::INFINITY,
+        )?;
+        in_range(
+            "target_noise_clip",
+            self.target_noise_clip,
+            0.0,
+            f64::INFINITY,
+        )
+    }
 }
 
 /// The UCB exploration bonus of a feature agent (the `ucb` table of its config; `alpha = 0`,
