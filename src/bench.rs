@@ -9,6 +9,7 @@ use serde::Serialize;
 
 use crate::env::{make, registered};
 use crate::error::Result;
+use crate::train::{TrainConfig, Trainer};
 
 /// Steps per second of one env under uniformly random actions.
 #[derive(Clone, Debug, Serialize)]
@@ -212,9 +213,16 @@ pub fn bench_updates(
         env = Box::new(crate::env::wrappers::HistoryWindow::new(env, len)?);
     }
     let mut agent = crate::agent::build(&preset.algo, &table, None, env.as_ref(), device)?;
-    agent.learn(env.as_mut(), warmup)?;
+    // No evaluation episodes: `Agent::learn` would end each call with ten, whose policy
+    // calls are not learning steps (about 4% of μLV-Rep's figure at 300 steps, by perf).
+    let steps_only = |total_steps| TrainConfig {
+        total_steps,
+        eval_episodes: 0,
+        ..TrainConfig::default()
+    };
+    Trainer::new(steps_only(warmup)).run(agent.as_mut(), env.as_mut())?;
     let start = Instant::now();
-    agent.learn(env.as_mut(), steps)?;
+    Trainer::new(steps_only(steps)).run(agent.as_mut(), env.as_mut())?;
     let seconds = start.elapsed().as_secs_f64();
     Ok(UpdateBenchResult {
         name: name.to_string(),
