@@ -119,6 +119,25 @@ pub enum Error {
 /// `Result` with the crate's [`Error`].
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
+/// Checks a continuous action against the expected length and for finiteness.
+pub fn check_action(action: &[f32], expected: usize) -> Result<()> {
+    if action.len() != expected {
+        return Err(crate::env::EnvError::ActionShape {
+            expected,
+            got: action.len(),
+        }
+        .into());
+    }
+    match action.iter().position(|a| !a.is_finite()) {
+        Some(index) => Err(crate::env::EnvError::NonFiniteAction {
+            index,
+            value: action[index],
+        }
+        .into()),
+        None => Ok(()),
+    }
+}
+
 /// Checks an observation against the expected length and for finiteness.
 pub fn check_observation(observation: &[f32], expected: usize) -> Result<()> {
     if observation.len() != expected {

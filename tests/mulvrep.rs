@@ -468,6 +468,94 @@ fn window_length_one_is_lv_rep_on_the_mdp() {
     std::fs::remove_file(&path).ok();
 }
 
+/// LV-Rep with `ucb.alpha > 0`: the TD target's bonus is `α sqrt(φᵀ Σ⁻¹ φ)` on the EMA
+/// prior's mean, equal to the direct formula over the buffer after incremental updates and
+/// after a rebuild; off (α = 0) the agent is exactly the agent without a bonus.
+#[test]
+fn lv_rep_ucb_bonus_is_the_closed_form_on_the_prior_mean() {
+    use cinder::agent::actor_critic::features::UcbConfig;
+    let device = Backend::Flex.device();
+    let (alpha, lambda) = (2.0, 0.5);
+    let with_bonus = |alpha, rebuild_every, learning_starts| MuLvRepConfig {
+        window_len: 1,
+        ucb: UcbConfig {
+            alpha,
+            lambda,
+            refresh: 0,
+            rebuild_every,
+        },
+        learning_starts,
+        ..quick(1)
+    };
+    let mut probe_env = windowed("Pendulum-v1", 1);
+    let window = probe_env.reset(Some(4));
+    for rebuild_every in [0, 1] {
+        let mut env = windowed("Pendulum-v1", 1);
+        // No update while learning (warm-up), so every stored step's features are the EMA's now.
+        let mut agent = MuLvRep::new(
+            with_bonus(alpha, rebuild_every, 1000),
+            env.as_ref(),
+            &device,
+        )
+        .unwrap();
+        agent.learn(env.as_mut(), 150).unwrap();
+        let batch = agent.buffer().clone().sample(32, agent.config().future_len);
+        let losses = agent.actor_critic_step(&batch).unwrap();
+        let mean_bonus = losses.iter().find(|(n, _)| *n == "ucb_bonus").unwrap().1;
+        assert!(mean_bonus > 0.0 && mean_bonus.is_finite());
+
+        let stored: Vec<u64> = agent.buffer().stored_steps().collect();
+        assert_eq!(stored.len(), 150);
+        let rows = agent.buffer().gather(&stored, 0);
+        let phi = |w: &[f32], a: &[f32]| -> Vec<f64> {
+            let f = agent.bonus_features(w, a).unwrap();
+            assert_eq!(f.len(), agent.config().latent_dim);
+            f.into_iter().map(f64::from).collect()
+        };
+        let w = agent.layout().flat_dim();
+        let features: Vec<Vec<f64>> = (0..stored.len())
+            .map(|i| phi(&rows.windows[i * w..(i + 1) * w], &rows.actions[i..i + 1]))
+            .collect();
+        let expected = common::closed_form_bonus(&features, &phi(&window, &[0.5]), alpha, lambda);
+        let got = agent.exploration_bonus(&window, &[0.5]).unwrap().unwrap();
+        assert!(
+            (got - expected).abs() <= 1e-4 * expected,
+            "rebuild_every {rebuild_every}: bonus {got}, closed form {expected}"
+        );
+        // A stored step has a smaller bonus than a state-action far from the data.
+        let near = agent
+            .exploration_bonus(&rows.windows[..w], &rows.actions[..1])
+            .unwrap()
+            .unwrap();
+        let mut far_window = window.clone();
+        far_window[2] = 8.0; // θ̇ far beyond the warm-up's
+        let far = agent
+            .exploration_bonus(&far_window, &[-2.0])
+            .unwrap()
+            .unwrap();
+        assert!(near < far, "stored {near} vs far {far}");
+        assert!(agent.exploration_bonus(&window, &[0.5, 0.1]).is_err());
+        assert!(agent.exploration_bonus(&window, &[f32::NAN]).is_err());
+    }
+    // Off: the same numbers as the default config; on: the critics learn another target.
+    let q_after = |config: MuLvRepConfig| {
+        let mut env = windowed("Pendulum-v1", 1);
+        let mut agent = MuLvRep::new(config, env.as_ref(), &device).unwrap();
+        agent.learn(env.as_mut(), 300).unwrap();
+        agent.q_values(&window, &[0.5]).unwrap()
+    };
+    let default = MuLvRepConfig {
+        window_len: 1,
+        learning_starts: 200,
+        ..quick(1)
+    };
+    assert_eq!(
+        q_after(with_bonus(0.0, 5000, 200)),
+        q_after(default.clone())
+    );
+    assert_ne!(q_after(with_bonus(alpha, 50, 200)), q_after(default));
+}
+
 #[test]
 fn the_actor_can_have_its_own_learning_rate() {
     let device = Backend::Flex.device();

@@ -232,6 +232,18 @@ fn checkpoints_rebuild_the_discrete_agent_and_bad_actions_are_errors() {
         agent.act(&windows[0][1..], true).is_err(),
         "a window of the wrong length"
     );
+    // The UCB bonus is a Box-action option: asked for here, a typed error names it.
+    let with_bonus = MuLvRepConfig {
+        ucb: cinder::agent::actor_critic::features::UcbConfig {
+            alpha: 1.0,
+            ..Default::default()
+        },
+        ..quick(8)
+    };
+    let err = MuLvRepDiscrete::new(with_bonus, windowed().as_ref(), &device)
+        .err()
+        .expect("the bonus is refused");
+    assert!(err.to_string().contains("ucb"), "{err}");
 }
 
 #[test]

@@ -14,7 +14,13 @@ use cinder::train::{TrainConfig, Trainer};
 use safetensors::SafeTensors;
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("cinder-resume-{name}-{}", std::process::id()));
+    // A number per call: cases of one algorithm and env run in parallel threads.
+    static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let call = CALLS.fetch_add(1, Ordering::SeqCst);
+    let d = std::env::temp_dir().join(format!(
+        "cinder-resume-{name}-{}-{call}",
+        std::process::id()
+    ));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
@@ -324,6 +330,22 @@ fn mulvrep_resumes_bit_identically() {
             agent: "window_len = 3\nfuture_len = 2\nd_model = 8\nd_ff = 16\nn_heads = 2\n\
                     n_layers = 1\nlatent_dim = 4\nrepr_hidden = [8]\nnum_noise = 2\n\
                     learning_starts = 100\nbatch_size = 8\nactor_arch = [16]\ncritic_arch = [16]",
+        },
+        600,
+    );
+}
+
+#[test]
+fn lvrep_with_the_ucb_bonus_resumes_bit_identically() {
+    check_resume_is_exact(
+        &Case {
+            algo: "mulvrep",
+            env: "Pendulum-v1",
+            window: Some(1),
+            agent: "window_len = 1\nfuture_len = 2\nd_model = 8\nd_ff = 16\nn_heads = 2\n\
+                    n_layers = 1\nlatent_dim = 4\nrepr_hidden = [8]\nnum_noise = 2\n\
+                    learning_starts = 100\nbatch_size = 8\nactor_arch = [16]\ncritic_arch = [16]\n\
+                    ucb = { alpha = 0.5, refresh = 50, rebuild_every = 100 }",
         },
         600,
     );

@@ -33,6 +33,15 @@
 //!   With `actor_input = "window"` the actor reads the flattened window itself instead, as a
 //!   frame-stack agent's actor does (the authors' LV-Rep actor reads the raw state); the
 //!   critics still read the latent.
+//!
+//! With a [`UcbConfig`] of `alpha > 0` (Box actions) the TD target carries the representation
+//! lecture's optimism bonus on the latent features `φ(x, a) = μ_p(x, a)`, the prior's mean from
+//! the EMA copy, with `Σ = λ I + Σ_{replay} φ φᵀ` kept as for the other feature agents
+//! ([`ReplayBonus`]):
+//!
+//! ```text
+//!   y = r + α sqrt(φ(x, a)ᵀ Σ⁻¹ φ(x, a)) + γ(1 − d) min_i Q_i⁻(x', a')
+//! ```
 
 use std::path::Path;
 
@@ -43,6 +52,7 @@ use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
+use super::actor_critic::features::{BONUS_CHUNK, ReplayBonus, UcbConfig};
 use super::actor_critic::{
     ActionScaler, Actor, ActorAndCritics, Exploration, critic_regression_loss, critic_target,
     smoothed_target_action,
@@ -53,7 +63,7 @@ use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, positive, widths};
 use crate::env::wrappers::{HistoryLayout, encoded_action_dim};
 use crate::env::{Action, Env, Space, standard_normals};
-use crate::error::{Error, Result, check_observation};
+use crate::error::{Error, Result, check_action, check_observation};
 use crate::nn::{
     Activation, FusedAdam, Mlp, MlpConfig, WindowEncoderConfig, build_seeded, first_non_finite,
     frozen_autodiff, polyak_update, to_vec,
@@ -146,6 +156,10 @@ pub struct MuLvRepConfig {
     pub target_noise_clip: f64,
     /// Exploration noise.
     pub action_noise: NoiseConfig,
+    /// The UCB exploration bonus on `μ_p(x, a)` in the TD target (`ucb = { alpha = … }`; off by
+    /// default; Box actions only).
+    #[serde(skip_serializing_if = "UcbConfig::is_default")]
+    pub ucb: UcbConfig,
     /// ε-greedy exploration and the target of the discrete-action head (see
     /// [`MuLvRepDiscrete`](super::MuLvRepDiscrete); ignored for Box actions, defaults when
     /// absent).
@@ -217,6 +231,7 @@ impl Default for MuLvRepConfig {
             target_policy_noise: 0.2,
             target_noise_clip: 0.5,
             action_noise: NoiseConfig::Gaussian { sigma: 0.1 },
+            ucb: UcbConfig::default(),
             discrete: None,
         }
     }
@@ -282,6 +297,7 @@ impl MuLvRepConfig {
         if let Some(a) = self.kl_balance {
             in_range("kl_balance", a, 0.0, 1.0)?;
         }
+        self.ucb.validate()?;
         if let Some(head) = &self.discrete {
             in_range("exploration_fraction", head.exploration_fraction, 0.0, 1.0)?;
             in_range(
@@ -498,6 +514,7 @@ pub struct MuLvRep {
     heads: ActorAndCritics<Actor, LatentCritics, Actor>,
     repr_optimizer: ModuleOptimizer,
     buffer: SequenceBuffer,
+    optimism: ReplayBonus,
     rng: Xoshiro256PlusPlus,
     updates: u64,
 }
@@ -582,6 +599,7 @@ impl MuLvRep {
             config.seed.wrapping_add(1),
         );
         Ok(Self {
+            optimism: ReplayBonus::new(&config.ucb, config.latent_dim)?,
             model_ema: n.model_ema.valid(),
             model: n.model,
             heads: ActorAndCritics::new(n.actor, n.critics, 1e-8),
@@ -667,6 +685,60 @@ impl MuLvRep {
             .collect())
     }
 
+    /// The bonus's features `φ(x, a) = μ_p(x, a)` of the EMA copy for one window and env
+    /// action (typed errors for a wrong length or a non-finite value).
+    pub fn bonus_features(&self, window: &[f32], action: &[f32]) -> Result<Vec<f32>> {
+        check_observation(window, self.layout.flat_dim())?;
+        check_action(action, self.layout.act_dim)?;
+        Ok(self.ema_features(window, &self.exploration.scaler.scale(action)))
+    }
+
+    /// The UCB bonus `α sqrt(φᵀ Σ⁻¹ φ)` of one window and env action, `Σ` as of the last
+    /// update (`None` when the bonus is off).
+    pub fn exploration_bonus(&self, window: &[f32], action: &[f32]) -> Result<Option<f64>> {
+        if !self.optimism.is_on() {
+            return Ok(None);
+        }
+        let phi = self.bonus_features(window, action)?;
+        Ok(self.optimism.bonuses(&phi)?.map(|b| b[0]))
+    }
+
+    /// `μ_p(x, a)` of the EMA copy for row-major windows and scaled actions.
+    fn ema_features(&self, windows: &[f32], scaled_actions: &[f32]) -> Vec<f32> {
+        let x = self.devices.tensor(windows, self.layout.flat_dim(), false);
+        let a = self
+            .devices
+            .tensor(scaled_actions, self.layout.act_dim, false);
+        to_vec(self.model_ema.prior(self.model_ema.embed(x), a).mean)
+    }
+
+    /// `φ` of the stored steps `logical`, in chunks.
+    fn stored_features(&self, logical: &[u64]) -> Vec<f32> {
+        logical
+            .chunks(BONUS_CHUNK)
+            .flat_map(|chunk| {
+                let rows = self.buffer.gather(chunk, 0);
+                self.ema_features(&rows.windows, &self.scaled_actions(&rows))
+            })
+            .collect()
+    }
+
+    /// Brings the bonus's `Σ` up to date before an update (the steps stored since the last
+    /// one, or the whole buffer when a rebuild is due).
+    fn update_bonus(&mut self) -> Result<()> {
+        let stored = self.buffer.stored_steps();
+        if self.optimism.rebuild_due(self.updates) {
+            let all: Vec<u64> = stored.collect();
+            let features = self.stored_features(&all);
+            self.optimism.rebuild(&features)
+        } else {
+            let pending = (self.optimism.pending() as u64).min(stored.end - stored.start);
+            let newest: Vec<u64> = (stored.end - pending..stored.end).collect();
+            let features = self.stored_features(&newest);
+            self.optimism.add_pending(&features)
+        }
+    }
+
     /// The batch's actions scaled to `[-1, 1]`.
     fn scaled_actions(&self, batch: &SequenceBatch) -> Vec<f32> {
         batch
@@ -724,8 +796,9 @@ impl MuLvRep {
     }
 
     /// TD3's target `y = r + γ(1 − d) min_i Q_i⁻(x′, ã′)` from the EMA representation, the
-    /// target actor and smoothed target actions (off the autodiff graph).
-    fn td_target(&mut self, batch: &SequenceBatch) -> Tensor<2> {
+    /// target actor and smoothed target actions (off the autodiff graph), with the UCB bonus
+    /// added to `r` when it is on; also the batch's mean bonus.
+    fn td_target(&mut self, batch: &SequenceBatch) -> Result<(Tensor<2>, Option<f64>)> {
         let m = self.layout.act_dim;
         let next_windows = self
             .devices
@@ -745,12 +818,19 @@ impl MuLvRep {
             .heads
             .critics_target
             .forward(&self.model_ema.prior(h_next, next_action));
-        critic_target(
-            self.devices.tensor(&batch.rewards, 1, false),
+        if self.optimism.is_tracked() {
+            self.update_bonus()?;
+        }
+        let (rewards, mean_bonus) = self.optimism.optimistic_rewards(&batch.rewards, || {
+            self.ema_features(&batch.windows, &self.scaled_actions(batch))
+        })?;
+        let y = critic_target(
+            self.devices.tensor(&rewards, 1, false),
             self.devices.tensor(&batch.terminated, 1, false),
             next_q,
             self.config.gamma,
-        )
+        );
+        Ok((y, mean_bonus))
     }
 
     /// The delayed actor step `−mean Q_1(x, μ_ω(·))` through a frozen copy of `model`'s prior
@@ -771,14 +851,15 @@ impl MuLvRep {
     }
 
     /// The TD3 step on a batch, critics on the EMA representation; returns the losses.
-    pub fn actor_critic_step(&mut self, batch: &SequenceBatch) -> Vec<Loss> {
+    pub fn actor_critic_step(&mut self, batch: &SequenceBatch) -> Result<Vec<Loss>> {
         self.updates += 1;
         let m = self.layout.act_dim;
         let windows = self
             .devices
             .tensor(&batch.windows, self.layout.flat_dim(), false);
         let h = self.model_ema.embed(windows.clone());
-        let y = self.td_target(batch).autodiff();
+        let (y, mean_bonus) = self.td_target(batch)?;
+        let y = y.autodiff();
         let actions = self.devices.tensor(&self.scaled_actions(batch), m, false);
         let prior = self.model_ema.prior(h.clone(), actions);
         let prior = DiagGaussian {
@@ -790,13 +871,14 @@ impl MuLvRep {
             .heads
             .step_critics(critic_loss, self.config.learning_rate);
         let mut losses = vec![("critic", critic_loss)];
+        losses.extend(mean_bonus.map(|b| ("ucb_bonus", b)));
 
         if self.updates.is_multiple_of(self.config.policy_delay) {
             let model = self.model_ema.clone();
             losses.push(self.actor_step(&model, windows.autodiff(), h.autodiff()));
         }
         self.heads.refresh_acting();
-        losses
+        Ok(losses)
     }
 
     /// With `critic_trains_representation`, the ELBO step and TD3's critic step as one: the
@@ -806,14 +888,15 @@ impl MuLvRep {
     /// `policy_delay` steps, the actor (on that embedding, detached). Returns the losses (the
     /// actor's only on its steps; none of the updates when a loss is not finite and skipping
     /// is on).
-    pub fn joint_step(&mut self, batch: &SequenceBatch) -> Vec<Loss> {
+    pub fn joint_step(&mut self, batch: &SequenceBatch) -> Result<Vec<Loss>> {
         self.updates += 1;
         let tensors = self.batch_tensors(batch, true);
         let eps = standard_normals(&mut self.rng, batch.size * self.config.latent_dim);
         let eps = self.devices.tensor(&eps, self.config.latent_dim, true);
         let h = self.model.embed(tensors.windows.clone());
         let terms = self.model.elbo_of_embedding(h.clone(), &tensors, eps);
-        let y = self.td_target(batch).autodiff();
+        let (y, mean_bonus) = self.td_target(batch)?;
+        let y = y.autodiff();
         let prior = self.model.prior(h.clone(), tensors.actions.clone());
         let critic_loss = critic_regression_loss(self.heads.critics.forward(&prior), &y);
         let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
@@ -824,8 +907,9 @@ impl MuLvRep {
             ("kl", scalar(&terms.kl)),
             ("critic", critic),
         ];
+        losses.extend(mean_bonus.map(|b| ("ucb_bonus", b)));
         if self.heads.skips(elbo + critic) {
-            return losses;
+            return Ok(losses);
         }
         let mut grads = (terms.loss + critic_loss).backward();
         let critic_grads = GradientsParams::from_module(&mut grads, &self.heads.critics);
@@ -845,7 +929,7 @@ impl MuLvRep {
             losses.push(self.actor_step(&model, tensors.windows, h.detach()));
         }
         self.heads.refresh_acting();
-        losses
+        Ok(losses)
     }
 
     fn networks(&self) -> MuLvRepNetworks {
@@ -915,6 +999,7 @@ impl Agent for MuLvRep {
             e.terminated,
             e.truncated,
         );
+        self.optimism.record();
         self.info.steps += 1;
         if e.terminated || e.truncated {
             self.exploration.end_episode();
@@ -937,7 +1022,7 @@ impl Agent for MuLvRep {
             let b = self
                 .buffer
                 .sample(self.config.batch_size, self.config.future_len);
-            losses.extend(self.joint_step(&b));
+            losses.extend(self.joint_step(&b)?);
             return Ok(losses);
         }
         let mut batch = None;
@@ -955,12 +1040,16 @@ impl Agent for MuLvRep {
                 .buffer
                 .sample(self.config.batch_size, self.config.future_len),
         };
-        losses.extend(self.actor_critic_step(&batch));
+        losses.extend(self.actor_critic_step(&batch)?);
         Ok(losses)
     }
 
     fn loss_names(&self) -> Vec<&'static str> {
-        Self::LOSSES.to_vec()
+        let mut names = Self::LOSSES.to_vec();
+        if self.optimism.is_on() {
+            names.push("ucb_bonus");
+        }
+        names
     }
 
     fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
@@ -989,6 +1078,7 @@ impl Agent for MuLvRep {
         state.put_module("model", &self.model)?;
         state.put_module("model_ema", &self.model_ema)?;
         state.put_optimizer("repr_optimizer", &self.repr_optimizer)?;
+        self.optimism.save_state(state);
         self.exploration.save_state(state);
         self.buffer.save_state(state, "sequences");
         self.heads.save_state(state)
@@ -1001,6 +1091,7 @@ impl Agent for MuLvRep {
         self.model = state.module("model", self.model.clone())?;
         self.model_ema = state.module("model_ema", self.model_ema.clone())?;
         self.repr_optimizer = state.optimizer("repr_optimizer", self.repr_optimizer.clone())?;
+        self.optimism.load_state(state)?;
         self.exploration.load_state(state)?;
         self.buffer.load_state(state, "sequences")?;
         self.heads.load_state(state)

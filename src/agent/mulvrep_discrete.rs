@@ -133,6 +133,13 @@ impl MuLvRepDiscrete {
         networks: Option<MuLvRepDiscreteNetworks>,
     ) -> Result<Self> {
         config.validate()?;
+        if !config.ucb.is_default() {
+            return Err(crate::config::ConfigError::Invalid {
+                field: "ucb".into(),
+                message: "the UCB bonus is implemented for Box actions only".into(),
+            }
+            .into());
+        }
         let n_actions = Self::n_actions(&info.action_space)?;
         let layout = window_layout(&config, &info.observation_space, &info.action_space)?;
         let devices = Devices::new(device);

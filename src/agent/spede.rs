@@ -358,6 +358,7 @@ impl Spede {
     /// `Λ = λ I + Σ ψ̄ψ̄ᵀ` and its inverse, as of the last update.
     pub fn precision(&self) -> &crate::repr::ucb::UcbBonus {
         self.core
+            .optimism
             .bonus
             .as_ref()
             .expect("SPEDE always tracks its features")

@@ -104,6 +104,12 @@ impl SequenceBuffer {
         self.pushed == 0
     }
 
+    /// The logical numbers of the stored steps (`0` = the first step ever pushed), oldest
+    /// first: what [`gather`](Self::gather) accepts.
+    pub fn stored_steps(&self) -> std::ops::Range<u64> {
+        self.oldest()..self.pushed
+    }
+
     fn oldest(&self) -> u64 {
         self.pushed - self.len() as u64
     }

@@ -195,55 +195,15 @@ fn direct_bonus<O: BilinearObjective>(
             .map(f64::from)
             .collect()
     };
-    let d = agent.config().feature_dim;
-    let mut gram = vec![vec![0.0; d]; d];
-    for (i, row) in gram.iter_mut().enumerate() {
-        row[i] = lambda;
-    }
-    for k in 0..replay.len() {
-        let t = replay.get(k);
-        // The replay keeps actions scaled to [-1, 1]; Pendulum's bound is 2.
-        let env_action: Vec<f32> = t.action.iter().map(|a| 2.0 * a).collect();
-        let f = phi(t.observation, &env_action);
-        for i in 0..d {
-            for j in 0..d {
-                gram[i][j] += f[i] * f[j];
-            }
-        }
-    }
-    let target = phi(obs, act);
-    // Solve Σ x = φ.
-    let mut m: Vec<Vec<f64>> = gram
-        .into_iter()
-        .zip(&target)
-        .map(|(mut row, &b)| {
-            row.push(b);
-            row
+    let rows: Vec<Vec<f64>> = (0..replay.len())
+        .map(|k| {
+            let t = replay.get(k);
+            // The replay keeps actions scaled to [-1, 1]; Pendulum's bound is 2.
+            let env_action: Vec<f32> = t.action.iter().map(|a| 2.0 * a).collect();
+            phi(t.observation, &env_action)
         })
         .collect();
-    for c in 0..d {
-        let pivot = (c..d)
-            .max_by(|&a, &b| m[a][c].abs().total_cmp(&m[b][c].abs()))
-            .unwrap();
-        m.swap(c, pivot);
-        let pivot_row = m[c].clone();
-        for (r, row) in m.iter_mut().enumerate() {
-            if r != c {
-                let f = row[c] / pivot_row[c];
-                for (x, p) in row.iter_mut().zip(&pivot_row).skip(c) {
-                    *x -= f * p;
-                }
-            }
-        }
-    }
-    let x: Vec<f64> = (0..d).map(|i| m[i][d] / m[i][i]).collect();
-    alpha
-        * target
-            .iter()
-            .zip(&x)
-            .map(|(a, b)| a * b)
-            .sum::<f64>()
-            .sqrt()
+    super::closed_form_bonus(&rows, &phi(obs, act), alpha, lambda)
 }
 
 /// With `ucb.alpha > 0` the TD target carries `α sqrt(φ̄ᵀ Σ⁻¹ φ̄)`, `Σ` over the replay's

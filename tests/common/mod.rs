@@ -29,3 +29,52 @@ pub fn values<M: Module>(m: &M) -> Vec<Vec<f32>> {
     m.visit(&mut v);
     v.0
 }
+
+/// `α sqrt(φᵀ Σ⁻¹ φ)` with `Σ = λ I + Σ_i f_i f_iᵀ` over `rows`, by Gauss–Jordan elimination:
+/// the UCB bonus computed directly, to check the incremental one against.
+pub fn closed_form_bonus(rows: &[Vec<f64>], target: &[f64], alpha: f64, lambda: f64) -> f64 {
+    let d = target.len();
+    let mut gram = vec![vec![0.0; d]; d];
+    for (i, row) in gram.iter_mut().enumerate() {
+        row[i] = lambda;
+    }
+    for f in rows {
+        for i in 0..d {
+            for j in 0..d {
+                gram[i][j] += f[i] * f[j];
+            }
+        }
+    }
+    // Solve Σ x = φ.
+    let mut m: Vec<Vec<f64>> = gram
+        .into_iter()
+        .zip(target)
+        .map(|(mut row, &b)| {
+            row.push(b);
+            row
+        })
+        .collect();
+    for c in 0..d {
+        let pivot = (c..d)
+            .max_by(|&a, &b| m[a][c].abs().total_cmp(&m[b][c].abs()))
+            .unwrap();
+        m.swap(c, pivot);
+        let pivot_row = m[c].clone();
+        for (r, row) in m.iter_mut().enumerate() {
+            if r != c {
+                let f = row[c] / pivot_row[c];
+                for (x, p) in row.iter_mut().zip(&pivot_row).skip(c) {
+                    *x -= f * p;
+                }
+            }
+        }
+    }
+    let x: Vec<f64> = (0..d).map(|i| m[i][d] / m[i][i]).collect();
+    alpha
+        * target
+            .iter()
+            .zip(&x)
+            .map(|(a, b)| a * b)
+            .sum::<f64>()
+            .sqrt()
+}

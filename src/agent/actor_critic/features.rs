@@ -40,8 +40,8 @@ use super::{
 use crate::agent::{ActInfo, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
 use crate::config::{ConfigError, fraction, in_range, positive};
-use crate::env::{Action, EnvError, standard_normals};
-use crate::error::{Error, Result, check_observation};
+use crate::env::{Action, standard_normals};
+use crate::error::{Error, Result, check_action, check_observation};
 use crate::nn::{Activation, InitRng, MlpConfig, frozen_autodiff, polyak_update, to_vec};
 use crate::repr::ucb::UcbBonus;
 use crate::train::TrainingState;
@@ -133,7 +133,142 @@ impl UcbConfig {
 }
 
 /// Replay rows whose features one batched forward computes when `Σ` is rebuilt.
-const BONUS_CHUNK: usize = 4096;
+pub const BONUS_CHUNK: usize = 4096;
+
+/// The UCB bonus's `Σ = λ I + Σ_{replay} φ φᵀ` kept up to date with a replay buffer: each
+/// stored transition's features join `Σ` (Sherman–Morrison) at the first update after it is
+/// stored, and every `rebuild_every` updates `Σ` is rebuilt from the current features of the
+/// whole replay, since the representation moves. The agent computes the features (from its
+/// own buffer and EMA model); this keeps the counts, the schedule and the state.
+#[derive(Clone, Debug)]
+pub struct ReplayBonus {
+    /// `Σ` and its inverse, when the bonus is on (or tracked: [`track`](Self::track)).
+    pub bonus: Option<UcbBonus>,
+    /// Its settings.
+    pub ucb: UcbConfig,
+    /// Transitions stored so far, and how many of them are in `Σ`.
+    recorded: u64,
+    in_bonus: u64,
+}
+
+impl ReplayBonus {
+    /// The bonus on `feature_dim`-dimensional features when `ucb.alpha > 0`, else nothing.
+    pub fn new(ucb: &UcbConfig, feature_dim: usize) -> Result<Self> {
+        ucb.validate()?;
+        let bonus = (ucb.alpha > 0.0)
+            .then(|| UcbBonus::new(feature_dim, ucb.lambda, ucb.alpha, ucb.refresh))
+            .transpose()
+            .map_err(Error::Kernel)?;
+        Ok(Self {
+            bonus,
+            ucb: ucb.clone(),
+            recorded: 0,
+            in_bonus: 0,
+        })
+    }
+
+    /// Keeps `Σ` even when the bonus is off (`α = 0`), for an agent that uses it otherwise.
+    pub fn track(&mut self, feature_dim: usize) -> Result<()> {
+        if self.bonus.is_none() {
+            let ucb = &self.ucb;
+            self.bonus = Some(
+                UcbBonus::new(feature_dim, ucb.lambda, ucb.alpha, ucb.refresh)
+                    .map_err(Error::Kernel)?,
+            );
+        }
+        Ok(())
+    }
+
+    /// Whether the TD target carries the bonus (`α > 0`).
+    pub fn is_on(&self) -> bool {
+        self.bonus.is_some() && self.ucb.alpha > 0.0
+    }
+
+    /// Whether `Σ` is kept at all.
+    pub fn is_tracked(&self) -> bool {
+        self.bonus.is_some()
+    }
+
+    /// Counts one stored transition.
+    pub fn record(&mut self) {
+        self.recorded += 1;
+    }
+
+    /// Whether the update numbered `updates` rebuilds `Σ` from the whole replay.
+    pub fn rebuild_due(&self, updates: u64) -> bool {
+        self.ucb.rebuild_every > 0 && updates.is_multiple_of(self.ucb.rebuild_every)
+    }
+
+    /// Transitions stored since `Σ` was last brought up to date (the newest ones).
+    pub fn pending(&self) -> usize {
+        (self.recorded - self.in_bonus) as usize
+    }
+
+    /// `Σ` from the features (row-major) of the whole replay.
+    pub fn rebuild(&mut self, features: &[f32]) -> Result<()> {
+        if let Some(bonus) = self.bonus.as_mut() {
+            bonus.rebuild(features).map_err(Error::Kernel)?;
+        }
+        self.in_bonus = self.recorded;
+        Ok(())
+    }
+
+    /// Adds the pending transitions' features (row-major) to `Σ`.
+    pub fn add_pending(&mut self, features: &[f32]) -> Result<()> {
+        if let Some(bonus) = self.bonus.as_mut() {
+            for phi in features.chunks_exact(bonus.dim()) {
+                bonus.add(phi).map_err(Error::Kernel)?;
+            }
+        }
+        self.in_bonus = self.recorded;
+        Ok(())
+    }
+
+    /// `α sqrt(φᵀ Σ⁻¹ φ)` of each row of `features`, or `None` when the bonus is off.
+    pub fn bonuses(&self, features: &[f32]) -> Result<Option<Vec<f64>>> {
+        match self.bonus.as_ref().filter(|_| self.is_on()) {
+            None => Ok(None),
+            Some(bonus) => Ok(Some(bonus.bonuses(features).map_err(Error::Kernel)?)),
+        }
+    }
+
+    /// `rewards + bonuses` and the bonuses' mean, or the rewards unchanged when the bonus is
+    /// off.
+    pub fn optimistic_rewards(
+        &self,
+        rewards: &[f32],
+        features: impl FnOnce() -> Vec<f32>,
+    ) -> Result<(Vec<f32>, Option<f64>)> {
+        if !self.is_on() {
+            return Ok((rewards.to_vec(), None));
+        }
+        let bonuses = self.bonuses(&features())?.expect("the bonus is on");
+        let mean = bonuses.iter().sum::<f64>() / bonuses.len().max(1) as f64;
+        let rewards = rewards
+            .iter()
+            .zip(&bonuses)
+            .map(|(&r, &b)| r + b as f32)
+            .collect();
+        Ok((rewards, Some(mean)))
+    }
+
+    /// Adds `Σ` and the counts to `state` (nothing when `Σ` is not kept).
+    pub fn save_state(&self, state: &mut TrainingState) {
+        if let Some(bonus) = &self.bonus {
+            state.put_value("agent.ucb", bonus);
+            state.put_value("agent.ucb_counts", &(self.recorded, self.in_bonus));
+        }
+    }
+
+    /// Restores what [`save_state`](Self::save_state) wrote.
+    pub fn load_state(&mut self, state: &TrainingState) -> Result<()> {
+        if self.bonus.is_some() {
+            self.bonus = Some(state.value("agent.ucb")?);
+            (self.recorded, self.in_bonus) = state.value("agent.ucb_counts")?;
+        }
+        Ok(())
+    }
+}
 
 /// Sizes of the actor `|s| → actor_arch → m` (ReLU) and the two random-Fourier critics on
 /// `d` features.
@@ -198,12 +333,7 @@ pub struct FeatureTd3<C: FeatureCritics = FourierCritics> {
     pub updates: u64,
     /// The UCB bonus on the EMA features, when on (or `Σ` alone, when an agent tracks it for
     /// its own use: [`track_features`](Self::track_features)).
-    pub bonus: Option<UcbBonus>,
-    /// Its settings.
-    pub ucb: UcbConfig,
-    /// Transitions stored so far, and how many of them are in the bonus's `Σ`.
-    recorded: u64,
-    in_bonus: u64,
+    pub optimism: ReplayBonus,
 }
 
 impl<C: FeatureCritics> FeatureTd3<C> {
@@ -223,16 +353,8 @@ impl<C: FeatureCritics> FeatureTd3<C> {
         feature_dim: usize,
     ) -> Result<Self> {
         let (scaler, obs_dim, act_dim) = continuous_spaces(info)?;
-        ucb.validate()?;
-        let bonus = (ucb.alpha > 0.0)
-            .then(|| UcbBonus::new(feature_dim, ucb.lambda, ucb.alpha, ucb.refresh))
-            .transpose()
-            .map_err(Error::Kernel)?;
         Ok(Self {
-            bonus,
-            ucb: ucb.clone(),
-            recorded: 0,
-            in_bonus: 0,
+            optimism: ReplayBonus::new(ucb, feature_dim)?,
             exploration: Exploration::new(scaler, noise, act_dim, seed.wrapping_add(2)),
             heads: ActorAndCritics::new(actor, critics, 1e-8),
             replay: ReplayBuffer::new(buffer_size, obs_dim, act_dim, seed.wrapping_add(1)),
@@ -248,14 +370,7 @@ impl<C: FeatureCritics> FeatureTd3<C> {
     /// bonus is off (`α = 0`: then nothing is added to the TD target), for an agent that uses
     /// `Σ` otherwise (SPEDE's posterior over its linear critic).
     pub fn track_features(&mut self, feature_dim: usize) -> Result<()> {
-        if self.bonus.is_none() {
-            let ucb = &self.ucb;
-            self.bonus = Some(
-                UcbBonus::new(feature_dim, ucb.lambda, ucb.alpha, ucb.refresh)
-                    .map_err(Error::Kernel)?,
-            );
-        }
-        Ok(())
+        self.optimism.track(feature_dim)
     }
 
     /// The actor's scaled action for one observation.
@@ -294,7 +409,7 @@ impl<C: FeatureCritics> FeatureTd3<C> {
     /// batch's mean bonus when the bonus is on (the names [`step`](Self::step) reports).
     pub fn loss_names(&self, agent_losses: &[&'static str]) -> Vec<&'static str> {
         let mut names = agent_losses.to_vec();
-        if self.ucb.alpha > 0.0 {
+        if self.optimism.ucb.alpha > 0.0 {
             names.push("ucb_bonus");
         }
         names
@@ -304,7 +419,7 @@ impl<C: FeatureCritics> FeatureTd3<C> {
     pub fn record(&mut self, e: &Experience<'_>, algorithm: &str) -> Result<()> {
         self.exploration
             .record(&mut self.replay, e, self.obs_dim, algorithm)?;
-        self.recorded += 1;
+        self.optimism.record();
         Ok(())
     }
 
@@ -321,32 +436,21 @@ impl<C: FeatureCritics> FeatureTd3<C> {
     /// last one join it, or, when a rebuild is due, the whole replay's current features
     /// replace it.
     fn update_bonus<M: Features>(&mut self, model_ema: &M) -> Result<()> {
-        let Some(bonus) = self.bonus.as_ref() else {
-            return Ok(());
-        };
-        let dim = bonus.dim();
-        let rebuild =
-            self.ucb.rebuild_every > 0 && self.updates.is_multiple_of(self.ucb.rebuild_every);
-        let mut bonus = bonus.clone();
-        if rebuild {
+        if self.optimism.rebuild_due(self.updates) {
             let all: Vec<usize> = (0..self.replay.len()).collect();
-            let mut features = Vec::with_capacity(all.len() * dim);
-            for chunk in all.chunks(BONUS_CHUNK) {
-                features.extend(self.replay_features(model_ema, chunk));
-            }
-            bonus.rebuild(&features).map_err(Error::Kernel)?;
+            let features: Vec<f32> = all
+                .chunks(BONUS_CHUNK)
+                .flat_map(|chunk| self.replay_features(model_ema, chunk))
+                .collect();
+            self.optimism.rebuild(&features)
         } else {
-            let pending = (self.recorded - self.in_bonus) as usize;
-            let indices = self.replay.latest(pending);
-            for chunk in indices.chunks(BONUS_CHUNK) {
-                for phi in self.replay_features(model_ema, chunk).chunks_exact(dim) {
-                    bonus.add(phi).map_err(Error::Kernel)?;
-                }
-            }
+            let indices = self.replay.latest(self.optimism.pending());
+            let features: Vec<f32> = indices
+                .chunks(BONUS_CHUNK)
+                .flat_map(|chunk| self.replay_features(model_ema, chunk))
+                .collect();
+            self.optimism.add_pending(&features)
         }
-        self.bonus = Some(bonus);
-        self.in_bonus = self.recorded;
-        Ok(())
     }
 
     /// `ψ(s, a)` of `model` for one observation and env action (typed errors for a wrong
@@ -358,20 +462,7 @@ impl<C: FeatureCritics> FeatureTd3<C> {
         action: &[f32],
     ) -> Result<Tensor<2>> {
         check_observation(observation, self.obs_dim)?;
-        if action.len() != self.act_dim {
-            return Err(EnvError::ActionShape {
-                expected: self.act_dim,
-                got: action.len(),
-            }
-            .into());
-        }
-        if let Some(index) = action.iter().position(|a| !a.is_finite()) {
-            return Err(EnvError::NonFiniteAction {
-                index,
-                value: action[index],
-            }
-            .into());
-        }
+        check_action(action, self.act_dim)?;
         let x = self.devices.tensor(observation, self.obs_dim, false);
         let a = self
             .devices
@@ -387,11 +478,11 @@ impl<C: FeatureCritics> FeatureTd3<C> {
         observation: &[f32],
         action: &[f32],
     ) -> Result<Option<f64>> {
-        let Some(bonus) = self.bonus.as_ref().filter(|_| self.ucb.alpha > 0.0) else {
+        if !self.optimism.is_on() {
             return Ok(None);
-        };
+        }
         let phi = to_vec(self.features_of(model, observation, action)?);
-        Ok(Some(bonus.bonus(&phi)?))
+        Ok(self.optimism.bonuses(&phi)?.map(|b| b[0]))
     }
 
     /// The critics' values on `model`'s features for one observation and env action.
@@ -443,24 +534,12 @@ impl<C: FeatureCritics> FeatureTd3<C> {
                 .tensor(&batch.observations, self.obs_dim, false),
             self.devices.tensor(&batch.actions, m, false),
         );
-        if self.bonus.is_some() {
+        if self.optimism.is_tracked() {
             self.update_bonus(model_ema)?;
         }
-        let mut mean_bonus = None;
-        let rewards = match self.bonus.is_some() && self.ucb.alpha > 0.0 {
-            false => batch.rewards.clone(),
-            true => {
-                let bonus = self.bonus.as_ref().expect("the bonus is on");
-                let bonuses = bonus.bonuses(&to_vec(psi.clone())).map_err(Error::Kernel)?;
-                mean_bonus = Some(bonuses.iter().sum::<f64>() / bonuses.len().max(1) as f64);
-                batch
-                    .rewards
-                    .iter()
-                    .zip(&bonuses)
-                    .map(|(&r, &b)| r + b as f32)
-                    .collect()
-            }
-        };
+        let (rewards, mean_bonus) = self
+            .optimism
+            .optimistic_rewards(&batch.rewards, || to_vec(psi.clone()))?;
         let y = critic_target(
             self.devices.tensor(&rewards, 1, false),
             self.devices.tensor(&batch.terminated, 1, false),
@@ -514,10 +593,7 @@ impl<C: FeatureCritics> FeatureTd3<C> {
     pub fn save_state(&self, state: &mut TrainingState) -> Result<()> {
         state.put_value("agent.updates", &self.updates);
         state.put_value("agent.rng", &self.rng);
-        if let Some(bonus) = &self.bonus {
-            state.put_value("agent.ucb", bonus);
-            state.put_value("agent.ucb_counts", &(self.recorded, self.in_bonus));
-        }
+        self.optimism.save_state(state);
         self.exploration.save_state(state);
         self.replay.save_state(state, "replay");
         self.heads.save_state(state)
@@ -527,10 +603,7 @@ impl<C: FeatureCritics> FeatureTd3<C> {
     pub fn load_state(&mut self, state: &TrainingState) -> Result<()> {
         self.updates = state.value("agent.updates")?;
         self.rng = state.value("agent.rng")?;
-        if self.bonus.is_some() {
-            self.bonus = Some(state.value("agent.ucb")?);
-            (self.recorded, self.in_bonus) = state.value("agent.ucb_counts")?;
-        }
+        self.optimism.load_state(state)?;
         self.exploration.load_state(state)?;
         self.replay.load_state(state, "replay")?;
         self.heads.load_state(state)
