@@ -1,5 +1,6 @@
 //! μLV-Rep with discrete actions: the Double-DQN target on a hand-made batch, which parameters
-//! each step moves, checkpoints and bad actions.
+//! each step moves, checkpoints and bad actions, and a short run on a memory task against the
+//! memoryless DQN.
 
 mod common;
 use burn::tensor::Device;
@@ -262,4 +263,61 @@ fn update_every_spaces_the_update_rounds() {
     assert_eq!(trained(1000), initial, "no update round yet");
     assert_ne!(trained(10), initial);
     assert_ne!(trained(10), trained(1), "fewer rounds, other parameters");
+}
+
+/// The memory issue's smoke test: on RepeatPreviousEasy-v0 (name the suit shown 4 cards ago) a
+/// short seeded run of μLV-Rep over 5-step windows learns the task, where DQN on the single
+/// observation can only guess (about −0.5).
+#[test]
+fn a_short_run_on_repeat_previous_easy_beats_the_memoryless_dqn() {
+    use cinder::agent::{Dqn, DqnConfig};
+    use cinder::train::evaluate;
+    let device = Backend::Flex.device();
+    let steps = 5000;
+    let config = MuLvRepConfig {
+        seed: 0,
+        window_len: 5,
+        future_len: 1,
+        d_model: 32,
+        d_ff: 64,
+        n_heads: 2,
+        n_layers: 1,
+        latent_dim: 16,
+        repr_hidden: vec![64],
+        num_noise: 4,
+        critic_noise_scale: 0.1,
+        critic_trains_representation: true,
+        learning_rate: 1e-3,
+        repr_learning_rate: 1e-3,
+        critic_arch: vec![64],
+        learning_starts: 500,
+        batch_size: 64,
+        gamma: 0.9,
+        discrete: Some(DiscreteHead {
+            exploration_fraction: 0.2,
+            ..DiscreteHead::default()
+        }),
+        ..MuLvRepConfig::default()
+    };
+    let mut env = windowed();
+    let mut mulvrep = MuLvRepDiscrete::new(config, env.as_ref(), &device).unwrap();
+    mulvrep.learn(env.as_mut(), steps).unwrap();
+    let with_memory = evaluate(&mut mulvrep, env.as_mut(), 20, 0, true)
+        .unwrap()
+        .mean;
+
+    let mut plain_env = make("RepeatPreviousEasy-v0").unwrap();
+    let dqn_config = DqnConfig {
+        learning_starts: 500,
+        ..DqnConfig::from_preset("RepeatPreviousEasy-v0").unwrap()
+    };
+    let mut dqn = Dqn::new(dqn_config, plain_env.as_ref(), &device).unwrap();
+    dqn.learn(plain_env.as_mut(), steps).unwrap();
+    let memoryless = evaluate(&mut dqn, plain_env.as_mut(), 20, 0, true)
+        .unwrap()
+        .mean;
+    assert!(
+        with_memory >= 0.5 && memoryless <= -0.3,
+        "μLV-Rep {with_memory}, memoryless DQN {memoryless}"
+    );
 }
