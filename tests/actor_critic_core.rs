@@ -335,9 +335,10 @@ fn generate_fixture() {
         "# Seeded short runs of the agents on the shared actor-critic core, recorded by\n\
          # `cargo test --release --test actor_critic_core -- --ignored generate_fixture` on the\n\
          # code before the core moved out of src/agent/ddpg.rs (commit 3206c52); Diff-SR's\n\
-         # lines again when its exp, sin and cos moved to vectorised kernels (the other\n\
-         # agents' lines unchanged). Compared line by line by tests/actor_critic_core.rs;\n\
-         # lines starting with # are ignored.\n",
+         # lines again when its exp, sin and cos moved to vectorised kernels, and μLV-Rep's\n\
+         # when its transformer's linear maps became one product over all tokens (the other\n\
+         # agents' lines unchanged each time). Compared line by line by\n\
+         # tests/actor_critic_core.rs; lines starting with # are ignored.\n",
     );
     text += &all_runs();
     std::fs::write(fixture_path(), text).unwrap();

@@ -159,11 +159,19 @@ impl burn::module::ModuleVisitor for Grads<'_> {
 
 #[test]
 fn the_newest_token_encoder_equals_the_full_transformer_in_values_and_gradients() {
-    // `h(x)` evaluates the last layer at the newest position only; it must be the full
-    // transformer's output there, and train the same parameters by the same gradients.
+    // `h(x)` runs cinder's own layers (linear maps per token) and evaluates the last at the
+    // newest position only; it must be Burn's full transformer's output there, and train the
+    // same parameters by the same gradients. At L = 33 Burn runs its linear maps as batched
+    // products, at L = 6 as one product: both paths are compared.
+    for len in [6, 33] {
+        newest_token_encoder_matches_the_full_transformer(len);
+    }
+}
+
+fn newest_token_encoder_matches_the_full_transformer(len: usize) {
     let ad = Backend::Flex.device().autodiff();
     let layout = HistoryLayout {
-        len: 6,
+        len,
         obs_dim: 3,
         act_dim: 2,
     };
@@ -204,7 +212,7 @@ fn the_newest_token_encoder_equals_the_full_transformer_in_values_and_gradients(
     for (a, b) in newest.iter().zip(&full) {
         assert!(
             (a - b).abs() < 1e-5,
-            "h(x) {a} vs the full transformer's {b}"
+            "L = {len}: h(x) {a} vs the full transformer's {b}"
         );
     }
     assert_eq!(
@@ -220,7 +228,7 @@ fn the_newest_token_encoder_equals_the_full_transformer_in_values_and_gradients(
         for (a, b) in ga.iter().zip(gb) {
             assert!(
                 (a - b).abs() < 1e-4 * (1.0 + b.abs()),
-                "gradient {a} vs {b}"
+                "L = {len}: gradient {a} vs {b}"
             );
         }
     }

@@ -2,11 +2,12 @@
 
 use burn::module::Module;
 use burn::nn::activation::ActivationConfig;
-use burn::nn::attention::MhaInput;
+use burn::nn::attention::MultiHeadAttention;
 use burn::nn::transformer::{
     TransformerEncoder, TransformerEncoderConfig, TransformerEncoderInput, TransformerEncoderLayer,
 };
 use burn::nn::{Linear, PositionalEncoding, PositionalEncodingConfig};
+use burn::tensor::activation::{quiet_softmax, softmax};
 use burn::tensor::{Bool, Device, Tensor};
 use serde::{Deserialize, Serialize};
 
@@ -107,13 +108,17 @@ impl WindowEncoder {
         let Some((last, earlier)) = self.transformer.layers.split_last() else {
             return newest(x);
         };
-        for layer in earlier {
-            x = layer.forward(x, Some(padded.clone()), None);
-        }
         if !last.norm_first {
+            for layer in earlier {
+                x = layer.forward(x, Some(padded.clone()), None);
+            }
             return newest(last.forward(x, Some(padded), None));
         }
-        newest_token_layer(last, x, padded)
+        for layer in earlier {
+            x = pre_norm_layer(layer, x, padded.clone(), false);
+        }
+        let [batch, _, d] = x.dims();
+        pre_norm_layer(last, x, padded, true).reshape([batch, d])
     }
 
     /// The transformer's output at every position, `[batch, L, d_model]`, of which
@@ -136,7 +141,10 @@ impl WindowEncoder {
             .slice([0..batch, 0..len, token - 1..token])
             .reshape([batch, len])
             .lower_elem(0.5);
-        (self.positions.forward(self.embed.forward(inputs)), padded)
+        (
+            self.positions.forward(per_token(&self.embed, inputs)),
+            padded,
+        )
     }
 
     /// Output width.
@@ -151,24 +159,85 @@ fn newest(x: Tensor<3>) -> Tensor<2> {
     x.slice([0..batch, len - 1..len, 0..d]).reshape([batch, d])
 }
 
-/// A pre-norm encoder layer evaluated at the newest position only: `h(x)` reads nothing else of
-/// the last layer, and attention, the residuals, LayerNorm and the feed-forward act per query
-/// token, so only the keys and values need every position. Equal to the layer's full output at
-/// that position (tests/mulvrep.rs); it saves the query, output and feed-forward products of the
-/// other `L − 1` positions (a quarter of the encoder's work at L = 4, half at L = 128).
-fn newest_token_layer(
+/// `linear` on every token of `[batch, len, d]` as one `[batch · len, d]` product. Burn keeps
+/// a 3-D input as `batch` separate small products when `len` does not fill its row tiles (for
+/// example L = 33 or 65): 3.7× slower at L = 33 and 1.9× at L = 65 than one product, forward
+/// and backward, on one thread here (docs/performance.md).
+fn per_token(linear: &Linear, x: Tensor<3>) -> Tensor<3> {
+    let [batch, len, d] = x.dims();
+    let out = linear.weight.dims()[1];
+    linear
+        .forward(x.reshape([batch * len, d]))
+        .reshape([batch, len, out])
+}
+
+/// A pre-norm encoder layer, as Burn's `TransformerEncoderLayer::forward` with its own
+/// parameters, every linear map applied per token ([`per_token`]). With `newest_only` it is
+/// evaluated at the newest position alone, `[batch, 1, d]`: `h(x)` reads nothing else of the
+/// last layer, and attention, the residuals, LayerNorm and the feed-forward act per query
+/// token, so only the keys and values need every position. Both are checked against Burn's
+/// layer in values and gradients (tests/mulvrep.rs); the newest-only form saves the query,
+/// output and feed-forward products of the other `L − 1` positions (a quarter of the
+/// encoder's work at L = 4, two layers; half at L = 128).
+fn pre_norm_layer(
     layer: &TransformerEncoderLayer,
     x: Tensor<3>,
     padded: Tensor<2, Bool>,
-) -> Tensor<2> {
+    newest_only: bool,
+) -> Tensor<3> {
     let [batch, len, d] = x.dims();
     let normed = layer.norm_2.forward(x.clone());
-    let query = normed.clone().slice([0..batch, len - 1..len, 0..d]);
-    let attended = layer
-        .mha
-        .forward(MhaInput::new(query, normed.clone(), normed).mask_pad(padded))
-        .context;
-    let y = x.slice([0..batch, len - 1..len, 0..d]) + layer.dropout.forward(attended);
-    let fed = layer.pwff.forward(layer.norm_1.forward(y.clone()));
-    (y + layer.dropout.forward(fed)).reshape([batch, d])
+    let (query, residual) = if newest_only {
+        (
+            normed.clone().slice([0..batch, len - 1..len, 0..d]),
+            x.slice([0..batch, len - 1..len, 0..d]),
+        )
+    } else {
+        (normed.clone(), x)
+    };
+    let attended = self_attention(&layer.mha, query, normed, padded);
+    let y = residual + layer.dropout.forward(attended);
+    let ff = &layer.pwff;
+    let hidden = ff.dropout.forward(
+        ff.activation
+            .forward(per_token(&ff.linear_inner, layer.norm_1.forward(y.clone()))),
+    );
+    y + layer.dropout.forward(per_token(&ff.linear_outer, hidden))
+}
+
+/// Burn's multi-head attention of `query` tokens `[batch, q, d]` over `tokens` `[batch, L, d]`
+/// (keys and values), padded keys masked, with the linear maps per token.
+fn self_attention(
+    mha: &MultiHeadAttention,
+    query: Tensor<3>,
+    tokens: Tensor<3>,
+    padded: Tensor<2, Bool>,
+) -> Tensor<3> {
+    let [batch, queries, d] = query.dims();
+    let len = tokens.dims()[1];
+    let heads = |x: Tensor<3>, linear: &Linear| -> Tensor<4> {
+        let rows = x.dims()[1];
+        per_token(linear, x)
+            .reshape([batch, rows, mha.n_heads, mha.d_k])
+            .swap_dims(1, 2)
+    };
+    let q = heads(query, &mha.query);
+    let k = heads(tokens.clone(), &mha.key);
+    let v = heads(tokens, &mha.value);
+    let scores = q
+        .matmul(k.transpose())
+        .div_scalar((mha.d_k as f32).sqrt())
+        .mask_fill(padded.reshape([batch, 1, 1, len]), mha.min_float);
+    let weights = if mha.quiet_softmax {
+        quiet_softmax(scores, 3)
+    } else {
+        softmax(scores, 3)
+    };
+    let context = mha
+        .dropout
+        .forward(weights)
+        .matmul(v)
+        .swap_dims(1, 2)
+        .reshape([batch, queries, d]);
+    per_token(&mha.output, context)
 }
