@@ -497,23 +497,38 @@ fn lv_rep_ucb_bonus_is_the_closed_form_on_the_prior_mean() {
     };
     let mut probe_env = windowed("Pendulum-v1", 1);
     let window = probe_env.reset(Some(4));
-    for rebuild_every in [0, 1] {
+    // (buffer size, steps before the first update, steps before a second one): a buffer that
+    // has wrapped before the first update (more steps pending than stored), and a second
+    // update that adds only the steps stored since the first.
+    let cases = [(100, 150, 0), (400, 150, 30)];
+    for ((buffer_size, first, second), rebuild_every) in
+        cases.into_iter().flat_map(|case| [0, 1].map(|r| (case, r)))
+    {
+        let label = format!(
+            "buffer {buffer_size}, {first} + {second} steps, rebuild_every {rebuild_every}"
+        );
         let mut env = windowed("Pendulum-v1", 1);
-        // No update while learning (warm-up), so every stored step's features are the EMA's now.
-        let mut agent = MuLvRep::new(
-            with_bonus(alpha, rebuild_every, 1000),
-            env.as_ref(),
-            &device,
-        )
-        .unwrap();
-        agent.learn(env.as_mut(), 150).unwrap();
-        let batch = agent.buffer().clone().sample(32, agent.config().future_len);
-        let losses = agent.actor_critic_step(&batch).unwrap();
-        let mean_bonus = losses.iter().find(|(n, _)| *n == "ucb_bonus").unwrap().1;
-        assert!(mean_bonus > 0.0 && mean_bonus.is_finite());
+        // No update while learning (warm-up), so every stored step's features are the EMA's
+        // now: the ELBO-only mode's TD3 step does not move the EMA copy.
+        let config = MuLvRepConfig {
+            buffer_size,
+            ..with_bonus(alpha, rebuild_every, 1000)
+        };
+        let mut agent = MuLvRep::new(config, env.as_ref(), &device).unwrap();
+        for steps in [first, second].into_iter().filter(|&n| n > 0) {
+            agent.learn(env.as_mut(), steps).unwrap();
+            let batch = agent.buffer().clone().sample(32, agent.config().future_len);
+            let losses = agent.actor_critic_step(&batch).unwrap();
+            let mean_bonus = losses.iter().find(|(n, _)| *n == "ucb_bonus").unwrap().1;
+            assert!(mean_bonus > 0.0 && mean_bonus.is_finite(), "{label}");
+        }
 
         let stored: Vec<u64> = agent.buffer().stored_steps().collect();
-        assert_eq!(stored.len(), 150);
+        assert_eq!(
+            stored.len(),
+            buffer_size.min((first + second) as usize),
+            "{label}"
+        );
         let rows = agent.buffer().gather(&stored, 0);
         let phi = |w: &[f32], a: &[f32]| -> Vec<f64> {
             let f = agent.bonus_features(w, a).unwrap();
@@ -528,7 +543,7 @@ fn lv_rep_ucb_bonus_is_the_closed_form_on_the_prior_mean() {
         let got = agent.exploration_bonus(&window, &[0.5]).unwrap().unwrap();
         assert!(
             (got - expected).abs() <= 1e-4 * expected,
-            "rebuild_every {rebuild_every}: bonus {got}, closed form {expected}"
+            "{label}: bonus {got}, closed form {expected}"
         );
         // A stored step has a smaller bonus than a state-action far from the data.
         let near = agent
@@ -541,7 +556,7 @@ fn lv_rep_ucb_bonus_is_the_closed_form_on_the_prior_mean() {
             .exploration_bonus(&far_window, &[-2.0])
             .unwrap()
             .unwrap();
-        assert!(near < far, "stored {near} vs far {far}");
+        assert!(near < far, "{label}: stored {near} vs far {far}");
         assert!(agent.exploration_bonus(&window, &[0.5, 0.1]).is_err());
         assert!(agent.exploration_bonus(&window, &[f32::NAN]).is_err());
     }

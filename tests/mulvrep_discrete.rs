@@ -233,7 +233,8 @@ fn checkpoints_rebuild_the_discrete_agent_and_bad_actions_are_errors() {
         agent.act(&windows[0][1..], true).is_err(),
         "a window of the wrong length"
     );
-    // The UCB bonus is a Box-action option: asked for here, a typed error names it.
+    // The UCB bonus is a Box-action option: asked for here, a typed error names it (α = 0,
+    // the bonus off, is accepted whatever its other settings).
     let with_bonus = MuLvRepConfig {
         ucb: cinder::agent::actor_critic::features::UcbConfig {
             alpha: 1.0,
@@ -245,6 +246,15 @@ fn checkpoints_rebuild_the_discrete_agent_and_bad_actions_are_errors() {
         .err()
         .expect("the bonus is refused");
     assert!(err.to_string().contains("ucb"), "{err}");
+    let off = MuLvRepConfig {
+        ucb: cinder::agent::actor_critic::features::UcbConfig {
+            alpha: 0.0,
+            lambda: 2.0,
+            ..Default::default()
+        },
+        ..quick(8)
+    };
+    assert!(MuLvRepDiscrete::new(off, windowed().as_ref(), &device).is_ok());
 }
 
 #[test]

@@ -335,6 +335,8 @@ fn mulvrep_resumes_bit_identically() {
     );
 }
 
+/// The warm-up outlasts the first checkpoint (200 steps), so the bonus's counts of stored
+/// steps not yet in `Σ` must come back with it.
 #[test]
 fn lvrep_with_the_ucb_bonus_resumes_bit_identically() {
     check_resume_is_exact(
@@ -344,7 +346,7 @@ fn lvrep_with_the_ucb_bonus_resumes_bit_identically() {
             window: Some(1),
             agent: "window_len = 1\nfuture_len = 2\nd_model = 8\nd_ff = 16\nn_heads = 2\n\
                     n_layers = 1\nlatent_dim = 4\nrepr_hidden = [8]\nnum_noise = 2\n\
-                    learning_starts = 100\nbatch_size = 8\nactor_arch = [16]\ncritic_arch = [16]\n\
+                    learning_starts = 250\nbatch_size = 8\nactor_arch = [16]\ncritic_arch = [16]\n\
                     ucb = { alpha = 0.5, refresh = 50, rebuild_every = 100 }",
         },
         600,

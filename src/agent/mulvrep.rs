@@ -52,7 +52,7 @@ use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
-use super::actor_critic::features::{BONUS_CHUNK, ReplayBonus, UcbConfig};
+use super::actor_critic::features::{BONUS_CHUNK, BonusRows, ReplayBonus, UcbConfig};
 use super::actor_critic::{
     ActionScaler, Actor, ActorAndCritics, Exploration, critic_regression_loss, critic_target,
     smoothed_target_action,
@@ -700,7 +700,7 @@ impl MuLvRep {
             return Ok(None);
         }
         let phi = self.bonus_features(window, action)?;
-        Ok(self.optimism.bonuses(&phi)?.map(|b| b[0]))
+        self.optimism.bonus_of(&phi)
     }
 
     /// `μ_p(x, a)` of the EMA copy for row-major windows and scaled actions.
@@ -723,20 +723,18 @@ impl MuLvRep {
             .collect()
     }
 
-    /// Brings the bonus's `Σ` up to date before an update (the steps stored since the last
-    /// one, or the whole buffer when a rebuild is due).
+    /// Brings the bonus's `Σ` up to date before an update (see [`ReplayBonus`]).
     fn update_bonus(&mut self) -> Result<()> {
         let stored = self.buffer.stored_steps();
-        if self.optimism.rebuild_due(self.updates) {
-            let all: Vec<u64> = stored.collect();
-            let features = self.stored_features(&all);
-            self.optimism.rebuild(&features)
-        } else {
-            let pending = (self.optimism.pending() as u64).min(stored.end - stored.start);
-            let newest: Vec<u64> = (stored.end - pending..stored.end).collect();
-            let features = self.stored_features(&newest);
-            self.optimism.add_pending(&features)
-        }
+        let Some(rows) = self.optimism.rows_due(self.updates, stored.clone().count()) else {
+            return Ok(());
+        };
+        let steps: Vec<u64> = match rows {
+            BonusRows::All => stored.collect(),
+            BonusRows::Newest(n) => (stored.end - n as u64..stored.end).collect(),
+        };
+        let features = self.stored_features(&steps);
+        self.optimism.absorb(rows, &features)
     }
 
     /// The batch's actions scaled to `[-1, 1]`.
@@ -797,8 +795,13 @@ impl MuLvRep {
 
     /// TD3's target `y = r + γ(1 − d) min_i Q_i⁻(x′, ã′)` from the EMA representation, the
     /// target actor and smoothed target actions (off the autodiff graph), with the UCB bonus
-    /// added to `r` when it is on; also the batch's mean bonus.
-    fn td_target(&mut self, batch: &SequenceBatch) -> Result<(Tensor<2>, Option<f64>)> {
+    /// added to `r` when it is on (on `ema_phi`, the EMA prior's mean of the batch, when the
+    /// caller has it); also the batch's mean bonus.
+    fn td_target(
+        &mut self,
+        batch: &SequenceBatch,
+        ema_phi: Option<&Tensor<2>>,
+    ) -> Result<(Tensor<2>, Option<f64>)> {
         let m = self.layout.act_dim;
         let next_windows = self
             .devices
@@ -818,12 +821,13 @@ impl MuLvRep {
             .heads
             .critics_target
             .forward(&self.model_ema.prior(h_next, next_action));
-        if self.optimism.is_tracked() {
-            self.update_bonus()?;
-        }
-        let (rewards, mean_bonus) = self.optimism.optimistic_rewards(&batch.rewards, || {
-            self.ema_features(&batch.windows, &self.scaled_actions(batch))
-        })?;
+        self.update_bonus()?;
+        let (rewards, mean_bonus) =
+            self.optimism
+                .optimistic_rewards(&batch.rewards, || match ema_phi {
+                    Some(phi) => to_vec(phi.clone()),
+                    None => self.ema_features(&batch.windows, &self.scaled_actions(batch)),
+                })?;
         let y = critic_target(
             self.devices.tensor(&rewards, 1, false),
             self.devices.tensor(&batch.terminated, 1, false),
@@ -858,10 +862,10 @@ impl MuLvRep {
             .devices
             .tensor(&batch.windows, self.layout.flat_dim(), false);
         let h = self.model_ema.embed(windows.clone());
-        let (y, mean_bonus) = self.td_target(batch)?;
-        let y = y.autodiff();
         let actions = self.devices.tensor(&self.scaled_actions(batch), m, false);
         let prior = self.model_ema.prior(h.clone(), actions);
+        let (y, mean_bonus) = self.td_target(batch, Some(&prior.mean))?;
+        let y = y.autodiff();
         let prior = DiagGaussian {
             mean: prior.mean.autodiff(),
             log_std: prior.log_std.autodiff(),
@@ -895,7 +899,7 @@ impl MuLvRep {
         let eps = self.devices.tensor(&eps, self.config.latent_dim, true);
         let h = self.model.embed(tensors.windows.clone());
         let terms = self.model.elbo_of_embedding(h.clone(), &tensors, eps);
-        let (y, mean_bonus) = self.td_target(batch)?;
+        let (y, mean_bonus) = self.td_target(batch, None)?;
         let y = y.autodiff();
         let prior = self.model.prior(h.clone(), tensors.actions.clone());
         let critic_loss = critic_regression_loss(self.heads.critics.forward(&prior), &y);
@@ -979,14 +983,15 @@ impl Agent for MuLvRep {
     }
 
     fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
-        if !matches!(e.action, Action::Continuous(_)) {
+        let Action::Continuous(action) = e.action else {
             return Err(Error::UnsupportedSpace {
                 algorithm: Self::ID.into(),
                 what: "a discrete action".into(),
             });
-        }
+        };
         check_observation(e.observation, self.layout.flat_dim())?;
         check_observation(e.next_observation, self.layout.flat_dim())?;
+        check_action(action, self.layout.act_dim)?;
         let obs = self.layout.current_observation(e.observation).to_vec();
         let next = self.layout.current_observation(e.next_observation).to_vec();
         // The buffer keeps the env's action, so the windows it cuts carry the same previous

@@ -133,7 +133,7 @@ impl MuLvRepDiscrete {
         networks: Option<MuLvRepDiscreteNetworks>,
     ) -> Result<Self> {
         config.validate()?;
-        if !config.ucb.is_default() {
+        if config.ucb.alpha > 0.0 {
             return Err(crate::config::ConfigError::Invalid {
                 field: "ucb".into(),
                 message: "the UCB bonus is implemented for Box actions only".into(),

@@ -359,8 +359,7 @@ impl Spede {
     pub fn precision(&self) -> &crate::repr::ucb::UcbBonus {
         self.core
             .optimism
-            .bonus
-            .as_ref()
+            .precision()
             .expect("SPEDE always tracks its features")
     }
 

@@ -84,10 +84,10 @@ impl WindowEncoder {
 
     /// `h(x)` `[batch, d_model]` for flat windows `[batch, L · token_dim]`.
     ///
-    /// Large batches run in chunks of `CHUNK` (128) rows: the transformer's projections are batched
-    /// matrix products of `L × d` blocks, and burn-flex switches to a much slower parallel path
-    /// for them above about two million multiply-adds (measured here: 12.6 ms for 128 rows, 48.9
-    /// ms for 256, forward and backward).
+    /// Large batches run in chunks of `CHUNK` (128) rows. This was measured when the
+    /// projections ran as Burn's batched `L × d` products, for which burn-flex takes a much
+    /// slower parallel path above about two million multiply-adds (12.6 ms for 128 rows, 48.9
+    /// ms for 256, forward and backward); the attention's `L × L` products still are batched.
     pub fn forward(&self, windows: Tensor<2>) -> Tensor<2> {
         let [batch, width] = windows.dims();
         if batch <= CHUNK {
@@ -159,9 +159,10 @@ fn newest(x: Tensor<3>) -> Tensor<2> {
     x.slice([0..batch, len - 1..len, 0..d]).reshape([batch, d])
 }
 
-/// `linear` on every token of `[batch, len, d]` as one `[batch · len, d]` product. Burn keeps
-/// a 3-D input as `batch` separate small products when `len` does not fill its row tiles (for
-/// example L = 33 or 65): 3.7× slower at L = 33 and 1.9× at L = 65 than one product, forward
+/// `linear` on every token of `[batch, len, d]` as one `[batch · len, d]` product. Burn folds
+/// the batch into the rows only when its tiling policy finds the folded output squarer (and
+/// never when `len` is a multiple of 32), so at L = 33 or 65 with d = 64 it runs `batch`
+/// separate small products: 3.7× slower at L = 33 and 1.9× at L = 65 than one product, forward
 /// and backward, on one thread here (docs/performance.md).
 fn per_token(linear: &Linear, x: Tensor<3>) -> Tensor<3> {
     let [batch, len, d] = x.dims();

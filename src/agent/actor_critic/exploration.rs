@@ -5,7 +5,7 @@ use rand::{Rng, RngExt};
 use crate::agent::{ActInfo, AgentInfo, Experience};
 use crate::buffer::{ReplayBuffer, Transition};
 use crate::env::{Action, Space};
-use crate::error::{Error, Result, check_observation};
+use crate::error::{Error, Result, check_action, check_observation};
 use crate::train::TrainingState;
 use crate::train::noise::{ActionNoise, NoiseConfig};
 
@@ -156,6 +156,7 @@ impl Exploration {
         };
         check_observation(e.observation, obs_dim)?;
         check_observation(e.next_observation, obs_dim)?;
+        check_action(action, self.scaler.low.len())?;
         replay.push(Transition {
             observation: e.observation,
             action: &self.scaler.scale(action),

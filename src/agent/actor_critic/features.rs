@@ -43,6 +43,7 @@ use crate::config::{ConfigError, fraction, in_range, positive};
 use crate::env::{Action, standard_normals};
 use crate::error::{Error, Result, check_action, check_observation};
 use crate::nn::{Activation, InitRng, MlpConfig, frozen_autodiff, polyak_update, to_vec};
+use crate::repr::kernel::KernelError;
 use crate::repr::ucb::UcbBonus;
 use crate::train::TrainingState;
 use crate::train::noise::NoiseConfig;
@@ -139,16 +140,25 @@ pub const BONUS_CHUNK: usize = 4096;
 /// stored transition's features join `Σ` (Sherman–Morrison) at the first update after it is
 /// stored, and every `rebuild_every` updates `Σ` is rebuilt from the current features of the
 /// whole replay, since the representation moves. The agent computes the features (from its
-/// own buffer and EMA model); this keeps the counts, the schedule and the state.
+/// own buffer and EMA model) of the rows [`rows_due`](Self::rows_due) names and hands them to
+/// [`absorb`](Self::absorb); this keeps the counts, the schedule and the state.
 #[derive(Clone, Debug)]
 pub struct ReplayBonus {
-    /// `Σ` and its inverse, when the bonus is on (or tracked: [`track`](Self::track)).
-    pub bonus: Option<UcbBonus>,
-    /// Its settings.
-    pub ucb: UcbConfig,
+    bonus: Option<UcbBonus>,
+    ucb: UcbConfig,
     /// Transitions stored so far, and how many of them are in `Σ`.
     recorded: u64,
     in_bonus: u64,
+}
+
+/// The stored transitions whose features an update of `Σ` needs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BonusRows {
+    /// Every stored transition: `Σ` is rebuilt from them.
+    All,
+    /// The newest `n` stored transitions (those stored since the last update, at most all
+    /// of them): they join `Σ`.
+    Newest(usize),
 }
 
 impl ReplayBonus {
@@ -179,14 +189,19 @@ impl ReplayBonus {
         Ok(())
     }
 
+    /// `Σ` and its inverse as of the last update, when kept.
+    pub fn precision(&self) -> Option<&UcbBonus> {
+        self.bonus.as_ref()
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &UcbConfig {
+        &self.ucb
+    }
+
     /// Whether the TD target carries the bonus (`α > 0`).
     pub fn is_on(&self) -> bool {
         self.bonus.is_some() && self.ucb.alpha > 0.0
-    }
-
-    /// Whether `Σ` is kept at all.
-    pub fn is_tracked(&self) -> bool {
-        self.bonus.is_some()
     }
 
     /// Counts one stored transition.
@@ -194,55 +209,61 @@ impl ReplayBonus {
         self.recorded += 1;
     }
 
-    /// Whether the update numbered `updates` rebuilds `Σ` from the whole replay.
-    pub fn rebuild_due(&self, updates: u64) -> bool {
-        self.ucb.rebuild_every > 0 && updates.is_multiple_of(self.ucb.rebuild_every)
-    }
-
-    /// Transitions stored since `Σ` was last brought up to date (the newest ones).
-    pub fn pending(&self) -> usize {
-        (self.recorded - self.in_bonus) as usize
-    }
-
-    /// `Σ` from the features (row-major) of the whole replay.
-    pub fn rebuild(&mut self, features: &[f32]) -> Result<()> {
-        if let Some(bonus) = self.bonus.as_mut() {
-            bonus.rebuild(features).map_err(Error::Kernel)?;
+    /// The rows whose features the update numbered `updates` needs, with `stored` transitions
+    /// in the replay (`None` when `Σ` is not kept): all of them when a rebuild is due, else the
+    /// newest ones not yet in `Σ`.
+    pub fn rows_due(&self, updates: u64, stored: usize) -> Option<BonusRows> {
+        self.bonus.as_ref()?;
+        if self.ucb.rebuild_every > 0 && updates.is_multiple_of(self.ucb.rebuild_every) {
+            return Some(BonusRows::All);
         }
-        self.in_bonus = self.recorded;
-        Ok(())
+        let pending = (self.recorded - self.in_bonus) as usize;
+        Some(BonusRows::Newest(pending.min(stored)))
     }
 
-    /// Adds the pending transitions' features (row-major) to `Σ`.
-    pub fn add_pending(&mut self, features: &[f32]) -> Result<()> {
+    /// Brings `Σ` up to date with the features (row-major) of `rows`.
+    pub fn absorb(&mut self, rows: BonusRows, features: &[f32]) -> Result<()> {
         if let Some(bonus) = self.bonus.as_mut() {
-            for phi in features.chunks_exact(bonus.dim()) {
-                bonus.add(phi).map_err(Error::Kernel)?;
+            match rows {
+                BonusRows::All => bonus.rebuild(features).map_err(Error::Kernel)?,
+                BonusRows::Newest(_) => {
+                    let d = bonus.dim();
+                    if !features.len().is_multiple_of(d) {
+                        return Err(Error::Kernel(KernelError::Shape {
+                            what: "UCB features (a multiple of the dimension)",
+                            expected: features.len().div_ceil(d) * d,
+                            got: features.len(),
+                        }));
+                    }
+                    for phi in features.chunks_exact(bonus.dim()) {
+                        bonus.add(phi).map_err(Error::Kernel)?;
+                    }
+                }
             }
         }
         self.in_bonus = self.recorded;
         Ok(())
     }
 
-    /// `α sqrt(φᵀ Σ⁻¹ φ)` of each row of `features`, or `None` when the bonus is off.
-    pub fn bonuses(&self, features: &[f32]) -> Result<Option<Vec<f64>>> {
+    /// `α sqrt(φᵀ Σ⁻¹ φ)` of one feature vector, or `None` when the bonus is off.
+    pub fn bonus_of(&self, phi: &[f32]) -> Result<Option<f64>> {
         match self.bonus.as_ref().filter(|_| self.is_on()) {
             None => Ok(None),
-            Some(bonus) => Ok(Some(bonus.bonuses(features).map_err(Error::Kernel)?)),
+            Some(bonus) => Ok(Some(bonus.bonus(phi).map_err(Error::Kernel)?)),
         }
     }
 
-    /// `rewards + bonuses` and the bonuses' mean, or the rewards unchanged when the bonus is
-    /// off.
+    /// `rewards + α sqrt(φᵀ Σ⁻¹ φ)` for the rows of `features` (computed only when the bonus
+    /// is on) and the bonuses' mean, or the rewards unchanged.
     pub fn optimistic_rewards(
         &self,
         rewards: &[f32],
         features: impl FnOnce() -> Vec<f32>,
     ) -> Result<(Vec<f32>, Option<f64>)> {
-        if !self.is_on() {
+        let Some(bonus) = self.bonus.as_ref().filter(|_| self.is_on()) else {
             return Ok((rewards.to_vec(), None));
-        }
-        let bonuses = self.bonuses(&features())?.expect("the bonus is on");
+        };
+        let bonuses = bonus.bonuses(&features()).map_err(Error::Kernel)?;
         let mean = bonuses.iter().sum::<f64>() / bonuses.len().max(1) as f64;
         let rewards = rewards
             .iter()
@@ -409,7 +430,7 @@ impl<C: FeatureCritics> FeatureTd3<C> {
     /// batch's mean bonus when the bonus is on (the names [`step`](Self::step) reports).
     pub fn loss_names(&self, agent_losses: &[&'static str]) -> Vec<&'static str> {
         let mut names = agent_losses.to_vec();
-        if self.optimism.ucb.alpha > 0.0 {
+        if self.optimism.is_on() {
             names.push("ucb_bonus");
         }
         names
@@ -432,25 +453,20 @@ impl<C: FeatureCritics> FeatureTd3<C> {
         ))
     }
 
-    /// Brings the bonus's `Σ` up to date before an update: the transitions stored since the
-    /// last one join it, or, when a rebuild is due, the whole replay's current features
-    /// replace it.
+    /// Brings the bonus's `Σ` up to date before an update (see [`ReplayBonus`]).
     fn update_bonus<M: Features>(&mut self, model_ema: &M) -> Result<()> {
-        if self.optimism.rebuild_due(self.updates) {
-            let all: Vec<usize> = (0..self.replay.len()).collect();
-            let features: Vec<f32> = all
-                .chunks(BONUS_CHUNK)
-                .flat_map(|chunk| self.replay_features(model_ema, chunk))
-                .collect();
-            self.optimism.rebuild(&features)
-        } else {
-            let indices = self.replay.latest(self.optimism.pending());
-            let features: Vec<f32> = indices
-                .chunks(BONUS_CHUNK)
-                .flat_map(|chunk| self.replay_features(model_ema, chunk))
-                .collect();
-            self.optimism.add_pending(&features)
-        }
+        let Some(rows) = self.optimism.rows_due(self.updates, self.replay.len()) else {
+            return Ok(());
+        };
+        let indices = match rows {
+            BonusRows::All => (0..self.replay.len()).collect(),
+            BonusRows::Newest(n) => self.replay.latest(n),
+        };
+        let features: Vec<f32> = indices
+            .chunks(BONUS_CHUNK)
+            .flat_map(|chunk| self.replay_features(model_ema, chunk))
+            .collect();
+        self.optimism.absorb(rows, &features)
     }
 
     /// `ψ(s, a)` of `model` for one observation and env action (typed errors for a wrong
@@ -482,7 +498,7 @@ impl<C: FeatureCritics> FeatureTd3<C> {
             return Ok(None);
         }
         let phi = to_vec(self.features_of(model, observation, action)?);
-        Ok(self.optimism.bonuses(&phi)?.map(|b| b[0]))
+        self.optimism.bonus_of(&phi)
     }
 
     /// The critics' values on `model`'s features for one observation and env action.
@@ -534,9 +550,7 @@ impl<C: FeatureCritics> FeatureTd3<C> {
                 .tensor(&batch.observations, self.obs_dim, false),
             self.devices.tensor(&batch.actions, m, false),
         );
-        if self.optimism.is_tracked() {
-            self.update_bonus(model_ema)?;
-        }
+        self.update_bonus(model_ema)?;
         let (rewards, mean_bonus) = self
             .optimism
             .optimistic_rewards(&batch.rewards, || to_vec(psi.clone()))?;
