@@ -479,10 +479,16 @@ fn tempdir(name: &str) -> PathBuf {
 
 #[test]
 fn the_shipped_halfcheetah_models_rebuild_their_env_and_run() {
-    // Scores over 20 episodes in models/README.md: SAC 7,055.5 ± 82.8, Diff-SR 6,880.9 ± 103.4.
-    for (name, at_least) in [("sac", 6500.0), ("diffsr", 6300.0)] {
-        let model = Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join(format!("models/{name}-HalfCheetah-v5.safetensors"));
+    // Scores over 20 episodes in models/README.md: SAC 7,055.5 ± 82.8, Diff-SR 8,969.1 ± 54.3,
+    // μLV-Rep on the 8 positions (its checkpoint re-applies the mask and the 4-step window)
+    // 4,257.2 ± 772.7 (4,416.0 on these 2 episodes).
+    for (name, file, at_least) in [
+        ("sac", "sac-HalfCheetah-v5", 6500.0),
+        ("diffsr", "diffsr-HalfCheetah-v5", 6300.0),
+        ("mulvrep", "mulvrep-HalfCheetahNoVel-v5", 3500.0),
+    ] {
+        let model =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("models/{file}.safetensors"));
         let stdout = succeed(
             name,
             cinder()
