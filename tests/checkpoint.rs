@@ -319,18 +319,24 @@ fn every_shipped_model_loads_and_is_named_after_its_algorithm_and_env() {
         let agent =
             agent::load(&path, &device).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         let stem = path.file_stem().unwrap().to_string_lossy().into_owned();
-        // A Gymnasium env's model is named without the `gym:` prefix (sac-HalfCheetah-v5).
-        let env = agent
-            .info()
-            .env
-            .id
-            .trim_start_matches(cinder::env::GYM_PREFIX);
-        assert_eq!(
-            stem,
-            format!("{}-{env}", agent.algorithm()),
-            "{}",
-            path.display()
-        );
+        // A Gymnasium env's model is named without the `gym:` prefix (sac-HalfCheetah-v5); an
+        // env with an observation mask names what the mask makes of it between the env's name
+        // and version (mulvrep-HalfCheetahNoVel-v5 for gym:HalfCheetah-v5 without velocities).
+        let spec = &agent.info().env;
+        let env = spec.id.trim_start_matches(cinder::env::GYM_PREFIX);
+        let plain = format!("{}-{env}", agent.algorithm());
+        if spec.observation_mask.is_some() {
+            let (name, version) = plain.rsplit_once('-').unwrap();
+            assert!(
+                stem.starts_with(name)
+                    && stem.ends_with(&format!("-{version}"))
+                    && stem.len() > plain.len(),
+                "{}: a masked {env} model is named {name}<what the mask keeps>-{version}",
+                path.display()
+            );
+        } else {
+            assert_eq!(stem, plain, "{}", path.display());
+        }
         count += 1;
     }
     assert!(count >= 12, "only {count} shipped models");
