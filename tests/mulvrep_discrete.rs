@@ -331,3 +331,21 @@ fn a_short_run_on_repeat_previous_easy_beats_the_memoryless_dqn() {
         "μLV-Rep {with_memory}, memoryless DQN {memoryless}"
     );
 }
+
+/// The shipped RepeatPreviousMedium-v0 model (1.000 ± 0.000 on 20 episodes in models/README.md)
+/// still names the suit shown 32 cards earlier.
+#[test]
+fn the_shipped_model_names_the_suit_32_cards_back() {
+    use cinder::train::evaluate;
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("models/mulvrep-RepeatPreviousMedium-v0.safetensors");
+    let mut agent = MuLvRepDiscrete::load(&path, &Backend::Flex.device()).unwrap();
+    assert_eq!(agent.config().window_len, 33);
+    let mut env = HistoryWindow::new(
+        make("RepeatPreviousMedium-v0").unwrap(),
+        agent.config().window_len,
+    )
+    .unwrap();
+    let result = evaluate(&mut agent, &mut env, 5, 0, true).unwrap();
+    assert!(result.mean >= 0.9, "{}", result.mean);
+}
