@@ -112,3 +112,17 @@ fn checkpoints_round_trip_and_seeds_repeat() {
 fn the_shipped_model_swings_up_the_pendulum() {
     bilinear::shipped_model_swings_up_the_pendulum::<Spectral>();
 }
+
+/// The shipped MountainCarContinuous-v0 model (UCB bonus α 1; 93.4 ± 0.8 on 20 episodes in
+/// models/README.md) still reaches the flag, and its config records the bonus.
+#[test]
+fn the_shipped_bonus_model_reaches_the_mountain_car_flag() {
+    use cinder::agent::actor_critic::bilinear::BilinearTd3;
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("models/speder-MountainCarContinuous-v0.safetensors");
+    let mut agent = BilinearTd3::<Spectral>::load(&path, &Backend::Flex.device()).unwrap();
+    assert_eq!(agent.config().ucb.alpha, 1.0);
+    let mut env = cinder::env::make("MountainCarContinuous-v0").unwrap();
+    let result = cinder::train::evaluate(&mut agent, env.as_mut(), 5, 0, true).unwrap();
+    assert!(result.mean >= 90.0, "{}", result.mean);
+}
