@@ -248,6 +248,33 @@ fn spaces_are_checked() {
     );
 }
 
+/// TD3's settings are checked the same way by every agent built on the deterministic
+/// actor-critic core (one check, shared).
+#[test]
+fn td3_settings_are_checked_by_every_td3_based_agent() {
+    let pendulum = cinder::env::make("Pendulum-v1").unwrap();
+    let device = Backend::Flex.device();
+    for algo in ["ddpg", "td3", "diffsr", "ctrlsr", "speder", "spede"] {
+        for (text, field) in [
+            ("learning_rate = 0.0", "learning_rate"),
+            ("gamma = 1.5", "gamma"),
+            ("tau = 2.0", "tau"),
+            ("policy_delay = 0", "policy_delay"),
+            ("target_policy_noise = -0.1", "target_policy_noise"),
+            ("target_noise_clip = -1.0", "target_noise_clip"),
+        ] {
+            let table: toml::Table = toml::from_str(text).unwrap();
+            match cinder::agent::build(algo, &table, None, pendulum.as_ref(), &device) {
+                Err(cinder::Error::Config(ConfigError::Invalid { field: f, .. })) => {
+                    assert_eq!(f, field, "{algo}: {text}")
+                }
+                Err(e) => panic!("{algo} {text}: {e}"),
+                Ok(_) => panic!("{algo} {text}: accepted"),
+            }
+        }
+    }
+}
+
 #[test]
 fn config_sizes_are_bounded() {
     let env = cinder::env::make("CartPole-v1").unwrap();

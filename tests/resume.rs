@@ -320,6 +320,14 @@ fn speder_resumes_bit_identically() {
     );
 }
 
+/// A small μLV-Rep's sizes, shared by its resume cases (each adds its window and warm-up).
+macro_rules! mulvrep_small {
+    () => {
+        "future_len = 2\nd_model = 8\nd_ff = 16\nn_heads = 2\nn_layers = 1\nlatent_dim = 4\n\
+         repr_hidden = [8]\nnum_noise = 2\nbatch_size = 8\nactor_arch = [16]\ncritic_arch = [16]\n"
+    };
+}
+
 #[test]
 fn mulvrep_resumes_bit_identically() {
     check_resume_is_exact(
@@ -327,9 +335,7 @@ fn mulvrep_resumes_bit_identically() {
             algo: "mulvrep",
             env: "PendulumNoVel-v1",
             window: Some(3),
-            agent: "window_len = 3\nfuture_len = 2\nd_model = 8\nd_ff = 16\nn_heads = 2\n\
-                    n_layers = 1\nlatent_dim = 4\nrepr_hidden = [8]\nnum_noise = 2\n\
-                    learning_starts = 100\nbatch_size = 8\nactor_arch = [16]\ncritic_arch = [16]",
+            agent: concat!(mulvrep_small!(), "window_len = 3\nlearning_starts = 100"),
         },
         600,
     );
@@ -344,10 +350,11 @@ fn lvrep_with_the_ucb_bonus_resumes_bit_identically() {
             algo: "mulvrep",
             env: "Pendulum-v1",
             window: Some(1),
-            agent: "window_len = 1\nfuture_len = 2\nd_model = 8\nd_ff = 16\nn_heads = 2\n\
-                    n_layers = 1\nlatent_dim = 4\nrepr_hidden = [8]\nnum_noise = 2\n\
-                    learning_starts = 250\nbatch_size = 8\nactor_arch = [16]\ncritic_arch = [16]\n\
-                    ucb = { alpha = 0.5, refresh = 50, rebuild_every = 100 }",
+            agent: concat!(
+                mulvrep_small!(),
+                "window_len = 1\nlearning_starts = 250\n\
+                 ucb = { alpha = 0.5, refresh = 50, rebuild_every = 100 }"
+            ),
         },
         600,
     );

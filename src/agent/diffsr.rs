@@ -32,7 +32,9 @@ use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 pub use super::actor_critic::FourierCritics;
-use super::actor_critic::features::{FeatureTd3, Features, HeadSizes, Td3Settings, UcbConfig};
+use super::actor_critic::features::{
+    FeatureTd3, Features, HeadSizes, Td3Settings, UcbConfig, td3_settings_of,
+};
 use super::actor_critic::{Actor, continuous_spaces};
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
@@ -198,14 +200,7 @@ impl DiffSrConfig {
 
     /// TD3's settings.
     pub fn td3(&self) -> Td3Settings {
-        Td3Settings {
-            learning_rate: self.learning_rate,
-            gamma: self.gamma,
-            tau: self.tau,
-            policy_delay: self.policy_delay,
-            target_policy_noise: self.target_policy_noise,
-            target_noise_clip: self.target_noise_clip,
-        }
+        td3_settings_of!(self)
     }
 
     /// The representation's sizes for a state of `state_dim` and actions of `action_dim`.

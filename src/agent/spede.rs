@@ -35,7 +35,9 @@ use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use super::actor_critic::features::{FeatureTd3, Features, Td3Settings, UcbConfig};
+use super::actor_critic::features::{
+    FeatureTd3, Features, Td3Settings, UcbConfig, td3_settings_of,
+};
 use super::actor_critic::{Actor, FeatureCritics, LinearCritics, continuous_spaces};
 use crate::agent::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
@@ -170,14 +172,7 @@ impl SpedeConfig {
 
     /// TD3's settings.
     pub fn td3(&self) -> Td3Settings {
-        Td3Settings {
-            learning_rate: self.learning_rate,
-            gamma: self.gamma,
-            tau: self.tau,
-            policy_delay: self.policy_delay,
-            target_policy_noise: self.target_policy_noise,
-            target_noise_clip: self.target_noise_clip,
-        }
+        td3_settings_of!(self)
     }
 
     /// The model's sizes for a state of `state_dim` and actions of `action_dim`.

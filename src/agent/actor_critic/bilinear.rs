@@ -28,7 +28,7 @@ use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
-use super::features::{FeatureTd3, Features, HeadSizes, Td3Settings, UcbConfig};
+use super::features::{FeatureTd3, Features, HeadSizes, Td3Settings, UcbConfig, td3_settings_of};
 use super::{Actor, FourierCritics, continuous_spaces};
 use crate::agent::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
@@ -171,14 +171,7 @@ impl BilinearConfig {
 
     /// TD3's settings.
     pub fn td3(&self) -> Td3Settings {
-        Td3Settings {
-            learning_rate: self.learning_rate,
-            gamma: self.gamma,
-            tau: self.tau,
-            policy_delay: self.policy_delay,
-            target_policy_noise: self.target_policy_noise,
-            target_noise_clip: self.target_noise_clip,
-        }
+        td3_settings_of!(self)
     }
 
     /// The representation's sizes for a state of `state_dim` and actions of `action_dim`.

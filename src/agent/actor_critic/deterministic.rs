@@ -14,6 +14,7 @@ use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
+use super::features::td3_settings_of;
 use super::{
     Actor, ActorAndCritics, Critics, Exploration, continuous_spaces, critic_regression_loss,
     critic_target, smoothed_target_action,
@@ -21,7 +22,7 @@ use super::{
 use crate::agent::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, buffer_size, fraction, in_range, network_size, positive};
+use crate::config::{ConfigError, buffer_size, in_range, network_size, positive};
 use crate::env::{Action, Env, standard_normal};
 use crate::error::{Result, check_observation};
 use crate::nn::{Activation, MlpConfig, first_non_finite, to_vec};
@@ -100,27 +101,12 @@ impl Default for ActorCriticConfig {
 impl ActorCriticConfig {
     /// Checks value ranges.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        positive("learning_rate", self.learning_rate)?;
         positive("adam_epsilon", self.adam_epsilon)?;
         positive("buffer_size", self.buffer_size as f64)?;
         positive("batch_size", self.batch_size as f64)?;
         positive("train_freq", self.train_freq as f64)?;
-        positive("policy_delay", self.policy_delay as f64)?;
         in_range("n_critics", self.n_critics as f64, 1.0, 8.0)?;
-        fraction("tau", self.tau)?;
-        in_range("gamma", self.gamma, 0.0, 1.0)?;
-        in_range(
-            "target_policy_noise",
-            self.target_policy_noise,
-            0.0,
-            f64::INFINITY,
-        )?;
-        in_range(
-            "target_noise_clip",
-            self.target_noise_clip,
-            0.0,
-            f64::INFINITY,
-        )?;
+        td3_settings_of!(self).validate()?;
         if self.actor_arch.contains(&0) || self.critic_arch.contains(&0) {
             return Err(ConfigError::Invalid {
                 field: "actor_arch/critic_arch".into(),

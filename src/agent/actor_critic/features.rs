@@ -71,6 +71,23 @@ pub struct Td3Settings {
     pub target_noise_clip: f64,
 }
 
+/// [`Td3Settings`] read from a config that names these fields the same way (the feature
+/// agents' configs and [`ActorCriticConfig`](super::ActorCriticConfig)), so that no config
+/// repeats the mapping.
+macro_rules! td3_settings_of {
+    ($config:expr) => {
+        $crate::agent::actor_critic::features::Td3Settings {
+            learning_rate: $config.learning_rate,
+            gamma: $config.gamma,
+            tau: $config.tau,
+            policy_delay: $config.policy_delay,
+            target_policy_noise: $config.target_policy_noise,
+            target_noise_clip: $config.target_noise_clip,
+        }
+    };
+}
+pub(crate) use td3_settings_of;
+
 impl Td3Settings {
     /// Checks value ranges (the error names the config field).
     pub fn validate(&self) -> Result<(), ConfigError> {
