@@ -190,6 +190,8 @@ pub struct UpdateBenchResult {
     pub steps: u64,
     /// Milliseconds per timed step.
     pub ms_per_step: f64,
+    /// CPU milliseconds per timed step, all threads (Linux; see [`process_cpu_seconds`]).
+    pub cpu_ms_per_step: Option<f64>,
 }
 
 /// Builds `preset`'s agent (its `[agent]` table with `overrides` on top and `learning_starts`
@@ -221,14 +223,299 @@ pub fn bench_updates(
         ..TrainConfig::default()
     };
     Trainer::new(steps_only(warmup)).run(agent.as_mut(), env.as_mut())?;
-    let start = Instant::now();
-    Trainer::new(steps_only(steps)).run(agent.as_mut(), env.as_mut())?;
-    let seconds = start.elapsed().as_secs_f64();
+    let (seconds, cpu_seconds) = timed(|| {
+        Trainer::new(steps_only(steps)).run(agent.as_mut(), env.as_mut())?;
+        Ok(())
+    })?;
     Ok(UpdateBenchResult {
         name: name.to_string(),
         algo: preset.algo.clone(),
         env: preset.env.clone(),
         steps,
         ms_per_step: seconds * 1e3 / steps as f64,
+        cpu_ms_per_step: cpu_seconds.map(|c| c * 1e3 / steps as f64),
     })
+}
+
+/// CPU seconds used so far by all of this process's threads (the first field of each
+/// thread's `/proc/self/task/*/schedstat`, in ns), or `None` off Linux. Unlike wall time it
+/// does not grow when other processes share the cores, so figures taken beside a training run
+/// stay comparable (with one thread per process, CPU time ≈ wall time on a quiet machine).
+pub fn process_cpu_seconds() -> Option<f64> {
+    // The kernel brings a running thread's figure up to date at its next scheduling point
+    // (it may otherwise lag by a tick, ~4 ms): yield once so this thread's is current.
+    std::thread::yield_now();
+    let mut total_ns = 0u64;
+    for task in std::fs::read_dir("/proc/self/task").ok()? {
+        let stat = std::fs::read_to_string(task.ok()?.path().join("schedstat")).ok()?;
+        total_ns += stat.split_whitespace().next()?.parse::<u64>().ok()?;
+    }
+    Some(total_ns as f64 * 1e-9)
+}
+
+/// Wall and CPU seconds of `work`.
+fn timed(work: impl FnOnce() -> Result<()>) -> Result<(f64, Option<f64>)> {
+    let (start, cpu_start) = (Instant::now(), process_cpu_seconds());
+    work()?;
+    let cpu = match (cpu_start, process_cpu_seconds()) {
+        (Some(a), Some(b)) => Some(b - a),
+        _ => None,
+    };
+    Ok((start.elapsed().as_secs_f64(), cpu))
+}
+
+/// The rate of the backend's matrix product on `n × n` by `n × n` (best of five), in
+/// GFLOP/s of wall time and of CPU time: the peak the scaling floors divide by.
+pub fn matmul_peak_gflops(n: usize, device: &burn::tensor::Device) -> (f64, Option<f64>) {
+    use burn::tensor::{Tensor, TensorData};
+    let data: Vec<f32> = (0..n * n).map(|i| (i as f32 * 0.37).sin()).collect();
+    let a = Tensor::<2>::from_data(TensorData::new(data.clone(), [n, n]), device);
+    let b = Tensor::<2>::from_data(TensorData::new(data, [n, n]), device);
+    let flop = 2.0 * (n as f64).powi(3);
+    let (mut best_wall, mut best_cpu) = (f64::INFINITY, None::<f64>);
+    for _ in 0..5 {
+        let (wall, cpu) = timed(|| {
+            std::hint::black_box(crate::nn::to_vec(a.clone().matmul(b.clone())));
+            Ok(())
+        })
+        .expect("infallible");
+        best_wall = best_wall.min(wall);
+        best_cpu = match (best_cpu, cpu) {
+            (Some(x), Some(y)) => Some(x.min(y)),
+            (None, y) => y,
+            (x, None) => x,
+        };
+    }
+    (flop / best_wall * 1e-9, best_cpu.map(|c| flop / c * 1e-9))
+}
+
+/// Multiply-add pairs `Σ in·out` of an MLP's layers (`2·batch·this` FLOPs per forward pass).
+pub fn mlp_macs(input: usize, hidden: &[usize], output: usize) -> f64 {
+    let widths: Vec<usize> = std::iter::once(input)
+        .chain(hidden.iter().copied())
+        .chain(std::iter::once(output))
+        .collect();
+    widths.windows(2).map(|w| (w[0] * w[1]) as f64).sum()
+}
+
+/// The matrix-product FLOPs one DQN gradient step needs on a batch of `batch`: the online
+/// network's forward and backward (3 passes' worth) and the target's forward on `s'`, plus
+/// the online forward on `s'` with Double DQN.
+pub fn dqn_step_flops(macs: f64, batch: usize, double_dqn: bool) -> f64 {
+    let passes = if double_dqn { 5.0 } else { 4.0 };
+    2.0 * batch as f64 * macs * passes
+}
+
+/// The matrix-product FLOPs one TD3 gradient step needs (`critics` twin critics, the actor
+/// every `policy_delay` steps): target actor and target critics forward on `s'`, each
+/// critic's forward and backward, and on actor steps the actor's forward and backward and one
+/// critic's forward and input gradient (its weights need none).
+pub fn td3_step_flops(
+    actor_macs: f64,
+    critic_macs: f64,
+    batch: usize,
+    critics: usize,
+    policy_delay: u64,
+) -> f64 {
+    let n = critics as f64;
+    let critic_step = actor_macs + n * critic_macs + 3.0 * n * critic_macs;
+    let actor_step = 3.0 * actor_macs + 2.0 * critic_macs;
+    2.0 * batch as f64 * (critic_step + actor_step / policy_delay.max(1) as f64)
+}
+
+/// Forward FLOPs of [`WindowEncoder`](crate::nn::WindowEncoder) on `batch` windows of `len`
+/// tokens of `token_dim` inputs: the token embedding; per layer but the last, the four
+/// attention projections, scores and weighted sums over all `len²` pairs, and the feed-forward
+/// pair; the last layer computes only the newest token's query, output and feed-forward.
+pub fn window_encoder_flops(
+    batch: usize,
+    len: usize,
+    token_dim: usize,
+    d_model: usize,
+    d_ff: usize,
+    layers: usize,
+) -> f64 {
+    let (b, l, d, f) = (batch as f64, len as f64, d_model as f64, d_ff as f64);
+    let embed = 2.0 * b * l * token_dim as f64 * d;
+    let full_layer = 8.0 * b * l * d * d + 4.0 * b * l * l * d + 4.0 * b * l * d * f;
+    let last_layer = 4.0 * b * l * d * d + 4.0 * b * d * d + 4.0 * b * l * d + 4.0 * b * d * f;
+    embed + layers.saturating_sub(1) as f64 * full_layer + if layers > 0 { last_layer } else { 0.0 }
+}
+
+/// One point of a cost-scaling scan (`cinder bench scaling`).
+#[derive(Clone, Debug, Serialize)]
+pub struct ScalingPoint {
+    /// Which scan: `batch`, `width` or `window`.
+    pub scan: String,
+    /// The agent and preset, e.g. `dqn-CartPole-v1`.
+    pub case: String,
+    /// The scanned value (batch size, hidden width or window length).
+    pub x: u64,
+    /// Wall milliseconds per learning step (one gradient step, acting and storing included).
+    pub ms_per_step: f64,
+    /// CPU milliseconds per learning step, all threads (Linux).
+    pub cpu_ms_per_step: Option<f64>,
+    /// The step's matrix-product GFLOP (counted from the layer shapes; the μLV-Rep scan
+    /// counts the window encoder's products only).
+    pub gflop_per_step: f64,
+    /// The GEMM floor: `gflop_per_step` at the measured peak rate, in CPU ms where CPU time
+    /// is measured, else in wall ms.
+    pub floor_ms: f64,
+}
+
+/// The cost-scaling scans: ms per gradient step of DQN (zoo CartPole-v1 preset, one gradient
+/// step per env step) and TD3 (zoo Pendulum-v1 preset) against batch size and hidden width
+/// (`values`), and of μLV-Rep (`mulvrep-PendulumNoVel-v1`, one joint ELBO + critic step)
+/// against window length (`window_lens`); each beside its GEMM floor. `steps` timed learning
+/// steps per MLP point and `window_steps` per window point, after a 500-step warm-up.
+pub fn bench_scaling(
+    values: &[usize],
+    window_lens: &[usize],
+    steps: u64,
+    window_steps: u64,
+    device: &burn::tensor::Device,
+) -> Result<Vec<ScalingPoint>> {
+    use crate::config::Preset;
+    let (peak_wall, peak_cpu) = matmul_peak_gflops(1024, device);
+    let table = |text: String| -> toml::Table { toml::from_str(&text).expect("valid TOML") };
+    let mut points = Vec::new();
+    let mut measure = |scan: &str,
+                       case: &str,
+                       x: usize,
+                       preset: &Preset,
+                       overrides: toml::Table,
+                       timed_steps: u64,
+                       gflop: f64|
+     -> Result<()> {
+        let result = bench_updates(case, preset, &overrides, 500, timed_steps, device)?;
+        let cpu_ms = result.cpu_ms_per_step;
+        let floor_ms = match (cpu_ms, peak_cpu) {
+            (Some(_), Some(peak)) => gflop / peak * 1e3,
+            _ => gflop / peak_wall * 1e3,
+        };
+        points.push(ScalingPoint {
+            scan: scan.into(),
+            case: case.into(),
+            x: x as u64,
+            ms_per_step: result.ms_per_step,
+            cpu_ms_per_step: cpu_ms,
+            gflop_per_step: gflop,
+            floor_ms,
+        });
+        Ok(())
+    };
+    let dqn = Preset::embedded("dqn", "CartPole-v1")?;
+    let td3 = Preset::embedded("td3", "Pendulum-v1")?;
+    let (dqn_batch, dqn_width) = (64, 256);
+    let td3_batch = 256;
+    // DQN: one gradient step per env step, so that a learning step is one gradient step.
+    let dqn_case = |batch: usize, width: usize| {
+        let overrides = table(format!(
+            "train_freq = 1\ngradient_steps = 1\nbatch_size = {batch}\nnet_arch = [{width}, {width}]"
+        ));
+        let flops = dqn_step_flops(mlp_macs(4, &[width, width], 2), batch, false);
+        (overrides, flops * 1e-9)
+    };
+    // TD3's zoo preset has [400, 300]; the width scan uses [w, w].
+    let td3_case = |batch: usize, widths: [usize; 2]| {
+        let [a, b] = widths;
+        let overrides = table(format!(
+            "batch_size = {batch}\nactor_arch = [{a}, {b}]\ncritic_arch = [{a}, {b}]"
+        ));
+        let flops = td3_step_flops(
+            mlp_macs(3, &widths, 1),
+            mlp_macs(4, &widths, 1),
+            batch,
+            2,
+            2,
+        );
+        (overrides, flops * 1e-9)
+    };
+    for &batch in values {
+        let (o, g) = dqn_case(batch, dqn_width);
+        measure("batch", "dqn-CartPole-v1", batch, &dqn, o, steps, g)?;
+        let (o, g) = td3_case(batch, [400, 300]);
+        measure("batch", "td3-Pendulum-v1", batch, &td3, o, steps, g)?;
+    }
+    for &width in values {
+        let (o, g) = dqn_case(dqn_batch, width);
+        measure("width", "dqn-CartPole-v1", width, &dqn, o, steps, g)?;
+        let (o, g) = td3_case(td3_batch, [width, width]);
+        measure("width", "td3-Pendulum-v1", width, &td3, o, steps, g)?;
+    }
+    let mulvrep = Preset::embedded("mulvrep", "PendulumNoVel-v1")?;
+    let config: crate::agent::mulvrep::MuLvRepConfig =
+        crate::config::parse_table(&mulvrep.agent, "mulvrep-PendulumNoVel-v1")?;
+    let env = make(&mulvrep.env)?;
+    // A token: one observation, the previous action and the validity flag.
+    let token_dim = env.observation_space().flat_dim() + env.action_space().flat_dim() + 1;
+    for &len in window_lens {
+        // The joint step: the online encoder's forward and backward on the windows (3
+        // passes' worth) and the EMA encoder's forward on the next windows.
+        let gflop =
+            4.0 * window_encoder_flops(
+                config.batch_size,
+                len,
+                token_dim,
+                config.d_model,
+                config.d_ff,
+                config.n_layers,
+            ) * 1e-9;
+        let overrides = table(format!("window_len = {len}"));
+        measure(
+            "window",
+            "mulvrep-PendulumNoVel-v1",
+            len,
+            &mulvrep,
+            overrides,
+            window_steps,
+            gflop,
+        )?;
+    }
+    Ok(points)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mlp_macs_sum_the_layer_products() {
+        // DQN's CartPole network 4-256-256-2.
+        assert_eq!(
+            mlp_macs(4, &[256, 256], 2),
+            (4 * 256 + 256 * 256 + 256 * 2) as f64
+        );
+        assert_eq!(mlp_macs(3, &[], 1), 3.0);
+    }
+
+    #[test]
+    fn a_one_token_window_costs_the_same_in_every_layer() {
+        // With L = 1 the newest token is the whole window, so the last layer's shortcut
+        // computes exactly what a full layer does.
+        let (b, tok, d, f) = (8, 4, 16, 32);
+        let embed = window_encoder_flops(b, 1, tok, d, f, 0);
+        let one = window_encoder_flops(b, 1, tok, d, f, 1) - embed;
+        let three = window_encoder_flops(b, 1, tok, d, f, 3) - embed;
+        assert_eq!(embed, (2 * b * tok * d) as f64);
+        assert!((three - 3.0 * one).abs() < 1e-6, "{three} vs 3 × {one}");
+        // Longer windows cost more than linearly in L (the attention pairs).
+        let per_token = |l: usize| window_encoder_flops(b, l, tok, d, f, 2) / l as f64;
+        assert!(per_token(64) > per_token(8));
+    }
+
+    #[test]
+    fn cpu_time_counts_work_done() {
+        let Some(before) = process_cpu_seconds() else {
+            return; // not Linux
+        };
+        let mut x = 0u64;
+        let start = Instant::now();
+        while start.elapsed().as_millis() < 50 {
+            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+        }
+        let used = process_cpu_seconds().expect("readable twice") - before;
+        // 50 ms of wall time spinning: some of it on the CPU even on a shared machine.
+        assert!(used > 0.005 && used < 10.0, "{used}");
+    }
 }

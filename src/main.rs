@@ -239,6 +239,20 @@ enum BenchCommand {
         #[arg(long)]
         only: Option<String>,
     },
+    /// How cost grows: ms per gradient step of DQN and TD3 against batch size and hidden
+    /// width (64…1024) and of μLV-Rep against window length (4…128), each beside its GEMM
+    /// floor (the step's matrix-product FLOPs at the peak rate measured in the same run).
+    Scaling {
+        /// Timed learning steps per DQN/TD3 point (after a 500-step warm-up).
+        #[arg(long, default_value_t = 100)]
+        steps: u64,
+        /// Timed learning steps per μLV-Rep window length.
+        #[arg(long, default_value_t = 20)]
+        window_steps: u64,
+        /// Also draw scaling-batch.svg, scaling-width.svg and scaling-window.svg here.
+        #[arg(long)]
+        plot_dir: Option<PathBuf>,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -701,6 +715,26 @@ fn run(command: Command) -> Result<ExitCode, Error> {
                 }
                 Ok(ExitCode::SUCCESS)
             }
+            BenchCommand::Scaling {
+                steps,
+                window_steps,
+                plot_dir,
+            } => {
+                let points = cinder::bench::bench_scaling(
+                    &[64, 128, 256, 512, 1024],
+                    &[4, 8, 16, 33, 65, 128],
+                    steps,
+                    window_steps,
+                    &Backend::Flex.device(),
+                )?;
+                for p in &points {
+                    println!("{}", serde_json::to_string(p).expect("serialisable"));
+                }
+                if let Some(dir) = plot_dir {
+                    plot_scaling(&points, &dir)?;
+                }
+                Ok(ExitCode::SUCCESS)
+            }
             BenchCommand::Envs { steps, gym: true } => bench_gym_bridge(steps),
             BenchCommand::Envs { steps, gym: false } => {
                 for result in cinder::bench::bench_all_envs(steps, 0)? {
@@ -710,6 +744,52 @@ fn run(command: Command) -> Result<ExitCode, Error> {
             }
         },
     }
+}
+
+/// One picture per scan of `cinder bench scaling`: each case's measured cost (CPU ms where
+/// measured) and its GEMM floor.
+fn plot_scaling(points: &[cinder::bench::ScalingPoint], dir: &Path) -> Result<(), Error> {
+    for (scan, x_label) in [
+        ("batch", "batch size"),
+        ("width", "hidden width (both layers)"),
+        ("window", "window length L"),
+    ] {
+        let mut cases: Vec<&str> = Vec::new();
+        for p in points.iter().filter(|p| p.scan == scan) {
+            if !cases.contains(&p.case.as_str()) {
+                cases.push(&p.case);
+            }
+        }
+        let mut series = Vec::new();
+        for case in cases {
+            let of_case = || {
+                points
+                    .iter()
+                    .filter(move |p| p.scan == scan && p.case == case)
+            };
+            series.push(plot::Series {
+                label: format!("{case}: measured"),
+                points: of_case()
+                    .map(|p| (p.x, p.cpu_ms_per_step.unwrap_or(p.ms_per_step)))
+                    .collect(),
+            });
+            series.push(plot::Series {
+                label: format!("{case}: GEMM floor"),
+                points: of_case().map(|p| (p.x, p.floor_ms)).collect(),
+            });
+        }
+        if series.is_empty() {
+            continue;
+        }
+        let options = PlotOptions {
+            title: format!("cost per gradient step against {x_label}"),
+            x_label: x_label.into(),
+            y_label: "CPU ms per learning step".into(),
+            ..PlotOptions::default()
+        };
+        plot::plot(&series, &dir.join(format!("scaling-{scan}.svg")), &options)?;
+    }
+    Ok(())
 }
 
 /// `cinder bench envs --gym`: one JSON line per env.
