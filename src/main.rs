@@ -669,6 +669,13 @@ fn run(command: Command) -> Result<ExitCode, Error> {
                      critic_fourier = 256\ncritic_hidden = [256]\npsi_hidden = [256, 256]",
                 )
                 .expect("valid TOML");
+                // The same with ψ one hidden layer deep, as the authors' agent
+                // (tests/peers/diffsr_authors_per_update.py times theirs).
+                let mut diffsr_authors = diffsr_large.clone();
+                diffsr_authors.insert(
+                    "psi_hidden".into(),
+                    toml::Value::Array(vec![toml::Value::Integer(256)]),
+                );
                 // μLV-Rep with the critic training the representation (one joint step).
                 let joint: toml::Table =
                     toml::from_str("critic_trains_representation = true").expect("valid TOML");
@@ -686,6 +693,7 @@ fn run(command: Command) -> Result<ExitCode, Error> {
                     ("ctrlsr-Pendulum-v1", toml::Table::new()),
                     ("speder-Pendulum-v1", toml::Table::new()),
                     ("diffsr-Pendulum-v1", diffsr_large),
+                    ("diffsr-Pendulum-v1", diffsr_authors),
                     ("mulvrep-PendulumNoVel-v1", window(33)),
                     ("mulvrep-PendulumNoVel-v1", window(65)),
                     ("mulvrep-PendulumNoVel-v1", window(128)),
