@@ -406,14 +406,27 @@ pub fn bench_scaling(
     };
     let dqn = Preset::embedded("dqn", "CartPole-v1")?;
     let td3 = Preset::embedded("td3", "Pendulum-v1")?;
+    // The presets' sizes: DQN 256-256 at batch 64, TD3 400-300 at batch 256.
     let (dqn_batch, dqn_width) = (64, 256);
     let td3_batch = 256;
+    let dims = |id: &str| -> Result<(usize, usize)> {
+        let env = make(id)?;
+        let actions = env.action_space();
+        let outputs = actions.n().unwrap_or_else(|| actions.flat_dim());
+        Ok((env.observation_space().flat_dim(), outputs))
+    };
+    let (dqn_obs, dqn_actions) = dims(&dqn.env)?;
+    let (td3_obs, td3_act) = dims(&td3.env)?;
     // DQN: one gradient step per env step, so that a learning step is one gradient step.
     let dqn_case = |batch: usize, width: usize| {
         let overrides = table(format!(
             "train_freq = 1\ngradient_steps = 1\nbatch_size = {batch}\nnet_arch = [{width}, {width}]"
         ));
-        let flops = dqn_step_flops(mlp_macs(4, &[width, width], 2), batch, false);
+        let flops = dqn_step_flops(
+            mlp_macs(dqn_obs, &[width, width], dqn_actions),
+            batch,
+            false,
+        );
         (overrides, flops * 1e-9)
     };
     // TD3's zoo preset has [400, 300]; the width scan uses [w, w].
@@ -423,8 +436,8 @@ pub fn bench_scaling(
             "batch_size = {batch}\nactor_arch = [{a}, {b}]\ncritic_arch = [{a}, {b}]"
         ));
         let flops = td3_step_flops(
-            mlp_macs(3, &widths, 1),
-            mlp_macs(4, &widths, 1),
+            mlp_macs(td3_obs, &widths, td3_act),
+            mlp_macs(td3_obs + td3_act, &widths, 1),
             batch,
             2,
             2,
