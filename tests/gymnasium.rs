@@ -504,3 +504,87 @@ fn the_shipped_halfcheetah_models_rebuild_their_env_and_run() {
         );
     }
 }
+
+/// The representation agents run on a `gym:` env unchanged: each trains through the CLI on
+/// `gym:Pendulum-v1` (learning from step 100), reports finite critic losses, and its
+/// checkpoint rebuilds the Gymnasium env for `cinder eval`.
+#[test]
+fn the_representation_agents_train_on_a_gym_env() {
+    const BILINEAR: &str = "batch_size = 16\nfeature_dim = 8\nphi_hidden = [16]\n\
+                            mu_hidden = [16]\ncritic_fourier = 16\ncritic_hidden = [16]\n\
+                            actor_arch = [16]\nucb = { alpha = 0.5, refresh = 50 }";
+    for (algo, agent) in [
+        ("ctrlsr", BILINEAR),
+        ("speder", BILINEAR),
+        (
+            "spede",
+            "batch_size = 16\nnum_frequencies = 8\nmodel_hidden = [16]\nactor_arch = [16]\n\
+             thompson = { scale = 1.0, candidates = 4 }",
+        ),
+        (
+            "diffsr",
+            "batch_size = 16\nfeature_dim = 8\npsi_hidden = [16]\nscore_hidden = [16]\n\
+             level_dim = 4\nnoise_levels = 10\nreward_hidden = 8\ncritic_fourier = 16\n\
+             critic_hidden = [16]\nactor_arch = [16]",
+        ),
+        (
+            // LV-Rep: μLV-Rep with a one-step window.
+            "mulvrep",
+            "window_len = 1\nfuture_len = 2\nd_model = 8\nd_ff = 16\nn_heads = 2\n\
+             n_layers = 1\nlatent_dim = 4\nrepr_hidden = [8]\nnum_noise = 2\nbatch_size = 8\n\
+             actor_arch = [16]\ncritic_arch = [16]",
+        ),
+    ] {
+        let dir = tempdir(&format!("repr-{algo}"));
+        let preset = dir.join("preset.toml");
+        std::fs::write(
+            &preset,
+            format!(
+                "algo = \"{algo}\"\nenv = \"gym:Pendulum-v1\"\n\n[agent]\nlearning_starts = 100\n\
+                 {agent}\n"
+            ),
+        )
+        .unwrap();
+        let out = dir.join("run");
+        succeed(
+            algo,
+            cinder()
+                .args([
+                    "train",
+                    "--steps",
+                    "400",
+                    "--eval-freq",
+                    "0",
+                    "--no-progress",
+                ])
+                .arg("--preset")
+                .arg(&preset)
+                .arg("--out")
+                .arg(&out),
+        );
+        let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+        let mut lines = metrics.lines();
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let critic = header
+            .iter()
+            .position(|c| *c == "loss_critic")
+            .unwrap_or_else(|| panic!("{algo}: no critic loss in {header:?}"));
+        let losses: Vec<f64> = lines
+            .filter(|l| l.starts_with("train,"))
+            .filter_map(|l| l.split(',').nth(critic)?.parse().ok())
+            .collect();
+        assert!(
+            !losses.is_empty() && losses.iter().all(|l| l.is_finite()),
+            "{algo}: critic losses {losses:?}"
+        );
+        let line = succeed(
+            algo,
+            cinder()
+                .args(["eval", "--episodes", "1"])
+                .arg(out.join("model.safetensors")),
+        );
+        let result: serde_json::Value = serde_json::from_str(line.trim()).unwrap();
+        assert_eq!(result["env"], "gym:Pendulum-v1", "{algo}");
+        assert_eq!(result["algo"], algo);
+    }
+}
