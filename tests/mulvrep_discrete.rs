@@ -332,20 +332,29 @@ fn a_short_run_on_repeat_previous_easy_beats_the_memoryless_dqn() {
     );
 }
 
+/// Evaluates a shipped RepeatPrevious model (5 episodes) after checking its window.
+fn shipped_model_score(env_id: &str, window_len: usize) -> f64 {
+    use cinder::train::evaluate;
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join(format!("models/mulvrep-{env_id}.safetensors"));
+    let mut agent = MuLvRepDiscrete::load(&path, &Backend::Flex.device()).unwrap();
+    assert_eq!(agent.config().window_len, window_len);
+    let mut env = HistoryWindow::new(make(env_id).unwrap(), window_len).unwrap();
+    evaluate(&mut agent, &mut env, 5, 0, true).unwrap().mean
+}
+
 /// The shipped RepeatPreviousMedium-v0 model (1.000 ± 0.000 on 20 episodes in models/README.md)
 /// still names the suit shown 32 cards earlier.
 #[test]
 fn the_shipped_model_names_the_suit_32_cards_back() {
-    use cinder::train::evaluate;
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("models/mulvrep-RepeatPreviousMedium-v0.safetensors");
-    let mut agent = MuLvRepDiscrete::load(&path, &Backend::Flex.device()).unwrap();
-    assert_eq!(agent.config().window_len, 33);
-    let mut env = HistoryWindow::new(
-        make("RepeatPreviousMedium-v0").unwrap(),
-        agent.config().window_len,
-    )
-    .unwrap();
-    let result = evaluate(&mut agent, &mut env, 5, 0, true).unwrap();
-    assert!(result.mean >= 0.9, "{}", result.mean);
+    let score = shipped_model_score("RepeatPreviousMedium-v0", 33);
+    assert!(score >= 0.9, "{score}");
+}
+
+/// The shipped RepeatPreviousHard-v0 model (models/README.md) names the suit shown 64 cards
+/// earlier.
+#[test]
+fn the_shipped_model_names_the_suit_64_cards_back() {
+    let score = shipped_model_score("RepeatPreviousHard-v0", 65);
+    assert!(score >= 0.5, "{score}");
 }
