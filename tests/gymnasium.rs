@@ -11,6 +11,8 @@ use cinder::env::{Action, Env, EnvError, Kwargs, Space, make, make_from_spec};
 use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 
+mod common;
+
 fn fixture_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/python")
 }
@@ -510,30 +512,14 @@ fn the_shipped_halfcheetah_models_rebuild_their_env_and_run() {
 /// checkpoint rebuilds the Gymnasium env for `cinder eval`.
 #[test]
 fn the_representation_agents_train_on_a_gym_env() {
-    const BILINEAR: &str = "batch_size = 16\nfeature_dim = 8\nphi_hidden = [16]\n\
-                            mu_hidden = [16]\ncritic_fourier = 16\ncritic_hidden = [16]\n\
-                            actor_arch = [16]\nucb = { alpha = 0.5, refresh = 50 }";
+    const BILINEAR: &str = concat!(small_bilinear!(), "ucb = { alpha = 0.5, refresh = 50 }");
     for (algo, agent) in [
         ("ctrlsr", BILINEAR),
         ("speder", BILINEAR),
-        (
-            "spede",
-            "batch_size = 16\nnum_frequencies = 8\nmodel_hidden = [16]\nactor_arch = [16]\n\
-             thompson = { scale = 1.0, candidates = 4 }",
-        ),
-        (
-            "diffsr",
-            "batch_size = 16\nfeature_dim = 8\npsi_hidden = [16]\nscore_hidden = [16]\n\
-             level_dim = 4\nnoise_levels = 10\nreward_hidden = 8\ncritic_fourier = 16\n\
-             critic_hidden = [16]\nactor_arch = [16]",
-        ),
-        (
-            // LV-Rep: μLV-Rep with a one-step window.
-            "mulvrep",
-            "window_len = 1\nfuture_len = 2\nd_model = 8\nd_ff = 16\nn_heads = 2\n\
-             n_layers = 1\nlatent_dim = 4\nrepr_hidden = [8]\nnum_noise = 2\nbatch_size = 8\n\
-             actor_arch = [16]\ncritic_arch = [16]",
-        ),
+        ("spede", small_spede!()),
+        ("diffsr", small_diffsr!()),
+        // LV-Rep: μLV-Rep with a one-step window.
+        ("mulvrep", concat!(small_mulvrep!(), "window_len = 1")),
     ] {
         let dir = tempdir(&format!("repr-{algo}"));
         let preset = dir.join("preset.toml");

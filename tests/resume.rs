@@ -13,6 +13,8 @@ use cinder::env::{self, Action, Env, EnvError, EnvSpec, Space, Step};
 use cinder::train::{TrainConfig, Trainer};
 use safetensors::SafeTensors;
 
+mod common;
+
 fn tmp(name: &str) -> PathBuf {
     // A number per call: cases of one algorithm and env run in parallel threads.
     static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
@@ -265,17 +267,13 @@ fn diffsr_resumes_bit_identically() {
             algo: "diffsr",
             env: "Pendulum-v1",
             window: None,
-            agent: "learning_starts = 100\nbatch_size = 16\nfeature_dim = 8\npsi_hidden = [16]\n\
-                    score_hidden = [16]\nlevel_dim = 4\nnoise_levels = 10\nreward_hidden = 8\n\
-                    critic_fourier = 16\ncritic_hidden = [16]\nactor_arch = [16]",
+            agent: concat!(small_diffsr!(), "learning_starts = 100"),
         },
         600,
     );
 }
 
-const BILINEAR_SMALL: &str = "learning_starts = 100\nbatch_size = 16\nfeature_dim = 8\n\
-                              phi_hidden = [16]\nmu_hidden = [16]\ncritic_fourier = 16\n\
-                              critic_hidden = [16]\nactor_arch = [16]";
+const BILINEAR_SMALL: &str = concat!(small_bilinear!(), "learning_starts = 100");
 
 #[test]
 fn ctrlsr_resumes_bit_identically() {
@@ -298,10 +296,10 @@ fn spede_with_thompson_sampling_and_the_bonus_resumes_bit_identically() {
             algo: "spede",
             env: "Pendulum-v1",
             window: None,
-            agent: "learning_starts = 100\nbatch_size = 16\nnum_frequencies = 8\n\
-                    model_hidden = [16]\nactor_arch = [16]\n\
-                    thompson = { scale = 1.0, candidates = 4 }\n\
-                    ucb = { alpha = 0.5, refresh = 50, rebuild_every = 100 }",
+            agent: concat!(
+                small_spede!(),
+                "learning_starts = 100\nucb = { alpha = 0.5, refresh = 50, rebuild_every = 100 }"
+            ),
         },
         600,
     );
@@ -320,14 +318,6 @@ fn speder_resumes_bit_identically() {
     );
 }
 
-/// A small μLV-Rep's sizes, shared by its resume cases (each adds its window and warm-up).
-macro_rules! mulvrep_small {
-    () => {
-        "future_len = 2\nd_model = 8\nd_ff = 16\nn_heads = 2\nn_layers = 1\nlatent_dim = 4\n\
-         repr_hidden = [8]\nnum_noise = 2\nbatch_size = 8\nactor_arch = [16]\ncritic_arch = [16]\n"
-    };
-}
-
 #[test]
 fn mulvrep_resumes_bit_identically() {
     check_resume_is_exact(
@@ -335,7 +325,7 @@ fn mulvrep_resumes_bit_identically() {
             algo: "mulvrep",
             env: "PendulumNoVel-v1",
             window: Some(3),
-            agent: concat!(mulvrep_small!(), "window_len = 3\nlearning_starts = 100"),
+            agent: concat!(small_mulvrep!(), "window_len = 3\nlearning_starts = 100"),
         },
         600,
     );
@@ -351,7 +341,7 @@ fn lvrep_with_the_ucb_bonus_resumes_bit_identically() {
             env: "Pendulum-v1",
             window: Some(1),
             agent: concat!(
-                mulvrep_small!(),
+                small_mulvrep!(),
                 "window_len = 1\nlearning_starts = 250\n\
                  ucb = { alpha = 0.5, refresh = 50, rebuild_every = 100 }"
             ),

@@ -78,3 +78,44 @@ pub fn closed_form_bonus(rows: &[Vec<f64>], target: &[f64], alpha: f64, lambda: 
             .sum::<f64>()
             .sqrt()
 }
+
+// Small sizes of the representation agents, for runs that must be quick (resume and Gymnasium
+// tests); each test adds its warm-up, window and options. Macros rather than constants so that
+// `concat!` can extend them into one `&'static str`.
+
+/// CTRL-SR's and SPEDER's small sizes.
+#[macro_export]
+macro_rules! small_bilinear {
+    () => {
+        "batch_size = 16\nfeature_dim = 8\nphi_hidden = [16]\nmu_hidden = [16]\n\
+         critic_fourier = 16\ncritic_hidden = [16]\nactor_arch = [16]\n"
+    };
+}
+
+/// Diff-SR's small sizes.
+#[macro_export]
+macro_rules! small_diffsr {
+    () => {
+        "batch_size = 16\nfeature_dim = 8\npsi_hidden = [16]\nscore_hidden = [16]\n\
+         level_dim = 4\nnoise_levels = 10\nreward_hidden = 8\ncritic_fourier = 16\n\
+         critic_hidden = [16]\nactor_arch = [16]\n"
+    };
+}
+
+/// SPEDE's small sizes, Thompson sampling over 4 candidates.
+#[macro_export]
+macro_rules! small_spede {
+    () => {
+        "batch_size = 16\nnum_frequencies = 8\nmodel_hidden = [16]\nactor_arch = [16]\n\
+         thompson = { scale = 1.0, candidates = 4 }\n"
+    };
+}
+
+/// μLV-Rep's small sizes (the window length is the test's).
+#[macro_export]
+macro_rules! small_mulvrep {
+    () => {
+        "future_len = 2\nd_model = 8\nd_ff = 16\nn_heads = 2\nn_layers = 1\nlatent_dim = 4\n\
+         repr_hidden = [8]\nnum_noise = 2\nbatch_size = 8\nactor_arch = [16]\ncritic_arch = [16]\n"
+    };
+}
