@@ -114,7 +114,8 @@ def main():
             for library in ("sb3", "sbx"):
                 results[(task, library)].append(run_peer(library, task, environment))
             print(f"repeat {repeat + 1}, {task}: " + ", ".join(
-                f"{lib} {results[(task, lib)][-1]['seconds']:.1f} s"
+                f"{lib} {results[(task, lib)][-1]['seconds']:.1f} s "
+                f"({results[(task, lib)][-1]['return']:.1f})"
                 for lib in ("cinder", "sb3", "sbx")), file=sys.stderr, flush=True)
     print("| task | cinder s | SB3 s | SBX s | SB3 / cinder | SBX / cinder | final return cinder / SB3 / SBX |")
     print("|---|---|---|---|---|---|---|")
