@@ -481,9 +481,11 @@ fn tempdir(name: &str) -> PathBuf {
 
 #[test]
 fn the_shipped_halfcheetah_models_rebuild_their_env_and_run() {
-    // Scores over 20 episodes in models/README.md: SAC 7,055.5 ± 82.8, Diff-SR 8,969.1 ± 54.3,
-    // μLV-Rep on the 8 positions (its checkpoint re-applies the mask and the 4-step window)
-    // 4,257.2 ± 772.7 (4,416.0 on these 2 episodes).
+    // Scores over these 20 episodes in models/README.md: SAC 7,055.5 ± 82.8, Diff-SR
+    // 8,969.1 ± 54.3, μLV-Rep on the 8 positions (its checkpoint re-applies the mask and the
+    // 4-step window) 4,257.2 ± 772.7 (4,297.9 ± 813.1 on an AMD EPYC). μLV-Rep's policy
+    // sometimes flips the cheetah, and which episodes flip changes with the CPU's rounding, so
+    // the test takes all 20 (a few seconds): a 2-episode mean fell to 2,731 on the AMD machine.
     for (name, file, at_least) in [
         ("sac", "sac-HalfCheetah-v5", 6500.0),
         ("diffsr", "diffsr-HalfCheetah-v5", 6300.0),
@@ -494,7 +496,7 @@ fn the_shipped_halfcheetah_models_rebuild_their_env_and_run() {
         let stdout = succeed(
             name,
             cinder()
-                .args(["eval", "--episodes", "2", "--seed", "0"])
+                .args(["eval", "--episodes", "20", "--seed", "0"])
                 .arg(&model),
         );
         let result: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
