@@ -113,7 +113,7 @@ fn the_shipped_model_swings_up_the_pendulum() {
     bilinear::shipped_model_swings_up_the_pendulum::<Spectral>();
 }
 
-/// The shipped MountainCarContinuous-v0 model (UCB bonus α 1; 93.4 ± 0.8 on 20 episodes in
+/// The shipped MountainCarContinuous-v0 model (UCB bonus α 1; 94.5 ± 0.4 on 20 episodes in
 /// models/README.md) still reaches the flag, and its config records the bonus.
 #[test]
 fn the_shipped_bonus_model_reaches_the_mountain_car_flag() {
