@@ -6,6 +6,7 @@ gymnasium[mujoco] 1.4 (e.g. `python3 -m venv /work/venv-sb3 && /work/venv-sb3/bi
 stable-baselines3==2.9.* "gymnasium[mujoco]==1.4.*"`). Torch runs on one thread.
 
     sac_sb3_halfcheetah.py OUT_DIR [--seed S] [--steps 200000]
+    sac_sb3_halfcheetah.py OUT_DIR --fresh 20    # the saved model on 20 fresh episodes
 
 The model is rl-baselines3-zoo's SAC for HalfCheetah (SB3's defaults: lr 3e-4, buffer 1M,
 batch 256, tau 0.005, gamma 0.99, one gradient step per env step, learned entropy
@@ -33,11 +34,11 @@ EVAL_EPISODES = 10
 HEADER = "kind,step,episode,return,length,eval_std,time_s,steps_per_s\n"
 
 
-def evaluate(model, seed):
+def evaluate(model, seed, episodes=EVAL_EPISODES, first_seed=1_000_000):
     env = gym.make("HalfCheetah-v5")
     returns = []
-    for i in range(EVAL_EPISODES):
-        obs, _ = env.reset(seed=1_000_000 + seed + i)
+    for i in range(episodes):
+        obs, _ = env.reset(seed=first_seed + seed + i)
         total, done = 0.0, False
         while not done:
             action, _ = model.predict(obs, deterministic=True)
@@ -92,8 +93,16 @@ def main():
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--steps", type=int, default=200_000)
     parser.add_argument("--eval-every", type=int, default=EVAL_EVERY, help="(for a quick check)")
+    parser.add_argument("--fresh", type=int, metavar="N",
+                        help="only evaluate OUT_DIR's saved model on N deterministic episodes "
+                             "reset with seeds 0 … N-1, as `cinder eval --episodes N --seed 0`")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.fresh:
+        model = SAC.load(os.path.join(args.out, "model"))
+        mean, std = evaluate(model, 0, episodes=args.fresh, first_seed=0)
+        print(f'{{"episodes":{args.fresh},"mean":{mean},"std":{std}}}', flush=True)
+        return
     os.makedirs(args.out, exist_ok=True)
     env = gym.make("HalfCheetah-v5")
     resume = os.path.join(args.out, "resume.txt")
