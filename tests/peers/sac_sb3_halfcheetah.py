@@ -31,14 +31,17 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 EVAL_EVERY = 10_000
 EVAL_EPISODES = 10
+# The periodic evaluations reset with seeds 1,000,000 + S + i, as cinder's do.
+EVAL_SEEDS = 1_000_000
 HEADER = "kind,step,episode,return,length,eval_std,time_s,steps_per_s\n"
 
 
-def evaluate(model, seed, episodes=EVAL_EPISODES, first_seed=1_000_000):
+def evaluate(model, first_seed, episodes=EVAL_EPISODES):
+    """Mean and std of `episodes` deterministic episodes, episode i reset with first_seed + i."""
     env = gym.make("HalfCheetah-v5")
     returns = []
     for i in range(episodes):
-        obs, _ = env.reset(seed=first_seed + seed + i)
+        obs, _ = env.reset(seed=first_seed + i)
         total, done = 0.0, False
         while not done:
             action, _ = model.predict(obs, deterministic=True)
@@ -75,7 +78,7 @@ class Protocol(BaseCallback):
                        f"{self.episode_length},,{seconds:.3f},{step / seconds:.1f}")
             self.episode_return, self.episode_length = 0.0, 0
         if step % self.eval_every == 0:
-            mean, std = evaluate(self.model, self.seed)
+            mean, std = evaluate(self.model, EVAL_SEEDS + self.seed)
             seconds = time.time() - self.start
             self.write(f"eval,{step},{self.episodes},{mean},1000,{std},{seconds:.3f},"
                        f"{step / seconds:.1f}")
@@ -100,7 +103,7 @@ def main():
     torch.set_num_threads(1)
     if args.fresh:
         model = SAC.load(os.path.join(args.out, "model"))
-        mean, std = evaluate(model, 0, episodes=args.fresh, first_seed=0)
+        mean, std = evaluate(model, 0, episodes=args.fresh)
         print(f'{{"episodes":{args.fresh},"mean":{mean},"std":{std}}}', flush=True)
         return
     os.makedirs(args.out, exist_ok=True)
@@ -129,7 +132,7 @@ def main():
         remaining = args.steps
         reset = True
     model.learn(remaining, callback=callback, reset_num_timesteps=reset)
-    mean, std = evaluate(model, args.seed)
+    mean, std = evaluate(model, EVAL_SEEDS + args.seed)
     print(f"final: {mean:.1f} ± {std:.1f}, {time.time() - callback.start:.0f} s", flush=True)
 
 
