@@ -337,7 +337,9 @@ fn generate_fixture() {
          # code before the core moved out of src/agent/ddpg.rs (commit 3206c52); Diff-SR's\n\
          # lines again when its exp, sin and cos moved to vectorised kernels, and μLV-Rep's\n\
          # when its transformer's linear maps became one product over all tokens (the other\n\
-         # agents' lines unchanged each time). Compared line by line by\n\
+         # agents' lines unchanged each time). Re-recorded whole on an AVX2 machine\n\
+         # (x86-64-v3) when μLV-Rep's attention softmax moved to the vectorised exp: there\n\
+         # every other agent's lines equal the previous code's. Compared line by line by\n\
          # tests/actor_critic_core.rs; lines starting with # are ignored.\n",
     );
     text += &all_runs();

@@ -484,6 +484,77 @@ fn elementwise_functions_give_exact_values_and_gradients() {
     }
 }
 
+/// `elementwise::softmax` over the last axis of a `[2, 3, 5]` tensor against softmax and its
+/// gradient in f64, with keys excluded per first-axis index: an excluded entry has weight 0 and
+/// gradient 0, and the others are the softmax of the kept entries alone.
+#[test]
+fn softmax_gives_exact_values_and_gradients_and_ignores_excluded_entries() {
+    use cinder::nn::elementwise;
+    let (b, r, n) = (2, 3, 5);
+    // Wide-ranging scores, one row far from 0 (the shift by the row's maximum matters).
+    let xs: Vec<f32> = (0..b * r * n)
+        .map(|i| ((i * 37 % 23) as f32 - 11.0) * 0.7 + if i / n == 4 { 80.0 } else { 0.0 })
+        .collect();
+    let upstream: Vec<f64> = (0..xs.len()).map(|i| 0.5 + (i % 7) as f64 * 0.25).collect();
+    // Batch 0 excludes keys 1 and 4; batch 1 excludes none.
+    let excluded = [
+        false, true, false, false, true, false, false, false, false, false,
+    ];
+    for device in backends() {
+        for mask in [None, Some(&excluded[..])] {
+            let x = Tensor::<3>::from_data(TensorData::new(xs.clone(), [b, r, n]), &device)
+                .autodiff()
+                .require_grad();
+            let w = Tensor::<3>::from_data(
+                TensorData::new(upstream.iter().map(|&w| w as f32).collect(), [b, r, n]),
+                &device,
+            );
+            let y = elementwise::softmax(x.clone(), mask);
+            let grads = (y.clone() * w).sum().backward();
+            let (values, gradient) = (to_vec(y), to_vec(x.grad(&grads).unwrap()));
+            for row in 0..b * r {
+                let keep = |j: usize| mask.is_none_or(|m| !m[row / r * n + j]);
+                let span = row * n..(row + 1) * n;
+                let max = span.clone().filter(|&i| keep(i % n)).map(|i| xs[i] as f64);
+                let max = max.fold(f64::NEG_INFINITY, f64::max);
+                let e: Vec<f64> = span
+                    .clone()
+                    .map(|i| {
+                        if keep(i % n) {
+                            (xs[i] as f64 - max).exp()
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect();
+                let sum: f64 = e.iter().sum();
+                let want: Vec<f64> = e.iter().map(|e| e / sum).collect();
+                // ∂/∂xⱼ Σᵢ wᵢ yᵢ = yⱼ (wⱼ − Σᵢ wᵢ yᵢ).
+                let mean: f64 = span.clone().zip(&want).map(|(i, y)| upstream[i] * y).sum();
+                for (j, i) in span.enumerate() {
+                    let want_grad = want[j] * (upstream[i] - mean);
+                    assert!(
+                        (values[i] as f64 - want[j]).abs() <= 1e-6,
+                        "y[{i}] {mask:?}"
+                    );
+                    assert!(
+                        (gradient[i] as f64 - want_grad).abs() <= 1e-6,
+                        "dy[{i}] {mask:?}"
+                    );
+                    if !keep(j) {
+                        assert!(values[i] == 0.0 && gradient[i] == 0.0, "excluded {i}");
+                    }
+                }
+            }
+            // Without a graph it returns the same values.
+            let plain = Tensor::<3>::from_data(TensorData::new(xs.clone(), [b, r, n]), &device);
+            let y = to_vec(elementwise::softmax(x.clone().detach(), mask));
+            assert_eq!(y, values, "tracked and untracked values");
+            assert_eq!(to_vec(elementwise::softmax(plain, mask)), values);
+        }
+    }
+}
+
 /// The vectorised kernels over their whole range, against f64 libm: within 2 units in the last
 /// place for `exp`, 1e-7 absolute for `sin`/`cos` (libm's f32 functions: 3.3e-8), and IEEE's
 /// answers at the edges.

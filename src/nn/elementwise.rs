@@ -20,7 +20,40 @@ use burn::tensor::{Tensor, TensorData, activation};
 pub fn exp<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     let detached = x.clone().detach();
     let [value] = on_host(detached.clone(), |x, [y]| kernels::exp(x, y));
+    if !x.is_tracked() {
+        return value;
+    }
     value.clone() + (x - detached) * value
+}
+
+/// Softmax over the last axis, its values from one vectorised `exp` pass on the host.
+/// Entries whose `excluded[b · n + j]` is true (`b` the index on the first axis, `j` on the
+/// last, of length `n`) get weight exactly 0 and no gradient, as attention's padded keys.
+///
+/// With `ȳ = softmax(x̄)` on the detached input and `d = x − x̄` (exactly zero),
+/// `y = ȳ + ȳ ⊙ (d − Σⱼ ȳⱼ dⱼ)` has the value `ȳ` and the Jacobian `diag(ȳ) − ȳ ȳᵀ` of
+/// softmax. Burn's softmax evaluates `exp` per element with libm, and its autodiff evaluates
+/// it again in the backward pass: a tenth of a μLV-Rep update at L = 65.
+///
+/// # Panics
+/// If `excluded` is given and is not `[first axis, last axis]` long, or excludes every entry
+/// of a row.
+pub fn softmax<const D: usize>(x: Tensor<D>, excluded: Option<&[bool]>) -> Tensor<D> {
+    let dims = x.dims();
+    let (batch, n) = (dims[0], dims[D - 1]);
+    if let Some(excluded) = excluded {
+        assert_eq!(excluded.len(), batch * n, "softmax: mask length");
+    }
+    let detached = x.clone().detach();
+    let [value] = on_host(detached.clone(), |x, [y]| {
+        kernels::softmax_rows(x, n, excluded.map(|m| (m, x.len() / batch)), y)
+    });
+    if !x.is_tracked() {
+        return value;
+    }
+    let offset = x - detached; // exactly 0: it only carries the gradient
+    let projected = (value.clone() * offset.clone()).sum_dim(D - 1);
+    value.clone() + value * (offset - projected)
 }
 
 /// `(sin x, cos x)`, one kernel pass for both values and both gradients.
@@ -149,6 +182,56 @@ pub mod kernels {
     pub fn exp(input: &[f32], output: &mut [f32]) {
         assert_eq!(input.len(), output.len());
         exp_on(VectorPath::widest(), input, output);
+    }
+
+    /// Softmax of each row of `n` entries of `input` into `output`. With `excluded =
+    /// Some((mask, block))`, entry `j` of a row in the `b`-th block of `block` entries has
+    /// weight 0 where `mask[b · n + j]` is true.
+    ///
+    /// # Panics
+    /// If a row has every entry excluded.
+    pub fn softmax_rows(
+        input: &[f32],
+        n: usize,
+        excluded: Option<(&[bool], usize)>,
+        output: &mut [f32],
+    ) {
+        assert_eq!(input.len(), output.len());
+        let mut shifted = vec![0.0f32; input.len()];
+        // 0 for a kept entry, −∞ for an excluded one, for the current block.
+        let mut bias = vec![0.0f32; n];
+        let mut bias_block = usize::MAX;
+        for (r, (row, out)) in input.chunks(n).zip(shifted.chunks_mut(n)).enumerate() {
+            if let Some((mask, block)) = excluded {
+                let b = r * n / block;
+                if b != bias_block {
+                    let keys = &mask[b * n..(b + 1) * n];
+                    assert!(
+                        keys.contains(&false),
+                        "softmax: a row with every entry excluded"
+                    );
+                    for (bias, &excluded) in bias.iter_mut().zip(keys) {
+                        *bias = if excluded { f32::NEG_INFINITY } else { 0.0 };
+                    }
+                    bias_block = b;
+                }
+            }
+            let max = row
+                .iter()
+                .zip(&bias)
+                .map(|(x, b)| x + b)
+                .fold(f32::NEG_INFINITY, f32::max);
+            for ((y, x), b) in out.iter_mut().zip(row).zip(&bias) {
+                *y = x + b - max;
+            }
+        }
+        exp(&shifted, output);
+        for row in output.chunks_mut(n) {
+            let sum: f32 = row.iter().sum();
+            for y in row {
+                *y /= sum;
+            }
+        }
     }
 
     /// `sin[i], cos[i] = sin(input[i]), cos(input[i])`.

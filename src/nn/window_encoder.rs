@@ -7,11 +7,11 @@ use burn::nn::transformer::{
     TransformerEncoder, TransformerEncoderConfig, TransformerEncoderInput, TransformerEncoderLayer,
 };
 use burn::nn::{Linear, PositionalEncoding, PositionalEncodingConfig};
-use burn::tensor::activation::{quiet_softmax, softmax};
+use burn::tensor::activation::quiet_softmax;
 use burn::tensor::{Bool, Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::{InitRng, linear};
+use super::{InitRng, elementwise, linear};
 use crate::env::wrappers::HistoryLayout;
 
 /// Rows per transformer call (see [`WindowEncoder::forward`]).
@@ -222,17 +222,22 @@ fn self_attention(
             .reshape([batch, rows, mha.n_heads, mha.d_k])
             .swap_dims(1, 2)
     };
-    let q = heads(query, &mha.query);
+    // The scale goes on the queries (`q` rows of `d_k`) rather than on the `q × L` scores:
+    // the same products, and for d_k = 16 (d_model 64, 4 heads) the same bits, as √16 is a
+    // power of two.
+    let q = heads(query, &mha.query).div_scalar((mha.d_k as f32).sqrt());
     let k = heads(tokens.clone(), &mha.key);
     let v = heads(tokens, &mha.value);
-    let scores = q
-        .matmul(k.transpose())
-        .div_scalar((mha.d_k as f32).sqrt())
-        .mask_fill(padded.reshape([batch, 1, 1, len]), mha.min_float);
+    let scores = q.matmul(k.transpose());
     let weights = if mha.quiet_softmax {
-        quiet_softmax(scores, 3)
+        quiet_softmax(
+            scores.mask_fill(padded.reshape([batch, 1, 1, len]), mha.min_float),
+            3,
+        )
     } else {
-        softmax(scores, 3)
+        // Padded keys get weight exactly 0, as Burn's fill with `min_float` gives them.
+        let excluded: Vec<bool> = padded.into_data().iter::<bool>().collect();
+        elementwise::softmax(scores, Some(&excluded))
     };
     let context = mha
         .dropout
