@@ -216,18 +216,18 @@ fn self_attention(
 ) -> Tensor<3> {
     let [batch, queries, d] = query.dims();
     let len = tokens.dims()[1];
-    let heads = |x: Tensor<3>, linear: &Linear| -> Tensor<4> {
+    let heads = |x: Tensor<3>| -> Tensor<4> {
         let rows = x.dims()[1];
-        per_token(linear, x)
-            .reshape([batch, rows, mha.n_heads, mha.d_k])
+        x.reshape([batch, rows, mha.n_heads, mha.d_k])
             .swap_dims(1, 2)
     };
     // The scale goes on the queries (`q` rows of `d_k`) rather than on the `q × L` scores:
     // the same products, and for d_k = 16 (d_model 64, 4 heads) the same bits, as √16 is a
-    // power of two.
-    let q = heads(query, &mha.query).div_scalar((mha.d_k as f32).sqrt());
-    let k = heads(tokens.clone(), &mha.key);
-    let v = heads(tokens, &mha.value);
+    // power of two. It is applied before the heads are split off, while the tensor is
+    // contiguous (burn-flex's element-wise ops on strided views take a slow path).
+    let q = heads(per_token(&mha.query, query).div_scalar((mha.d_k as f32).sqrt()));
+    let k = heads(per_token(&mha.key, tokens.clone()));
+    let v = heads(per_token(&mha.value, tokens));
     let scores = q.matmul(k.transpose());
     let weights = if mha.quiet_softmax {
         quiet_softmax(
