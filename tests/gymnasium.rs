@@ -483,7 +483,8 @@ fn tempdir(name: &str) -> PathBuf {
 fn the_shipped_halfcheetah_models_rebuild_their_env_and_run() {
     // Scores over these 20 episodes in models/README.md: SAC 7,055.5 ± 82.8, Diff-SR
     // 8,969.1 ± 54.3, μLV-Rep on the 8 positions (its checkpoint re-applies the mask and the
-    // 4-step window) 4,257.2 ± 772.7 (4,297.9 ± 813.1 on an AMD EPYC). μLV-Rep's policy
+    // 4-step window) 4,257.2 ± 772.7 (on an AMD EPYC 4,297.9 ± 813.1, and 4,417.0 ± 229.2 since the
+    // attention's softmax moved to the vectorised exp, 2026-12-17). μLV-Rep's policy
     // sometimes flips the cheetah, and which episodes flip changes with the CPU's rounding, so
     // the test takes all 20 (a few seconds): a 2-episode mean fell to 2,731 on the AMD machine.
     for (name, file, at_least) in [
