@@ -546,10 +546,14 @@ fn softmax_gives_exact_values_and_gradients_and_ignores_excluded_entries() {
                     }
                 }
             }
-            // Without a graph it returns the same values.
+            // Untracked, and without autodiff, it returns the same values; an untracked
+            // autodiff input gives an autodiff result, which tracked tensors can join.
             let plain = Tensor::<3>::from_data(TensorData::new(xs.clone(), [b, r, n]), &device);
-            let y = to_vec(elementwise::softmax(x.clone().detach(), mask));
-            assert_eq!(y, values, "tracked and untracked values");
+            let untracked = elementwise::softmax(x.clone().detach(), mask);
+            assert!(untracked.is_autodiff());
+            let joined = (untracked.clone() * x.clone()).sum().backward();
+            assert!(x.grad(&joined).is_some());
+            assert_eq!(to_vec(untracked), values, "tracked and untracked values");
             assert_eq!(to_vec(elementwise::softmax(plain, mask)), values);
         }
     }

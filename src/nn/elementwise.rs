@@ -20,7 +20,9 @@ use burn::tensor::{Tensor, TensorData, activation};
 pub fn exp<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     let detached = x.clone().detach();
     let [value] = on_host(detached.clone(), |x, [y]| kernels::exp(x, y));
-    if !x.is_tracked() {
+    // Off the autodiff graph the value alone is the answer. (An autodiff tensor keeps the
+    // zero term even when untracked, so the result stays an autodiff tensor.)
+    if !x.is_autodiff() {
         return value;
     }
     value.clone() + (x - detached) * value
@@ -48,7 +50,7 @@ pub fn softmax<const D: usize>(x: Tensor<D>, excluded: Option<&[bool]>) -> Tenso
     let [value] = on_host(detached.clone(), |x, [y]| {
         kernels::softmax_rows(x, n, excluded.map(|m| (m, x.len() / batch)), y)
     });
-    if !x.is_tracked() {
+    if !x.is_autodiff() {
         return value;
     }
     let offset = x - detached; // exactly 0: it only carries the gradient
