@@ -200,30 +200,30 @@ pub mod kernels {
     ) {
         assert_eq!(input.len(), output.len());
         let mut shifted = vec![0.0f32; input.len()];
-        // 0 for a kept entry, −∞ for an excluded one, for the current block.
-        let mut bias = vec![0.0f32; n];
-        let mut bias_block = usize::MAX;
-        for (r, (row, out)) in input.chunks(n).zip(shifted.chunks_mut(n)).enumerate() {
-            if let Some((mask, block)) = excluded {
-                let b = r * n / block;
-                if b != bias_block {
-                    let keys = &mask[b * n..(b + 1) * n];
+        // `biases[b · n + j]`: 0 for a kept entry, −∞ for an excluded one; one block of zeros
+        // over everything when nothing is excluded.
+        let (biases, block): (Vec<f32>, usize) = match excluded {
+            Some((mask, block)) => {
+                for keys in mask.chunks(n) {
                     assert!(
                         keys.contains(&false),
                         "softmax: a row with every entry excluded"
                     );
-                    for (bias, &excluded) in bias.iter_mut().zip(keys) {
-                        *bias = if excluded { f32::NEG_INFINITY } else { 0.0 };
-                    }
-                    bias_block = b;
                 }
+                let bias = |&excluded: &bool| if excluded { f32::NEG_INFINITY } else { 0.0 };
+                (mask.iter().map(bias).collect(), block)
             }
+            None => (vec![0.0; n], input.len().max(1)),
+        };
+        for (r, (row, out)) in input.chunks(n).zip(shifted.chunks_mut(n)).enumerate() {
+            let b = r * n / block;
+            let bias = &biases[b * n..(b + 1) * n];
             let max = row
                 .iter()
-                .zip(&bias)
+                .zip(bias)
                 .map(|(x, b)| x + b)
                 .fold(f32::NEG_INFINITY, f32::max);
-            for ((y, x), b) in out.iter_mut().zip(row).zip(&bias) {
+            for ((y, x), b) in out.iter_mut().zip(row).zip(bias) {
                 *y = x + b - max;
             }
         }
