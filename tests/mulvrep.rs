@@ -117,6 +117,13 @@ fn the_prior_never_sees_the_future_and_padding_changes_nothing() {
     let mut older = w.clone();
     older[2 * layout.token_dim()] = -0.5;
     assert_ne!(h(&older), base, "a valid older step does change h(x)");
+    // The newest step counts as real whatever its flag says: a hand-made window with every
+    // flag 0 gets an answer (no attention row without a key to weigh), the same as with it set.
+    let mut unflagged = w.clone();
+    unflagged[3 * layout.token_dim() + 3] = 0.0;
+    assert_eq!(h(&unflagged), base, "the newest step's flag is not read");
+    let blank = h(&vec![0.0; layout.flat_dim()]);
+    assert!(blank.iter().all(|v| v.is_finite()), "{blank:?}");
 
     let hx = m.embed(t2(&w, layout.flat_dim(), &d));
     let a = t2(&[0.4], 1, &d);

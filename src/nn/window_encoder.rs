@@ -8,7 +8,7 @@ use burn::nn::transformer::{
 };
 use burn::nn::{Linear, PositionalEncoding, PositionalEncodingConfig};
 use burn::tensor::activation::quiet_softmax;
-use burn::tensor::{Bool, Device, Tensor};
+use burn::tensor::{Bool, Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 use super::{InitRng, elementwise, linear};
@@ -35,8 +35,10 @@ pub struct WindowEncoderConfig {
 /// Embeds each token `(o_i, a_{i−1})` of a window linearly, adds sinusoidal positions, runs a
 /// pre-norm transformer encoder whose attention ignores padded steps (the window's validity
 /// flags become the padding mask), and returns the newest token's output as `h(x)`. The newest
-/// token is always valid, and padded steps are masked as attention keys, so what stands in a
-/// padded slot cannot change `h(x)`.
+/// token is always taken as a real step, whatever its flag says (a window of the history
+/// wrapper always has it valid; a hand-made window with every flag 0 would otherwise leave its
+/// attention nothing to weigh), and padded steps are masked as attention keys, so what stands
+/// in a padded slot cannot change `h(x)`.
 #[derive(Module, Debug)]
 pub struct WindowEncoder {
     /// Token embedding `[obs_dim + act_dim] → d_model`.
@@ -109,47 +111,68 @@ impl WindowEncoder {
             return newest(x);
         };
         if !last.norm_first {
+            let padded = padded.to_tensor(&x.device());
             for layer in earlier {
                 x = layer.forward(x, Some(padded.clone()), None);
             }
             return newest(last.forward(x, Some(padded), None));
         }
         for layer in earlier {
-            x = pre_norm_layer(layer, x, padded.clone(), false);
+            x = pre_norm_layer(layer, x, &padded, false);
         }
         let [batch, _, d] = x.dims();
-        pre_norm_layer(last, x, padded, true).reshape([batch, d])
+        pre_norm_layer(last, x, &padded, true).reshape([batch, d])
     }
 
     /// The transformer's output at every position, `[batch, L, d_model]`, of which
     /// [`forward`](Self::forward) computes only the newest (tests compare the two).
     pub fn forward_all_positions(&self, windows: Tensor<2>) -> Tensor<3> {
         let (x, padded) = self.embedded_tokens(windows);
+        let padded = padded.to_tensor(&x.device());
         self.transformer
             .forward(TransformerEncoderInput::new(x).mask_pad(padded))
     }
 
-    /// Embedded, position-encoded tokens `[batch, L, d_model]` and the padding mask
-    /// `[batch, L]` (true where a step is padding) of flat windows.
-    fn embedded_tokens(&self, windows: Tensor<2>) -> (Tensor<3>, Tensor<2, Bool>) {
+    /// Embedded, position-encoded tokens `[batch, L, d_model]` and the padding mask of flat
+    /// windows, read once on the host.
+    fn embedded_tokens(&self, windows: Tensor<2>) -> (Tensor<3>, Padding) {
         let [batch, _] = windows.dims();
         let (len, token) = (self.layout.len, self.layout.token_dim());
         let features = self.layout.obs_dim + self.layout.act_dim;
         let tokens: Tensor<3> = windows.reshape([batch, len, token]);
         let inputs = tokens.clone().slice([0..batch, 0..len, 0..features]);
-        let padded = tokens
-            .slice([0..batch, 0..len, token - 1..token])
-            .reshape([batch, len])
-            .lower_elem(0.5);
+        let flags = crate::nn::to_vec(tokens.slice([0..batch, 0..len, token - 1..token]));
+        let padded = flags
+            .iter()
+            .enumerate()
+            .map(|(i, &flag)| i % len != len - 1 && flag < 0.5)
+            .collect();
         (
             self.positions.forward(per_token(&self.embed, inputs)),
-            padded,
+            Padding { padded, batch, len },
         )
     }
 
     /// Output width.
     pub fn output_dim(&self) -> usize {
         self.embed.weight.dims()[1]
+    }
+}
+
+/// Which steps of each window are padding, `padded[b · L + i]`; never the newest (`i = L − 1`).
+struct Padding {
+    padded: Vec<bool>,
+    batch: usize,
+    len: usize,
+}
+
+impl Padding {
+    /// The mask as a `[batch, L]` tensor (true where a step is padding), for Burn's layers.
+    fn to_tensor(&self, device: &Device) -> Tensor<2, Bool> {
+        Tensor::from_data(
+            TensorData::new(self.padded.clone(), [self.batch, self.len]),
+            device,
+        )
     }
 }
 
@@ -183,7 +206,7 @@ fn per_token(linear: &Linear, x: Tensor<3>) -> Tensor<3> {
 fn pre_norm_layer(
     layer: &TransformerEncoderLayer,
     x: Tensor<3>,
-    padded: Tensor<2, Bool>,
+    padded: &Padding,
     newest_only: bool,
 ) -> Tensor<3> {
     let [batch, len, d] = x.dims();
@@ -212,7 +235,7 @@ fn self_attention(
     mha: &MultiHeadAttention,
     query: Tensor<3>,
     tokens: Tensor<3>,
-    padded: Tensor<2, Bool>,
+    padded: &Padding,
 ) -> Tensor<3> {
     let [batch, queries, d] = query.dims();
     let len = tokens.dims()[1];
@@ -230,14 +253,13 @@ fn self_attention(
     let v = heads(per_token(&mha.value, tokens));
     let scores = q.matmul(k.transpose());
     let weights = if mha.quiet_softmax {
-        quiet_softmax(
-            scores.mask_fill(padded.reshape([batch, 1, 1, len]), mha.min_float),
-            3,
-        )
+        let padded = padded
+            .to_tensor(&scores.device())
+            .reshape([batch, 1, 1, len]);
+        quiet_softmax(scores.mask_fill(padded, mha.min_float), 3)
     } else {
         // Padded keys get weight exactly 0, as Burn's fill with `min_float` gives them.
-        let excluded: Vec<bool> = padded.into_data().iter::<bool>().collect();
-        elementwise::softmax(scores, Some(&excluded))
+        elementwise::softmax(scores, Some(&padded.padded))
     };
     let context = mha
         .dropout
