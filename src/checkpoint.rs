@@ -189,6 +189,8 @@ impl Metadata {
 pub struct Checkpoint {
     /// The header metadata.
     pub metadata: Metadata,
+    /// Each stored tensor's shape, by name.
+    shapes: BTreeMap<String, Vec<usize>>,
     /// Length and modification time of the file that was validated, so that `load_into` can
     /// refuse a file replaced in between.
     identity: FileIdentity,
@@ -313,6 +315,11 @@ impl Checkpoint {
                 ),
             });
         }
+        let shapes = tensors
+            .tensors()
+            .into_iter()
+            .map(|(name, view)| (name, view.shape().to_vec()))
+            .collect();
         let (_, header) = SafeTensors::read_metadata(&bytes).map_err(corrupt)?;
         let entries: BTreeMap<String, String> = header
             .metadata()
@@ -330,7 +337,18 @@ impl Checkpoint {
         if FileIdentity::of(path)? != identity {
             return Err(changed(path));
         }
-        Ok(Self { metadata, identity })
+        Ok(Self {
+            metadata,
+            shapes,
+            identity,
+        })
+    }
+
+    /// The shape of the stored tensor `name`, if the file has one (for sizes that metadata
+    /// also records: a number in the header must agree with the tensor before it sizes
+    /// anything).
+    pub fn shape(&self, name: &str) -> Option<&[usize]> {
+        self.shapes.get(name).map(Vec::as_slice)
     }
 
     /// Loads the tensors into `module`, which must have exactly the file's tensors (names,

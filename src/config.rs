@@ -236,6 +236,25 @@ pub const MAX_PARAMETERS: usize = 1 << 28;
 pub const MAX_BUFFER_VALUES: usize = 1 << 32;
 /// The largest minibatch.
 pub const MAX_BATCH: usize = 1 << 16;
+/// The most evaluation episodes one evaluation may run (each episode's return is kept).
+pub const MAX_EVAL_EPISODES: usize = 10_000_000;
+/// The most repetitions of one inner step a config may ask for per round (gradient steps per
+/// round, representation updates per env step, candidate actions, …): beyond it a run would
+/// allocate its minibatches up front past memory, or never finish a round.
+pub const MAX_REPEATS: usize = 1 << 16;
+
+/// Checks that a per-round count is at most [`MAX_REPEATS`] (whether 0 is allowed is the
+/// caller's check).
+pub fn repeats(field: &str, value: usize) -> Result<(), ConfigError> {
+    if value <= MAX_REPEATS {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid {
+            field: field.into(),
+            message: format!("{value} is more than {MAX_REPEATS}"),
+        })
+    }
+}
 
 /// Checks that an MLP `input → hidden… → output` has at most [`MAX_PARAMETERS`] parameters and
 /// no zero width (a size read from a file must not exhaust memory).

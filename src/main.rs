@@ -11,7 +11,7 @@ use serde_json::json;
 
 use cinder::Error;
 use cinder::agent::{self, ALGORITHMS};
-use cinder::config::{Backend, Preset};
+use cinder::config::{Backend, MAX_EVAL_EPISODES, Preset};
 use cinder::env::{self, golden, make_from_spec};
 use cinder::plot::{self, CurveKind, PlotOptions};
 use cinder::train::resume::RunSettings;
@@ -373,6 +373,8 @@ fn run(command: Command) -> Result<ExitCode, Error> {
                 environment.as_ref(),
                 &device,
             )?;
+            // Before anything is written: a bad `[train]` value leaves no run directory.
+            settings.train.validate()?;
             if resume.is_none() {
                 let existing = cinder::train::resume::run_files(&out);
                 if !existing.is_empty() {
@@ -968,9 +970,6 @@ fn resolve_run(o: TrainOptions) -> Result<RunSettings, Error> {
         agent: preset.agent,
     })
 }
-
-/// The most episodes `cinder eval` runs (each episode's return is kept in memory).
-const MAX_EVAL_EPISODES: usize = 10_000_000;
 
 /// Exit status of a command that failed (clap's usage errors are 2).
 const EXIT_ERROR: u8 = 1;

@@ -462,3 +462,156 @@ fn a_missing_tensor_is_named_and_a_huge_header_claim_is_refused_before_allocatin
     let err = load_error(&huge);
     assert!(err.contains("not a valid safetensors file"), "{err}");
 }
+
+#[test]
+fn per_round_counts_and_evaluation_sizes_are_bounded() {
+    let device = Backend::Flex.device();
+    let cartpole = cinder::env::make("CartPole-v1").unwrap();
+    let pendulum = cinder::env::make("Pendulum-v1").unwrap();
+    let huge = "4611686018427387904"; // 2⁶²: collected up front, it overflowed capacity
+    for (algo, field, on) in [
+        ("dqn", "gradient_steps", cartpole.as_ref()),
+        ("td3", "gradient_steps", pendulum.as_ref()),
+        ("sac", "gradient_steps", pendulum.as_ref()),
+        ("diffsr", "repr_updates_per_step", pendulum.as_ref()),
+        ("speder", "repr_updates_per_step", pendulum.as_ref()),
+        ("spede", "model_updates_per_step", pendulum.as_ref()),
+        ("reinforce", "value_steps", cartpole.as_ref()),
+    ] {
+        let table: toml::Table = toml::from_str(&format!("{field} = {huge}")).unwrap();
+        match cinder::agent::build(algo, &table, None, on, &device) {
+            Err(cinder::Error::Config(ConfigError::Invalid { field: f, .. })) => {
+                assert_eq!(f, field, "{algo}")
+            }
+            Err(e) => panic!("{algo} {field}: {e}"),
+            Ok(_) => panic!("{algo} {field}: accepted"),
+        }
+    }
+    let table: toml::Table = toml::from_str(&format!(
+        "thompson = {{ scale = 1.0, candidates = {huge} }}"
+    ))
+    .unwrap();
+    assert!(cinder::agent::build("spede", &table, None, pendulum.as_ref(), &device).is_err());
+    // μLV-Rep's TD3 head checks its target smoothing as the other TD3-based agents do.
+    for (clip, noise) in [(-1.0, 0.2), (0.5, -0.1), (f64::NAN, 0.2)] {
+        let config = cinder::agent::MuLvRepConfig {
+            target_noise_clip: clip,
+            target_policy_noise: noise,
+            ..Default::default()
+        };
+        assert!(config.validate().is_err(), "clip {clip}, noise {noise}");
+    }
+    // A preset asking for more evaluation episodes than can be kept is refused before the run
+    // directory is made.
+    let (out_dir, out) = train_preset(
+        "eval-episodes",
+        "algo = \"random\"\nenv = \"CartPole-v1\"\n[train]\ntotal_steps = 20\n\
+         eval_episodes = 9223372036854775807\n",
+    );
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert!(stderr(&out).contains("eval_episodes"), "{}", stderr(&out));
+    assert!(!out_dir.exists(), "a run directory was left behind");
+}
+
+#[test]
+fn a_powr_checkpoint_whose_center_count_disagrees_with_its_tensor_is_refused() {
+    let d = dir("powr-centers");
+    let bad = d.join("powr.safetensors");
+    rewrite(
+        &model("powr-FrozenLakeDeterministic-v1.safetensors"),
+        &bad,
+        |_, d, s, b| Some((d, s, b)),
+        |m| {
+            m.insert("powr.centers".into(), "4611686018427387904".into());
+        },
+    );
+    let err = load_error(&bad);
+    assert!(
+        err.contains("powr.centers") && err.contains("16 rows"),
+        "{err}"
+    );
+}
+
+/// `cinder train` on the preset `text` into a fresh directory: the run directory (`run`,
+/// inside it) and the process's output.
+fn train_preset(name: &str, text: &str) -> (PathBuf, Output) {
+    let d = dir(name);
+    let preset = d.join("p.toml");
+    std::fs::write(&preset, text).unwrap();
+    let run = d.join("run");
+    let out = cinder(&[
+        "train",
+        "--preset",
+        preset.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--no-progress",
+    ]);
+    (run, out)
+}
+
+/// A finished 600-step DQN run with a checkpoint at 300 (and its replay), marked unfinished
+/// so that `--resume` reads the checkpoint.
+fn resumable_dqn_run(name: &str) -> PathBuf {
+    let (run, out) = train_preset(
+        name,
+        "algo = \"dqn\"\nenv = \"CartPole-v1\"\n[train]\ntotal_steps = 600\neval_episodes = 1\n\
+         checkpoint_freq = 300\nsave_replay = true\n[agent]\nlearning_starts = 100\n\
+         batch_size = 16\nnet_arch = [32]\n",
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let latest = run.join("resume.json");
+    let mut json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&latest).unwrap()).unwrap();
+    json["finished"] = false.into();
+    std::fs::write(&latest, json.to_string()).unwrap();
+    run
+}
+
+#[test]
+fn a_resume_state_that_disagrees_with_the_agent_is_an_error() {
+    // Replay actions that are no index of the action space (Burn's gather would panic).
+    let run = resumable_dqn_run("resume-actions");
+    let replay = run.join("resume-300").join("replay.safetensors");
+    let copy = replay.with_extension("orig");
+    std::fs::rename(&replay, &copy).unwrap();
+    rewrite(
+        &copy,
+        &replay,
+        |name, d, s, b| {
+            let b = if name.ends_with("replay.actions") {
+                b.chunks(4).flat_map(|_| 7.0f32.to_le_bytes()).collect()
+            } else {
+                b
+            };
+            Some((d, s, b))
+        },
+        |_| {},
+    );
+    let out = cinder(&["train", "--resume", run.to_str().unwrap(), "--no-progress"]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert!(stderr(&out).contains("action 7"), "{}", stderr(&out));
+    // The loop's per-loss sums of another agent (or none).
+    std::fs::rename(&copy, &replay).unwrap();
+    let state = run.join("resume-300").join("state.safetensors");
+    let copy = state.with_extension("orig");
+    std::fs::rename(&state, &copy).unwrap();
+    rewrite(
+        &copy,
+        &state,
+        |_, d, s, b| Some((d, s, b)),
+        |m| {
+            let mut l: serde_json::Value = serde_json::from_str(&m["loop"]).unwrap();
+            l["loss_sums"] = serde_json::json!([]);
+            l["loss_counts"] = serde_json::json!([]);
+            m.insert("loop".into(), l.to_string());
+        },
+    );
+    let out = cinder(&["train", "--resume", run.to_str().unwrap(), "--no-progress"]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert!(stderr(&out).contains("loss sums"), "{}", stderr(&out));
+    // Unedited, the same checkpoint resumes.
+    std::fs::rename(&copy, &state).unwrap();
+    let out = cinder(&["train", "--resume", run.to_str().unwrap(), "--no-progress"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+}

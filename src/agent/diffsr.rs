@@ -39,7 +39,9 @@ use super::actor_critic::{Actor, continuous_spaces};
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, positive, widths};
+use crate::config::{
+    ConfigError, Preset, buffer_size, fraction, in_range, positive, repeats, widths,
+};
 use crate::env::{Action, Env, standard_normals};
 use crate::error::Result;
 use crate::nn::{Activation, FusedAdam, first_non_finite, frozen_autodiff, to_vec};
@@ -147,6 +149,7 @@ impl DiffSrConfig {
     /// Checks value ranges.
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.ucb.validate()?;
+        repeats("repr_updates_per_step", self.repr_updates_per_step)?;
         for (field, v) in [
             ("feature_dim", self.feature_dim),
             ("level_dim", self.level_dim),

@@ -33,7 +33,9 @@ use serde::{Deserialize, Serialize};
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss, ObservationEncoder};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer, Transition, int_column};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, network_size, positive};
+use crate::config::{
+    ConfigError, Preset, buffer_size, fraction, in_range, network_size, positive, repeats,
+};
 use crate::env::{Action, Env, Space};
 use crate::error::{Error, Result};
 use crate::nn::{
@@ -151,6 +153,7 @@ impl DqnConfig {
         positive("buffer_size", self.buffer_size as f64)?;
         positive("batch_size", self.batch_size as f64)?;
         positive("train_freq", self.train_freq as f64)?;
+        repeats("gradient_steps", self.gradient_steps)?;
         positive("target_update_interval", self.target_update_interval as f64)?;
         fraction("tau", self.tau)?;
         in_range("gamma", self.gamma, 0.0, 1.0)?;
@@ -764,6 +767,7 @@ impl Agent for Dqn {
         }
         self.optimizer = state.optimizer("optimizer", self.optimizer.clone())?;
         self.acting = self.q_net.valid();
-        self.replay.load_state(state, "replay")
+        self.replay.load_state(state, "replay")?;
+        self.replay.check_discrete_actions("replay", self.n_actions)
     }
 }

@@ -52,7 +52,9 @@ use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
-use super::actor_critic::features::{BONUS_CHUNK, BonusRows, ReplayBonus, UcbConfig};
+use super::actor_critic::features::{
+    BONUS_CHUNK, BonusRows, ReplayBonus, UcbConfig, target_smoothing,
+};
 use super::actor_critic::{
     ActionScaler, Actor, ActorAndCritics, Exploration, critic_target, critic_td_loss,
     smoothed_target_action,
@@ -61,7 +63,9 @@ use super::dqn::TdLoss;
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, SequenceBatch, SequenceBuffer};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, positive, widths};
+use crate::config::{
+    ConfigError, Preset, buffer_size, fraction, in_range, positive, repeats, widths,
+};
 use crate::env::wrappers::{HistoryLayout, encoded_action_dim};
 use crate::env::{Action, Env, Space, standard_normals};
 use crate::error::{Error, Result, check_action, check_observation};
@@ -293,6 +297,8 @@ impl MuLvRepConfig {
         }
         positive("policy_delay", self.policy_delay as f64)?;
         positive("update_every", self.update_every as f64)?;
+        repeats("repr_updates_per_step", self.repr_updates_per_step)?;
+        target_smoothing(self.target_policy_noise, self.target_noise_clip)?;
         positive("learning_rate", self.learning_rate)?;
         if let Some(lr) = self.actor_learning_rate {
             positive("actor_learning_rate", lr)?;

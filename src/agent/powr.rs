@@ -36,7 +36,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::checkpoint::{self, Checkpoint, CheckpointError, Layout};
-use crate::config::{ConfigError, Preset, in_range, positive};
+use crate::config::{ConfigError, Preset, in_range, positive, repeats};
 use crate::env::toy::TabularEnv;
 use crate::env::{Action, Env};
 use crate::error::{Error, Result, check_observation};
@@ -164,6 +164,7 @@ impl PowrConfig {
                 });
             }
         }
+        repeats("pmd_iterations", self.pmd_iterations)?;
         Ok(())
     }
 }
@@ -529,6 +530,19 @@ impl Powr {
         let ckpt = Checkpoint::read(path)?;
         let (info, config) = AgentInfo::read(&ckpt, Self::ID)?;
         let n: usize = ckpt.metadata.get_json(CENTERS_KEY)?;
+        let stored = ckpt
+            .shape("centers")
+            .and_then(|shape| shape.first().copied());
+        if stored != Some(n) {
+            return Err(Error::Checkpoint(CheckpointError::BadMetadata {
+                path: path.to_path_buf(),
+                key: CENTERS_KEY.into(),
+                message: match stored {
+                    Some(rows) => format!("{n} centers, but the `centers` tensor has {rows} rows"),
+                    None => format!("{n} centers, but the file has no `centers` tensor"),
+                },
+            }));
+        }
         let mut agent = Self::build(config, info, device)?;
         let template = {
             let dev = agent.device.clone();

@@ -37,7 +37,9 @@ use super::actor_critic::{
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, network_size, positive};
+use crate::config::{
+    ConfigError, Preset, buffer_size, fraction, in_range, network_size, positive, repeats,
+};
 use crate::env::{Action, Env, standard_normal, standard_normals};
 use crate::error::{Result, check_observation};
 use crate::nn::{Activation, FusedAdam, Mlp, MlpConfig, first_non_finite, to_vec};
@@ -131,6 +133,7 @@ impl SacConfig {
         positive("buffer_size", self.buffer_size as f64)?;
         positive("batch_size", self.batch_size as f64)?;
         positive("train_freq", self.train_freq as f64)?;
+        repeats("gradient_steps", self.gradient_steps)?;
         positive("target_update_interval", self.target_update_interval as f64)?;
         positive("ent_coef_init", self.ent_coef_init)?;
         in_range("n_critics", self.n_critics as f64, 1.0, 8.0)?;

@@ -42,7 +42,9 @@ use super::actor_critic::{Actor, FeatureCritics, LinearCritics, continuous_space
 use crate::agent::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, positive, widths};
+use crate::config::{
+    ConfigError, Preset, buffer_size, fraction, in_range, positive, repeats, widths,
+};
 use crate::env::{Action, Env, Space, standard_normal};
 use crate::error::{Error, Result, check_observation};
 use crate::nn::{Activation, FusedAdam, MlpConfig, first_non_finite, frozen_autodiff, to_vec};
@@ -164,6 +166,8 @@ impl SpedeConfig {
         positive("batch_size", self.batch_size as f64)?;
         positive("model_learning_rate", self.model_learning_rate)?;
         positive("thompson.candidates", self.thompson.candidates as f64)?;
+        repeats("thompson.candidates", self.thompson.candidates)?;
+        repeats("model_updates_per_step", self.model_updates_per_step)?;
         in_range("thompson.scale", self.thompson.scale, 0.0, 1e9)?;
         fraction("feature_tau", self.feature_tau)?;
         in_range("reward_coef", self.reward_coef, 0.0, f64::INFINITY)?;

@@ -230,6 +230,21 @@ impl ReplayBuffer {
         state.put_f32(&key("truncated"), vec![n], flags(&self.truncated));
     }
 
+    /// Checks that every stored action is an index below `n` (a discrete agent gathers its
+    /// Q-values by them): for a buffer restored from a file.
+    pub fn check_discrete_actions(&self, name: &str, n: usize) -> Result<()> {
+        let bad = self
+            .actions
+            .iter()
+            .find(|&&a| !(a >= 0.0 && a.fract() == 0.0 && (a as usize) < n));
+        match bad {
+            Some(a) => Err(Error::Resume(format!(
+                "replay buffer `{name}` holds the action {a}, not an index below {n}"
+            ))),
+            None => Ok(()),
+        }
+    }
+
     /// Restores what [`save_state`](Self::save_state) wrote into a buffer of the same
     /// dimensions. Without saved contents the buffer starts empty (with the saved sampling
     /// stream).

@@ -25,6 +25,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{Agent, Experience};
+use crate::config::{ConfigError, MAX_EVAL_EPISODES};
 use crate::env::{Action, Env, make_from_spec};
 use crate::error::{Error, Result};
 pub use metrics::{COLUMNS, MetricsRow, MetricsTable, MetricsWriter};
@@ -87,6 +88,18 @@ impl TrainConfig {
             ..Self::default()
         }
     }
+
+    /// Checks value ranges: at most [`MAX_EVAL_EPISODES`] episodes per evaluation (0 turns
+    /// the evaluations off).
+    pub fn validate(&self) -> std::result::Result<(), ConfigError> {
+        if self.eval_episodes > MAX_EVAL_EPISODES {
+            return Err(ConfigError::Invalid {
+                field: "eval_episodes".into(),
+                message: format!("{} is more than {MAX_EVAL_EPISODES}", self.eval_episodes),
+            });
+        }
+        Ok(())
+    }
 }
 
 /// Mean and spread of evaluation returns.
@@ -131,8 +144,8 @@ pub fn evaluate<A: Agent + ?Sized>(
     seed: u64,
     deterministic: bool,
 ) -> Result<EvalResult> {
-    let mut returns = Vec::with_capacity(episodes);
-    let mut lengths = Vec::with_capacity(episodes);
+    // Grown as episodes end, not reserved up front: `episodes` is the caller's number.
+    let (mut returns, mut lengths) = (Vec::new(), Vec::new());
     for i in 0..episodes {
         let mut obs = env.reset(Some(seed.wrapping_add(i as u64)));
         let (mut ret, mut len) = (0.0, 0);
@@ -482,6 +495,15 @@ impl<'a> Trainer<'a> {
                 agent.seed()
             )));
         }
+        let losses = agent.loss_names().len();
+        if loop_state.loss_sums.len() != losses || loop_state.loss_counts.len() != losses {
+            return Err(Error::Resume(format!(
+                "the loop state holds {} loss sums and {} counts where `{}` needs {losses}",
+                loop_state.loss_sums.len(),
+                loop_state.loss_counts.len(),
+                agent.algorithm()
+            )));
+        }
         agent.load_training_state(&state)?;
         let (_, actions) = state.f32(ACTIONS_KEY)?;
         replay_env(env, &loop_state, actions)?;
@@ -501,6 +523,7 @@ impl<'a> Trainer<'a> {
             eval_env,
             stop,
         } = self;
+        config.validate()?;
         let mut own_eval_env = match eval_env {
             None => make_from_spec(&env.spec()).ok(),
             Some(_) => None,

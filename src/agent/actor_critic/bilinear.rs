@@ -33,7 +33,9 @@ use super::{Actor, FourierCritics, continuous_spaces};
 use crate::agent::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, Preset, buffer_size, fraction, in_range, positive, widths};
+use crate::config::{
+    ConfigError, Preset, buffer_size, fraction, in_range, positive, repeats, widths,
+};
 use crate::env::{Action, Env};
 use crate::error::Result;
 use crate::nn::{Activation, FusedAdam, first_non_finite, frozen_autodiff, to_vec};
@@ -142,6 +144,7 @@ impl BilinearConfig {
     /// Checks value ranges.
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.ucb.validate()?;
+        repeats("repr_updates_per_step", self.repr_updates_per_step)?;
         for (field, v) in [
             ("feature_dim", self.feature_dim),
             ("critic_fourier", self.critic_fourier),

@@ -22,7 +22,7 @@ use super::{
 use crate::agent::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, buffer_size, in_range, network_size, positive};
+use crate::config::{ConfigError, buffer_size, in_range, network_size, positive, repeats};
 use crate::env::{Action, Env, standard_normal};
 use crate::error::{Result, check_observation};
 use crate::nn::{Activation, MlpConfig, first_non_finite, to_vec};
@@ -105,6 +105,7 @@ impl ActorCriticConfig {
         positive("buffer_size", self.buffer_size as f64)?;
         positive("batch_size", self.batch_size as f64)?;
         positive("train_freq", self.train_freq as f64)?;
+        repeats("gradient_steps", self.gradient_steps)?;
         in_range("n_critics", self.n_critics as f64, 1.0, 8.0)?;
         td3_settings_of!(self).validate()?;
         if self.actor_arch.contains(&0) || self.critic_arch.contains(&0) {

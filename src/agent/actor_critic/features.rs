@@ -95,19 +95,14 @@ impl Td3Settings {
         positive("learning_rate", self.learning_rate)?;
         in_range("gamma", self.gamma, 0.0, 1.0)?;
         fraction("tau", self.tau)?;
-        in_range(
-            "target_policy_noise",
-            self.target_policy_noise,
-            0.0,
-            f64::INFINITY,
-        )?;
-        in_range(
-            "target_noise_clip",
-            self.target_noise_clip,
-            0.0,
-            f64::INFINITY,
-        )
+        target_smoothing(self.target_policy_noise, self.target_noise_clip)
     }
+}
+
+/// Checks TD3's target policy smoothing: the noise scale and its clip, both `≥ 0`.
+pub(crate) fn target_smoothing(noise: f64, clip: f64) -> Result<(), ConfigError> {
+    in_range("target_policy_noise", noise, 0.0, f64::INFINITY)?;
+    in_range("target_noise_clip", clip, 0.0, f64::INFINITY)
 }
 
 /// The UCB exploration bonus of a feature agent (the `ucb` table of its config; `alpha = 0`,
@@ -300,8 +295,19 @@ impl ReplayBonus {
 
     /// Restores what [`save_state`](Self::save_state) wrote.
     pub fn load_state(&mut self, state: &TrainingState) -> Result<()> {
-        if self.bonus.is_some() {
-            self.bonus = Some(state.value("agent.ucb")?);
+        if let Some(current) = &self.bonus {
+            let saved: UcbBonus = state.value("agent.ucb")?;
+            let d = current.dim();
+            if saved.dim() != d || saved.gram().len() != d * d || saved.inverse().len() != d * d {
+                return Err(Error::Resume(format!(
+                    "the saved UCB bonus is not over the agent's {d} features \
+                     (dimension {}, {} and {} matrix entries)",
+                    saved.dim(),
+                    saved.gram().len(),
+                    saved.inverse().len()
+                )));
+            }
+            self.bonus = Some(saved);
             (self.recorded, self.in_bonus) = state.value("agent.ucb_counts")?;
         }
         Ok(())
