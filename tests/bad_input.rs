@@ -615,3 +615,49 @@ fn a_resume_state_that_disagrees_with_the_agent_is_an_error() {
     let out = cinder(&["train", "--resume", run.to_str().unwrap(), "--no-progress"]);
     assert!(out.status.success(), "{}", stderr(&out));
 }
+
+#[test]
+fn saved_episodes_are_checked_against_the_spaces() {
+    use cinder::buffer::{EpisodeBuffer, EpisodeStep};
+    let step = |observation: Vec<f32>, action: Vec<f32>| EpisodeStep {
+        observation,
+        action,
+        reward: 1.0,
+        behaviour_log_prob: None,
+    };
+    let buffer = |s: EpisodeStep| {
+        let mut b = EpisodeBuffer::new();
+        b.push(s);
+        b.end_episode(true, vec![0.0; 4]);
+        b
+    };
+    let discrete = Space::Discrete(2);
+    assert!(
+        buffer(step(vec![0.0; 4], vec![1.0]))
+            .check(4, &discrete)
+            .is_ok()
+    );
+    for (obs, action) in [
+        (vec![0.0; 4], vec![7.0]),
+        (vec![0.0; 4], vec![0.5]),
+        (vec![0.0; 4], vec![1.0, 0.0]),
+        (vec![0.0; 4], vec![]),
+        (vec![0.0; 3], vec![1.0]),
+        (vec![f32::NAN; 4], vec![1.0]),
+    ] {
+        let err = buffer(step(obs.clone(), action.clone())).check(4, &discrete);
+        assert!(err.is_err(), "{obs:?} {action:?} accepted");
+    }
+    // A Gaussian policy's unclipped sample may leave the box; only its shape is checked.
+    let boxed = Space::symmetric(&[2.0]);
+    assert!(
+        buffer(step(vec![0.0; 4], vec![5.0]))
+            .check(4, &boxed)
+            .is_ok()
+    );
+    assert!(
+        buffer(step(vec![0.0; 4], vec![5.0, 1.0]))
+            .check(4, &boxed)
+            .is_err()
+    );
+}

@@ -40,7 +40,7 @@ use crate::buffer::{Devices, Episode, EpisodeBuffer, EpisodeStep, gae, reward_to
 use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{ConfigError, Preset, in_range, positive, repeats, widths};
 use crate::env::{Action, Env, Space};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::estimate::{VTrace, vtrace};
 use crate::nn::{
     Activation, FusedAdam, Mlp, MlpConfig, Policy, clip_grad_norm, first_non_finite, to_vec,
@@ -693,6 +693,10 @@ impl Agent for Reinforce {
         self.rng = state.value("agent.rng")?;
         self.pending = state.value("agent.pending")?;
         self.buffer = state.value("agent.episodes")?;
+        let obs_dim = self.info.observation_space.flat_dim();
+        self.buffer
+            .check(obs_dim, &self.info.action_space)
+            .map_err(|e| Error::Resume(format!("the saved episodes: {e}")))?;
         let stale: usize = state.value("agent.stale")?;
         self.stale = (0..stale)
             .map(|i| state.module(&format!("stale_policy.{i}"), self.acting.clone()))

@@ -1,5 +1,7 @@
 use serde::{Deserialize, Serialize};
 
+use crate::env::{Action, Space};
+
 /// One step of an on-policy episode.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeStep {
@@ -66,6 +68,49 @@ impl EpisodeBuffer {
             terminated,
             final_observation,
         });
+    }
+
+    /// Checks every stored step (finished and running episodes) against the agent's spaces:
+    /// observations of `obs_dim` values, actions of the action space's width, a discrete one an
+    /// index below `n`, all finite — for a buffer read back from a file. The error says which
+    /// step is wrong.
+    pub fn check(&self, obs_dim: usize, action_space: &Space) -> Result<(), String> {
+        let finished = self.episodes.iter().flat_map(|e| &e.steps);
+        for (i, step) in finished.chain(&self.current).enumerate() {
+            if step.observation.len() != obs_dim || step.observation.iter().any(|v| !v.is_finite())
+            {
+                return Err(format!(
+                    "step {i}: observation of {} values (finite: {}), {obs_dim} expected",
+                    step.observation.len(),
+                    step.observation.iter().all(|v| v.is_finite())
+                ));
+            }
+            let action_ok = match action_space {
+                Space::Discrete(_) => Action::from_slice(action_space, &step.action).is_ok(),
+                // A Gaussian policy stores its unclipped sample: only shape and finiteness.
+                Space::Box { .. } => {
+                    step.action.len() == action_space.flat_dim()
+                        && step.action.iter().all(|v| v.is_finite())
+                }
+            };
+            if !action_ok {
+                return Err(format!(
+                    "step {i}: the action {:?} is not one of {action_space}",
+                    step.action
+                ));
+            }
+        }
+        match self
+            .episodes
+            .iter()
+            .find(|e| e.final_observation.len() != obs_dim)
+        {
+            Some(e) => Err(format!(
+                "a final observation of {} values, {obs_dim} expected",
+                e.final_observation.len()
+            )),
+            None => Ok(()),
+        }
     }
 
     /// Finished episodes.
