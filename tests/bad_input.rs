@@ -661,3 +661,38 @@ fn saved_episodes_are_checked_against_the_spaces() {
             .is_err()
     );
 }
+
+#[test]
+fn an_observed_action_outside_the_action_space_is_an_error() {
+    use cinder::agent::Experience;
+    use cinder::env::Action;
+    let device = Backend::Flex.device();
+    let empty = toml::Table::new();
+    for (algo, env_id) in [
+        ("dqn", "CartPole-v1"),
+        ("reinforce", "CartPole-v1"),
+        ("qlearning", "FrozenLake-v1"),
+    ] {
+        let mut env = cinder::env::make(env_id).unwrap();
+        let mut agent = cinder::agent::build(algo, &empty, Some(0), env.as_ref(), &device).unwrap();
+        let obs = env.reset(Some(0));
+        let observe = |agent: &mut Box<dyn cinder::agent::Agent>, action: &Action| {
+            agent.observe(&Experience {
+                observation: &obs,
+                action,
+                reward: 0.0,
+                next_observation: &obs,
+                terminated: false,
+                truncated: false,
+            })
+        };
+        assert!(
+            observe(&mut agent, &Action::Discrete(7)).is_err(),
+            "{algo}: 7 accepted"
+        );
+        assert!(
+            observe(&mut agent, &Action::Discrete(1)).is_ok(),
+            "{algo}: 1 refused"
+        );
+    }
+}

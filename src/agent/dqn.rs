@@ -681,6 +681,8 @@ impl Agent for Dqn {
                 what: "a continuous action".into(),
             });
         };
+        // An index past the Q-head would be stored, then gathered by (a Burn panic).
+        self.info.action_space.validate(e.action)?;
         let observation = self.encoder.encode_one(e.observation)?;
         let next_observation = self.encoder.encode_one(e.next_observation)?;
         self.replay.push(Transition {

@@ -630,6 +630,7 @@ impl Agent for Reinforce {
     }
 
     fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
+        self.info.action_space.validate(e.action)?;
         let (action, log_prob) = match self.pending.take() {
             Some((a, lp)) => (a, Some(lp)),
             None => (e.action.to_vec(), None),

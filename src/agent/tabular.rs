@@ -362,6 +362,7 @@ impl Agent for QLearning {
                 what: "a continuous action".into(),
             });
         };
+        self.info.action_space.validate(e.action)?;
         let future = if e.terminated {
             0.0
         } else {
