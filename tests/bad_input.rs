@@ -696,3 +696,19 @@ fn an_observed_action_outside_the_action_space_is_an_error() {
         );
     }
 }
+
+#[test]
+fn a_discrete_state_that_is_no_index_is_refused_by_powr() {
+    let model = model("powr-FrozenLakeDeterministic-v1.safetensors");
+    for obs in ["16", "-1", "3.5"] {
+        let out = cinder(&["act", model.to_str().unwrap(), "--obs", obs]);
+        assert_eq!(out.status.code(), Some(1), "{obs}: {}", stderr(&out));
+        assert!(
+            stderr(&out).contains("Discrete(16)"),
+            "{obs}: {}",
+            stderr(&out)
+        );
+    }
+    let out = cinder(&["act", model.to_str().unwrap(), "--obs", "15"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+}
