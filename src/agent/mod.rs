@@ -294,6 +294,19 @@ pub trait Agent: Send {
     }
 }
 
+/// Checks an observation of `space`: its width, finiteness and, for a `Discrete` space, that it
+/// is an index of it.
+pub(crate) fn check_observation_of(space: &Space, observation: &[f32]) -> Result<()> {
+    check_observation(observation, space.flat_dim())?;
+    if let Space::Discrete(n) = *space {
+        let v = observation[0];
+        if v < 0.0 || v.fract() != 0.0 || v as usize >= n {
+            return Err(Error::Env(crate::env::EnvError::NotAnIndex { value: v, n }));
+        }
+    }
+    Ok(())
+}
+
 /// Turns env observations into network inputs: Box observations pass through (checked for
 /// length and finiteness); a `Discrete(n)` observation (one index) becomes a one-hot vector.
 #[derive(Clone, Debug, PartialEq)]
@@ -319,14 +332,7 @@ impl ObservationEncoder {
 
     /// Checks an observation without encoding it.
     pub fn check(&self, observation: &[f32]) -> Result<()> {
-        check_observation(observation, self.space.flat_dim())?;
-        if let Space::Discrete(n) = self.space {
-            let v = observation[0];
-            if v < 0.0 || v.fract() != 0.0 || v as usize >= n {
-                return Err(Error::Env(crate::env::EnvError::NotAnIndex { value: v, n }));
-            }
-        }
-        Ok(())
+        check_observation_of(&self.space, observation)
     }
 
     /// The network input for one observation.

@@ -34,11 +34,11 @@ use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
+use super::{ActInfo, Agent, AgentInfo, Experience, Loss, check_observation_of};
 use crate::checkpoint::{self, Checkpoint, CheckpointError, Layout};
 use crate::config::{ConfigError, Preset, in_range, positive, repeats};
 use crate::env::toy::TabularEnv;
-use crate::env::{Action, Env, EnvError, Space};
+use crate::env::{Action, Env};
 use crate::error::{Error, Result, check_observation};
 use crate::nn::{first_non_finite, to_vec};
 use crate::repr::kernel::{
@@ -580,29 +580,15 @@ impl Powr {
     }
 }
 
-impl Powr {
-    /// Checks an observation's width and, for a discrete state space, that it is a state's
-    /// index: anything else lies outside every center's support and would act on all-zero
-    /// scores.
-    fn check_state(&self, observation: &[f32]) -> Result<()> {
-        check_observation(observation, self.dim)?;
-        if let Space::Discrete(n) = self.info.observation_space {
-            let v = observation[0];
-            if !(v >= 0.0 && v.fract() == 0.0 && (v as usize) < n) {
-                return Err(Error::Env(EnvError::NotAnIndex { value: v, n }));
-            }
-        }
-        Ok(())
-    }
-}
-
 impl Agent for Powr {
     fn info(&self) -> &AgentInfo {
         &self.info
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
-        self.check_state(observation)?;
+        // A discrete state that is no index lies outside every center's support and would act
+        // on all-zero scores.
+        check_observation_of(&self.info.observation_space, observation)?;
         let exponent = self.policy.exponent(observation);
         if deterministic {
             return Ok(Action::Discrete(argmax(&exponent)));
@@ -620,7 +606,7 @@ impl Agent for Powr {
     }
 
     fn inspect(&mut self, observation: &[f32]) -> Result<ActInfo> {
-        self.check_state(observation)?;
+        check_observation_of(&self.info.observation_space, observation)?;
         let exponent = self.policy.exponent(observation);
         Ok(ActInfo {
             action: vec![argmax(&exponent) as f32],

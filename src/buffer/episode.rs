@@ -1,6 +1,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::env::{Action, Space};
+use crate::error::check_observation;
 
 /// One step of an on-policy episode.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -77,28 +78,15 @@ impl EpisodeBuffer {
     pub fn check(&self, obs_dim: usize, action_space: &Space) -> Result<(), String> {
         let finished = self.episodes.iter().flat_map(|e| &e.steps);
         for (i, step) in finished.chain(&self.current).enumerate() {
-            if step.observation.len() != obs_dim || step.observation.iter().any(|v| !v.is_finite())
-            {
-                return Err(format!(
-                    "step {i}: observation of {} values (finite: {}), {obs_dim} expected",
-                    step.observation.len(),
-                    step.observation.iter().all(|v| v.is_finite())
-                ));
-            }
-            let action_ok = match action_space {
-                Space::Discrete(_) => Action::from_slice(action_space, &step.action).is_ok(),
-                // A Gaussian policy stores its unclipped sample: only shape and finiteness.
-                Space::Box { .. } => {
-                    step.action.len() == action_space.flat_dim()
-                        && step.action.iter().all(|v| v.is_finite())
-                }
-            };
-            if !action_ok {
-                return Err(format!(
-                    "step {i}: the action {:?} is not one of {action_space}",
+            check_observation(&step.observation, obs_dim).map_err(|e| format!("step {i}: {e}"))?;
+            // `from_slice` checks kind, shape and finiteness, not Box bounds: a Gaussian
+            // policy stores its unclipped sample.
+            Action::from_slice(action_space, &step.action).map_err(|e| {
+                format!(
+                    "step {i}: the action {:?} is not one of {action_space}: {e}",
                     step.action
-                ));
-            }
+                )
+            })?;
         }
         match self
             .episodes

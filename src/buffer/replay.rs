@@ -1,6 +1,7 @@
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 
+use crate::env::Space;
 use crate::error::{Error, Result};
 use crate::train::TrainingState;
 use crate::train::resume::REPLAY_PREFIX;
@@ -233,10 +234,8 @@ impl ReplayBuffer {
     /// Checks that every stored action is an index below `n` (a discrete agent gathers its
     /// Q-values by them): for a buffer restored from a file.
     pub fn check_discrete_actions(&self, name: &str, n: usize) -> Result<()> {
-        let bad = self
-            .actions
-            .iter()
-            .find(|&&a| !(a >= 0.0 && a.fract() == 0.0 && (a as usize) < n));
+        let space = Space::Discrete(n);
+        let bad = self.actions.iter().find(|&&a| !space.contains(&[a]));
         match bad {
             Some(a) => Err(Error::Resume(format!(
                 "replay buffer `{name}` holds the action {a}, not an index below {n}"
