@@ -218,6 +218,18 @@ pub fn positive(field: &str, value: f64) -> Result<(), ConfigError> {
     }
 }
 
+/// Checks `value ≥ 0` and finite (a noise scale, where 0 turns the noise off).
+pub fn non_negative(field: &str, value: f64) -> Result<(), ConfigError> {
+    if value >= 0.0 && value.is_finite() {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid {
+            field: field.into(),
+            message: format!("must be finite and at least 0, got {value}"),
+        })
+    }
+}
+
 /// Checks that a count is at least 1.
 pub fn at_least_one(field: &str, value: usize) -> Result<(), ConfigError> {
     if value >= 1 {

@@ -83,6 +83,9 @@ pub enum Error {
         /// The cause.
         source: std::io::Error,
     },
+    /// The OS refused to start a thread (an actor of an actor–learner run).
+    #[error("could not start a thread: {0}")]
+    Spawn(std::io::Error),
     /// A plot could not be drawn.
     #[error("plot: {0}")]
     Plot(String),

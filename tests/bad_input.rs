@@ -712,3 +712,193 @@ fn a_discrete_state_that_is_no_index_is_refused_by_powr() {
     let out = cinder(&["act", model.to_str().unwrap(), "--obs", "15"]);
     assert!(out.status.success(), "{}", stderr(&out));
 }
+
+/// Action noise is checked by every agent that adds it: a negative or NaN σ, a θ of 0 and an
+/// Ornstein–Uhlenbeck step θ·dt past 1 (the process overshoots, and past 2 diverges).
+#[test]
+fn action_noise_is_checked_by_every_agent_that_adds_it() {
+    let pendulum = cinder::env::make("Pendulum-v1").unwrap();
+    let device = Backend::Flex.device();
+    for algo in [
+        "ddpg", "td3", "diffsr", "ctrlsr", "speder", "spede", "mulvrep",
+    ] {
+        for (text, field) in [
+            ("kind = \"gaussian\", sigma = -0.1", "action_noise.sigma"),
+            ("kind = \"gaussian\", sigma = nan", "action_noise.sigma"),
+            (
+                "kind = \"ornstein_uhlenbeck\", sigma = 0.1, theta = 0.0",
+                "action_noise.theta",
+            ),
+            (
+                "kind = \"ornstein_uhlenbeck\", sigma = 0.1, theta = 150.0",
+                "action_noise.theta·dt",
+            ),
+        ] {
+            let table: toml::Table =
+                toml::from_str(&format!("action_noise = {{ {text} }}")).unwrap();
+            match cinder::agent::build(algo, &table, None, pendulum.as_ref(), &device) {
+                Err(cinder::Error::Config(ConfigError::Invalid { field: f, .. })) => {
+                    assert_eq!(f, field, "{algo}: {text}")
+                }
+                Err(e) => panic!("{algo} {text}: {e}"),
+                Ok(_) => panic!("{algo} {text}: accepted"),
+            }
+        }
+        // The same agent with a sound OU noise passes the check.
+        let table: toml::Table = toml::from_str(
+            "action_noise = { kind = \"ornstein_uhlenbeck\", sigma = 0.1, theta = 0.15 }",
+        )
+        .unwrap();
+        // (μLV-Rep then asks for a history window: past the config check.)
+        match cinder::agent::build(algo, &table, None, pendulum.as_ref(), &device) {
+            Err(cinder::Error::Config(e)) => panic!("{algo} with OU noise: {e}"),
+            Err(e) if algo != "mulvrep" => panic!("{algo} with OU noise: {e}"),
+            _ => {}
+        }
+    }
+}
+
+/// A hand-made transition table is checked when the env is built: every way it can be wrong
+/// is an error naming the problem, where it used to index out of range or sample nonsense.
+#[test]
+fn a_tabular_env_checks_its_table() {
+    use cinder::env::EnvSpec;
+    use cinder::env::toy::{TabularEnv, Transition};
+    let go = |next_state: usize, probability: f64| Transition {
+        probability,
+        next_state,
+        reward: 0.0,
+        terminated: false,
+    };
+    let build = |table: Vec<Vec<Vec<Transition>>>, initial: Vec<f64>| {
+        TabularEnv::new(EnvSpec::new("Hand-made"), table, initial).map(|_| ())
+    };
+    let sound = || vec![vec![vec![go(1, 1.0)]], vec![vec![go(0, 0.5), go(1, 0.5)]]];
+    assert!(build(sound(), vec![1.0, 0.0]).is_ok());
+    let mut out_of_range = sound();
+    out_of_range[1][0][1].next_state = 2;
+    let mut short = sound();
+    short[1][0][1].probability = 0.4;
+    let mut negative = sound();
+    negative[1][0] = vec![go(0, 1.5), go(1, -0.5)];
+    let mut ragged = sound();
+    ragged[1].push(vec![go(0, 1.0)]);
+    let mut infinite = sound();
+    infinite[0][0][0].reward = f64::INFINITY;
+    let mut empty = sound();
+    empty[0][0].clear();
+    for (table, initial, says) in [
+        (out_of_range, vec![1.0, 0.0], "next state 2 of 2"),
+        (short, vec![1.0, 0.0], "sum to 0.9"),
+        (negative, vec![1.0, 0.0], "outside [0, 1]"),
+        (ragged, vec![1.0, 0.0], "state 1 has 2 actions"),
+        (infinite, vec![1.0, 0.0], "reward inf"),
+        (empty, vec![1.0, 0.0], "are empty"),
+        (sound(), vec![1.0], "1 initial probabilities for 2 states"),
+        (sound(), vec![0.5, 0.2], "initial distribution sum to 0.7"),
+        (Vec::new(), Vec::new(), "at least one state"),
+    ] {
+        let err = build(table, initial).unwrap_err().to_string();
+        assert!(err.contains(says), "{says}: {err}");
+    }
+    // FrozenLake's slip probability is checked by name.
+    let kwargs: cinder::env::Kwargs = serde_json::from_str(r#"{"success_rate": 1.5}"#).unwrap();
+    let err = cinder::env::make_with("FrozenLake-v1", &kwargs)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("success_rate"), "{err}");
+}
+
+/// A Q-learning checkpoint whose header claims spaces other than its table's is refused before
+/// the table is allocated (Discrete(2²⁴) states × Discrete(2²⁴) actions would have asked for
+/// 2 PiB).
+#[test]
+fn a_q_learning_checkpoint_whose_spaces_disagree_with_its_table_is_refused() {
+    let d = dir("qlearning-spaces");
+    let env = cinder::env::make("FrozenLake-v1").unwrap();
+    let device = Backend::Flex.device();
+    let agent = cinder::agent::build(
+        "qlearning",
+        &toml::Table::new(),
+        None,
+        env.as_ref(),
+        &device,
+    )
+    .unwrap();
+    let saved = d.join("q.safetensors");
+    agent.save(&saved).unwrap();
+    assert!(cinder::agent::load(&saved, &device).is_ok());
+    let bad = d.join("huge.safetensors");
+    rewrite(
+        &saved,
+        &bad,
+        |_, d, s, b| Some((d, s, b)),
+        |m| {
+            for key in ["cinder.observation_space", "cinder.action_space"] {
+                m.insert(key.into(), r#"{"Discrete":16777216}"#.into());
+            }
+        },
+    );
+    let err = load_error(&bad);
+    assert!(err.contains("q_table") && err.contains("16777216"), "{err}");
+}
+
+/// Counts given in code, not presets, are bounded too: finite-difference perturbations and
+/// episodes, and the actor–learner's actor threads and lag.
+#[test]
+fn library_run_counts_are_bounded() {
+    use cinder::agent::finite_difference::{FiniteDifferenceConfig, train};
+    let mut env = cinder::env::make("Pendulum-v1").unwrap();
+    for config in [
+        FiniteDifferenceConfig {
+            perturbations: usize::MAX,
+            ..Default::default()
+        },
+        FiniteDifferenceConfig {
+            episodes: 0,
+            ..Default::default()
+        },
+        FiniteDifferenceConfig {
+            perturbation_scale: f64::NAN,
+            ..Default::default()
+        },
+    ] {
+        match train(env.as_mut(), &config) {
+            Err(cinder::Error::Config(ConfigError::Invalid { .. })) => {}
+            Err(e) => panic!("{config:?}: {e}"),
+            Ok(_) => panic!("{config:?}: accepted"),
+        }
+    }
+    use cinder::agent::{Reinforce, ReinforceConfig};
+    use cinder::train::actor_learner::{ActorLearnerConfig, run};
+    let cartpole = cinder::env::make("CartPole-v1").unwrap();
+    let mut agent = Reinforce::new(
+        ReinforceConfig::default(),
+        cartpole.as_ref(),
+        &Backend::Flex.device(),
+    )
+    .unwrap();
+    let mut eval_env = cinder::env::make("CartPole-v1").unwrap();
+    for (actors, lag, field) in [(1 << 40, 0, "actors"), (2, usize::MAX, "lag")] {
+        let result = run(
+            &mut agent,
+            &|| cinder::env::make("CartPole-v1").map_err(Into::into),
+            eval_env.as_mut(),
+            &ActorLearnerConfig {
+                actors,
+                lag,
+                total_steps: 100,
+                eval_freq: 0,
+                eval_episodes: 1,
+            },
+        );
+        match result {
+            Err(cinder::Error::Config(ConfigError::Invalid { field: f, .. })) => {
+                assert_eq!(f, field)
+            }
+            Err(e) => panic!("{field}: {e}"),
+            Ok(_) => panic!("{field}: accepted"),
+        }
+    }
+}

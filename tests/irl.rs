@@ -41,7 +41,7 @@ fn chain() -> TabularEnv {
         vec![go(2, false), go(1, false)],
         vec![go(2, true), go(2, false)],
     ];
-    TabularEnv::new(EnvSpec::new("Chain"), table, vec![1.0, 0.0, 0.0])
+    TabularEnv::new(EnvSpec::new("Chain"), table, vec![1.0, 0.0, 0.0]).expect("a valid chain")
 }
 
 #[test]

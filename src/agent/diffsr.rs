@@ -149,6 +149,7 @@ impl DiffSrConfig {
     /// Checks value ranges.
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.ucb.validate()?;
+        self.action_noise.validate()?;
         repeats("repr_updates_per_step", self.repr_updates_per_step)?;
         for (field, v) in [
             ("feature_dim", self.feature_dim),

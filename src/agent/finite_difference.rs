@@ -16,6 +16,7 @@ use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
+use crate::config::{ConfigError, at_least_one, positive, repeats};
 use crate::env::{Action, Env, Space, standard_normal};
 use crate::error::{Error, Result};
 
@@ -191,6 +192,18 @@ impl Default for FiniteDifferenceConfig {
     }
 }
 
+impl FiniteDifferenceConfig {
+    /// Checks value ranges (the error names the config field).
+    pub fn validate(&self) -> std::result::Result<(), ConfigError> {
+        at_least_one("perturbations", self.perturbations)?;
+        repeats("perturbations", self.perturbations)?;
+        at_least_one("episodes", self.episodes)?;
+        repeats("episodes", self.episodes)?;
+        positive("perturbation_scale", self.perturbation_scale)?;
+        positive("step_size", self.step_size)
+    }
+}
+
 /// One point of the learning curve: env steps used so far and `J(θ)` at that iteration.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CurvePoint {
@@ -206,6 +219,7 @@ pub fn train(
     env: &mut dyn Env,
     config: &FiniteDifferenceConfig,
 ) -> Result<(LinearPolicy, Vec<CurvePoint>)> {
+    config.validate()?;
     let mut policy = LinearPolicy::zeros(
         &env.observation_space().clone(),
         &env.action_space().clone(),

@@ -299,6 +299,7 @@ impl MuLvRepConfig {
         positive("update_every", self.update_every as f64)?;
         repeats("repr_updates_per_step", self.repr_updates_per_step)?;
         target_smoothing(self.target_policy_noise, self.target_noise_clip)?;
+        self.action_noise.validate()?;
         positive("learning_rate", self.learning_rate)?;
         if let Some(lr) = self.actor_learning_rate {
             positive("actor_learning_rate", lr)?;

@@ -157,6 +157,7 @@ impl SpedeConfig {
     /// Checks value ranges.
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.ucb.validate()?;
+        self.action_noise.validate()?;
         widths("num_frequencies", &[self.num_frequencies])?;
         widths("model_hidden", &self.model_hidden)?;
         widths("actor_arch", &self.actor_arch)?;

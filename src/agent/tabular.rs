@@ -17,8 +17,8 @@ use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
-use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, Preset, in_range, positive};
+use crate::checkpoint::{self, Checkpoint, CheckpointError, Layout};
+use crate::config::{ConfigError, MAX_PARAMETERS, Preset, in_range, positive};
 use crate::env::toy::TabularEnv;
 use crate::env::{Action, Env};
 use crate::error::{Error, Result};
@@ -249,6 +249,17 @@ impl QLearning {
                 ),
             });
         };
+        if ns
+            .checked_mul(na)
+            .is_none_or(|cells| cells > MAX_PARAMETERS)
+        {
+            return Err(Error::UnsupportedSpace {
+                algorithm: Self::ID.into(),
+                what: format!(
+                    "a table of {ns} states × {na} actions (at most {MAX_PARAMETERS} entries)"
+                ),
+            });
+        }
         Ok(Self {
             q: vec![vec![config.q_init; na]; ns],
             rng: Xoshiro256PlusPlus::seed_from_u64(config.seed),
@@ -313,6 +324,20 @@ impl QLearning {
     pub fn load(path: &Path, device: &Device) -> Result<Self> {
         let ckpt = Checkpoint::read(path)?;
         let (info, config) = AgentInfo::read(&ckpt, Self::ID)?;
+        // The spaces in the header size the table: they must agree with the stored tensor
+        // before anything is allocated.
+        if let (Some(ns), Some(na)) = (info.observation_space.n(), info.action_space.n()) {
+            let stored = ckpt.shape("q_table");
+            if stored != Some(&[ns, na][..]) {
+                return Err(Error::Checkpoint(CheckpointError::Architecture {
+                    path: path.to_path_buf(),
+                    message: format!(
+                        "the spaces {} → {} disagree with the stored `q_table` of shape {stored:?}",
+                        info.observation_space, info.action_space
+                    ),
+                }));
+            }
+        }
         let mut agent = Self::build(config, info, device)?;
         let loaded = ckpt.load_into(agent.module())?;
         let na = agent.q[0].len();

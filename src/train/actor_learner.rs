@@ -110,6 +110,8 @@ pub fn run(
         }
         .into());
     }
+    crate::config::repeats("actors", config.actors)?;
+    crate::config::repeats("lag", config.lag)?;
     let start = Instant::now();
     let per_batch = agent.config().episodes_per_update;
     let seed = agent.seed();
@@ -120,36 +122,41 @@ pub fn run(
         // Owned here, so that leaving the scope early (an error) closes the job queue and the
         // actors waiting on it end before the scope joins them.
         let job_tx = job_tx;
-        for _ in 0..config.actors {
+        for actor in 0..config.actors {
             let jobs = Arc::clone(&job_rx);
             let results = result_tx.clone();
-            scope.spawn(move || {
-                let mut env = match make_env() {
-                    Ok(env) => env,
-                    Err(e) => {
-                        let _ = results.send((u64::MAX, 0, Err(e)));
-                        return;
-                    }
-                };
-                loop {
-                    let job = match jobs.lock() {
-                        Ok(queue) => queue.recv(),
-                        Err(_) => return,
+            // The builder, not `scope.spawn`, so that a thread the OS refuses (too many actors)
+            // is an error rather than a panic.
+            let spawned = std::thread::Builder::new()
+                .name(format!("actor-{actor}"))
+                .spawn_scoped(scope, move || {
+                    let mut env = match make_env() {
+                        Ok(env) => env,
+                        Err(e) => {
+                            let _ = results.send((u64::MAX, 0, Err(e)));
+                            return;
+                        }
                     };
-                    let Ok(job) = job else { return };
-                    let episode = rollout(
-                        env.as_mut(),
-                        &job.policy,
-                        seed,
-                        job.batch,
-                        job.index,
-                        per_batch,
-                    );
-                    if results.send((job.batch, job.index, episode)).is_err() {
-                        return;
+                    loop {
+                        let job = match jobs.lock() {
+                            Ok(queue) => queue.recv(),
+                            Err(_) => return,
+                        };
+                        let Ok(job) = job else { return };
+                        let episode = rollout(
+                            env.as_mut(),
+                            &job.policy,
+                            seed,
+                            job.batch,
+                            job.index,
+                            per_batch,
+                        );
+                        if results.send((job.batch, job.index, episode)).is_err() {
+                            return;
+                        }
                     }
-                }
-            });
+                });
+            spawned.map_err(Error::Spawn)?;
         }
         drop(result_tx);
         let dispatch = |batch: u64, policy: &Arc<ActorPolicy>| -> Result<()> {

@@ -4,6 +4,7 @@ use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
+use crate::config::{ConfigError, in_range, non_negative, positive};
 use crate::env::standard_normal;
 
 /// Which action noise to add while training (SB3's `action_noise`).
@@ -28,6 +29,24 @@ pub enum NoiseConfig {
         #[serde(default = "default_dt")]
         dt: f64,
     },
+}
+
+impl NoiseConfig {
+    /// Checks the noise parameters: σ ≥ 0, and for Ornstein–Uhlenbeck θ > 0, dt > 0 and
+    /// θ·dt ≤ 1 (beyond it the discretised process overshoots its mean each step, and beyond
+    /// 2 it diverges). The error names the `action_noise` field.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        match *self {
+            NoiseConfig::None => Ok(()),
+            NoiseConfig::Gaussian { sigma } => non_negative("action_noise.sigma", sigma),
+            NoiseConfig::OrnsteinUhlenbeck { sigma, theta, dt } => {
+                non_negative("action_noise.sigma", sigma)?;
+                positive("action_noise.theta", theta)?;
+                positive("action_noise.dt", dt)?;
+                in_range("action_noise.theta·dt", theta * dt, 0.0, 1.0)
+            }
+        }
+    }
 }
 
 fn default_theta() -> f64 {

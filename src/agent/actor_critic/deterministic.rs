@@ -108,6 +108,7 @@ impl ActorCriticConfig {
         repeats("gradient_steps", self.gradient_steps)?;
         in_range("n_critics", self.n_critics as f64, 1.0, 8.0)?;
         td3_settings_of!(self).validate()?;
+        self.action_noise.validate()?;
         if self.actor_arch.contains(&0) || self.critic_arch.contains(&0) {
             return Err(ConfigError::Invalid {
                 field: "actor_arch/critic_arch".into(),

@@ -39,7 +39,7 @@ use super::{
 };
 use crate::agent::{ActInfo, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
-use crate::config::{ConfigError, fraction, in_range, positive};
+use crate::config::{ConfigError, fraction, in_range, non_negative, positive};
 use crate::env::{Action, standard_normals};
 use crate::error::{Error, Result, check_action, check_observation};
 use crate::nn::{Activation, InitRng, MlpConfig, frozen_autodiff, polyak_update, to_vec};
@@ -101,8 +101,8 @@ impl Td3Settings {
 
 /// Checks TD3's target policy smoothing: the noise scale and its clip, both `≥ 0`.
 pub(crate) fn target_smoothing(noise: f64, clip: f64) -> Result<(), ConfigError> {
-    in_range("target_policy_noise", noise, 0.0, f64::INFINITY)?;
-    in_range("target_noise_clip", clip, 0.0, f64::INFINITY)
+    non_negative("target_policy_noise", noise)?;
+    non_negative("target_noise_clip", clip)
 }
 
 /// The UCB exploration bonus of a feature agent (the `ucb` table of its config; `alpha = 0`,

@@ -46,6 +46,15 @@ impl FrozenLakeConfig {
 
 /// Builds FrozenLake with the given id (`FrozenLake-v1` or `FrozenLakeDeterministic-v1`).
 pub fn frozen_lake(spec: EnvSpec, config: &FrozenLakeConfig) -> Result<TabularEnv, EnvError> {
+    if !(0.0..=1.0).contains(&config.success_rate) {
+        return Err(EnvError::InvalidArgument {
+            env: spec.id,
+            message: format!(
+                "success_rate must be in [0, 1], got {}",
+                config.success_rate
+            ),
+        });
+    }
     let grid: Vec<&[u8]> = config.desc.iter().map(|r| r.as_bytes()).collect();
     let nrow = grid.len();
     let ncol = grid.first().map_or(0, |r| r.len());
@@ -128,5 +137,5 @@ pub fn frozen_lake(spec: EnvSpec, config: &FrozenLakeConfig) -> Result<TabularEn
         .flat_map(|r| r.iter())
         .map(|&c| if c == b'S' { 1.0 / starts as f64 } else { 0.0 })
         .collect();
-    Ok(TabularEnv::new(spec, table, initial))
+    TabularEnv::new(spec, table, initial)
 }

@@ -56,4 +56,5 @@ pub fn lecture_grid() -> TabularEnv {
     let mut initial = vec![0.0; 5];
     initial[A as usize] = 1.0;
     TabularEnv::new(EnvSpec::new("LectureGrid-v0"), table, initial)
+        .expect("the lecture grid's fixed table is a valid MDP")
 }

@@ -25,6 +25,30 @@ pub struct Transition {
     pub terminated: bool,
 }
 
+/// How far a distribution's sum may be from 1 (FrozenLake's slips are thirds).
+pub const PROBABILITY_TOLERANCE: f64 = 1e-6;
+
+/// Checks probabilities in `[0, 1]` summing to 1 (within [`PROBABILITY_TOLERANCE`]); the error
+/// says what is wrong.
+fn check_distribution(probabilities: impl Iterator<Item = f64>) -> Result<(), String> {
+    let mut sum = 0.0;
+    let mut count = 0;
+    for p in probabilities {
+        if !(0.0..=1.0).contains(&p) {
+            return Err(format!("have a probability {p} outside [0, 1]"));
+        }
+        sum += p;
+        count += 1;
+    }
+    if count == 0 {
+        return Err("are empty".into());
+    }
+    if (sum - 1.0).abs() > PROBABILITY_TOLERANCE {
+        return Err(format!("sum to {sum}, not 1"));
+    }
+    Ok(())
+}
+
 /// A finite MDP given by its transition table: `table[s][a]` lists the outcomes in Gymnasium's
 /// order, and sampling follows Gymnasium's `categorical_sample` (cumulative sum > u).
 #[derive(Clone, Debug)]
@@ -40,12 +64,56 @@ pub struct TabularEnv {
 }
 
 impl TabularEnv {
-    /// Builds an env from its table and initial-state distribution (which must sum to 1).
-    pub fn new(spec: EnvSpec, table: Vec<Vec<Vec<Transition>>>, initial: Vec<f64>) -> Self {
+    /// Builds an env from its table and initial-state distribution, checked: at least one state
+    /// and one action, the same actions in every state, at least one outcome per action, every
+    /// next state in range, finite rewards, and probabilities in `[0, 1]` that sum to 1 (within
+    /// [`PROBABILITY_TOLERANCE`]) for the initial distribution and every `(state, action)`.
+    pub fn new(
+        spec: EnvSpec,
+        table: Vec<Vec<Vec<Transition>>>,
+        initial: Vec<f64>,
+    ) -> Result<Self, EnvError> {
+        let invalid = |message: String| EnvError::InvalidArgument {
+            env: spec.id.clone(),
+            message,
+        };
         let n_states = table.len();
         let n_actions = table.first().map_or(0, Vec::len);
-        assert_eq!(initial.len(), n_states, "one initial probability per state");
-        Self {
+        if n_states == 0 || n_actions == 0 {
+            return Err(invalid(format!(
+                "a tabular env needs at least one state and one action, got {n_states} and {n_actions}"
+            )));
+        }
+        if initial.len() != n_states {
+            return Err(invalid(format!(
+                "{} initial probabilities for {n_states} states",
+                initial.len()
+            )));
+        }
+        check_distribution(initial.iter().copied())
+            .map_err(|why| invalid(format!("the initial distribution {why}")))?;
+        for (s, actions) in table.iter().enumerate() {
+            if actions.len() != n_actions {
+                return Err(invalid(format!(
+                    "state {s} has {} actions, state 0 has {n_actions}",
+                    actions.len()
+                )));
+            }
+            for (a, outcomes) in actions.iter().enumerate() {
+                if let Some(t) = outcomes
+                    .iter()
+                    .find(|t| t.next_state >= n_states || !t.reward.is_finite())
+                {
+                    return Err(invalid(format!(
+                        "state {s}, action {a}: next state {} of {n_states} with reward {}",
+                        t.next_state, t.reward
+                    )));
+                }
+                check_distribution(outcomes.iter().map(|t| t.probability))
+                    .map_err(|why| invalid(format!("state {s}, action {a}: the outcomes {why}")))?;
+            }
+        }
+        Ok(Self {
             spec,
             table,
             initial,
@@ -54,7 +122,7 @@ impl TabularEnv {
             rng: EnvRng::default(),
             observation_space: Space::Discrete(n_states),
             action_space: Space::Discrete(n_actions),
-        }
+        })
     }
 
     /// Number of states.
@@ -101,7 +169,11 @@ impl TabularEnv {
                     .collect()
             })
             .collect();
-        TabularEnv::new(self.spec.clone(), table, self.initial.clone())
+        // Only the rewards change: the checked structure and probabilities still hold.
+        TabularEnv {
+            table,
+            ..self.clone()
+        }
     }
 
     /// The current state, if an episode is running.

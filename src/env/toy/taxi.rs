@@ -193,5 +193,5 @@ pub fn taxi(spec: EnvSpec, config: &TaxiConfig) -> Result<TabularEnv, EnvError> 
     }
     let total: f64 = initial.iter().sum();
     initial.iter_mut().for_each(|p| *p /= total);
-    Ok(TabularEnv::new(spec, table, initial))
+    TabularEnv::new(spec, table, initial)
 }
