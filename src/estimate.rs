@@ -31,7 +31,8 @@ pub fn monte_carlo_returns(episode: &[Visit], gamma: f64) -> Vec<f64> {
     crate::buffer::reward_to_go(&rewards, gamma, 0.0)
 }
 
-/// The n-step return `G_k^(n)` bootstrapped from `values` (`n ≥ 1`).
+/// The n-step return `G_k^(n)` bootstrapped from `values`. Panics if `n` is 0 (a programming
+/// error, like a zero step of `chunks`).
 pub fn n_step_return(episode: &[Visit], values: &[f64], k: usize, n: usize, gamma: f64) -> f64 {
     assert!(n >= 1, "n-step returns need n ≥ 1");
     let t = episode.len();
@@ -140,6 +141,7 @@ pub struct VTrace {
 /// `values[t] = V(x_t)` for `t < n`, `bootstrap = V(x_n)`, `discounts[t] = γ_t` (γ, or 0
 /// where the episode terminated after step t), `log_ratios[t] = log π(a_t|x_t) − log μ(a_t|x_t)`.
 /// With π = μ and ρ̄, c̄ ≥ 1 the targets are the n-step returns bootstrapped from `bootstrap`.
+/// Panics if the slices differ in length (a programming error).
 pub fn vtrace(
     rewards: &[f64],
     values: &[f64],

@@ -902,3 +902,103 @@ fn library_run_counts_are_bounded() {
         }
     }
 }
+
+/// A POWR resume state whose policy expansion or dataset was edited out of shape is an error
+/// naming it, where fitting went on to slice past the ends.
+#[test]
+fn a_powr_resume_state_out_of_shape_is_an_error() {
+    let (run, out) = train_preset(
+        "resume-powr",
+        "algo = \"powr\"\nenv = \"FrozenLakeDeterministic-v1\"\n[train]\ntotal_steps = 600\n\
+         eval_episodes = 1\ncheckpoint_freq = 300\n[agent]\nkernel = \"dirac\"\n\
+         warmup_episodes = 3\nepisodes_per_refit = 3\n",
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let latest = run.join("resume.json");
+    let mut json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&latest).unwrap()).unwrap();
+    json["finished"] = false.into();
+    std::fs::write(&latest, json.to_string()).unwrap();
+    let state = run.join("resume-300").join("state.safetensors");
+    let copy = state.with_extension("orig");
+    std::fs::rename(&state, &copy).unwrap();
+    type Edit = fn(&mut serde_json::Value, &mut serde_json::Value);
+    let edits: [(Edit, &str); 3] = [
+        (
+            |policy, _| {
+                let w = policy["weights"].as_array_mut().unwrap();
+                assert!(!w.is_empty(), "no fit before the checkpoint");
+                w.pop();
+            },
+            "saved POWR policy",
+        ),
+        (|_, data| data["actions"][0] = 99.into(), "action 99 of 4"),
+        (
+            |_, data| {
+                data["rewards"].as_array_mut().unwrap().pop();
+            },
+            "saved POWR data",
+        ),
+    ];
+    for (edit, says) in edits {
+        rewrite(
+            &copy,
+            &state,
+            |_, d, s, b| Some((d, s, b)),
+            |m| {
+                let mut policy: serde_json::Value =
+                    serde_json::from_str(&m["agent.policy"]).unwrap();
+                let mut data: serde_json::Value = serde_json::from_str(&m["agent.data"]).unwrap();
+                edit(&mut policy, &mut data);
+                m.insert("agent.policy".into(), policy.to_string());
+                m.insert("agent.data".into(), data.to_string());
+            },
+        );
+        let out = cinder(&["train", "--resume", run.to_str().unwrap(), "--no-progress"]);
+        assert_eq!(out.status.code(), Some(1), "{says}: {}", stderr(&out));
+        assert!(stderr(&out).contains(says), "{says}: {}", stderr(&out));
+    }
+    std::fs::rename(&copy, &state).unwrap();
+    let out = cinder(&["train", "--resume", run.to_str().unwrap(), "--no-progress"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+}
+
+/// A user's env whose hand-made Box has bounds of unequal length is refused when an agent is
+/// built on it (it used to panic inside `Space::bounded`).
+#[test]
+fn an_env_with_a_malformed_space_is_refused_by_every_agent() {
+    use cinder::env::{Action, Env, EnvSpec, Step};
+    struct Malformed(Space, Space);
+    impl Env for Malformed {
+        fn spec(&self) -> EnvSpec {
+            EnvSpec::new("Malformed-v0")
+        }
+        fn observation_space(&self) -> &Space {
+            &self.0
+        }
+        fn action_space(&self) -> &Space {
+            &self.1
+        }
+        fn reset(&mut self, _seed: Option<u64>) -> Vec<f32> {
+            vec![0.0; 2]
+        }
+        fn step(&mut self, _action: &Action) -> Result<Step, EnvError> {
+            Err(EnvError::NeedsReset)
+        }
+    }
+    let device = Backend::Flex.device();
+    let sound = Space::symmetric(&[1.0]);
+    let uneven = Space::bounded(vec![-1.0, -1.0], vec![1.0]);
+    for (obs, act) in [(uneven.clone(), sound.clone()), (sound.clone(), uneven)] {
+        let env = Malformed(obs, act);
+        for algo in ["td3", "sac", "random", "reinforce"] {
+            match cinder::agent::build(algo, &toml::Table::new(), None, &env, &device) {
+                Err(cinder::Error::UnsupportedSpace { what, .. }) => {
+                    assert!(what.contains("needs 2 bounds"), "{algo}: {what}")
+                }
+                Err(e) => panic!("{algo}: {e}"),
+                Ok(_) => panic!("{algo}: accepted"),
+            }
+        }
+    }
+}

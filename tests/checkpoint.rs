@@ -294,7 +294,7 @@ fn random_agent_checkpoint_round_trips() {
     let d = dir("random");
     let path = d.join("random.safetensors");
     let env = make("Pendulum-v1").unwrap();
-    let mut agent = RandomAgent::new(RandomConfig { seed: 5 }, env.as_ref());
+    let mut agent = RandomAgent::new(RandomConfig { seed: 5 }, env.as_ref()).unwrap();
     agent.save(&path).unwrap();
     let mut loaded = RandomAgent::load(&path).unwrap();
     assert_eq!(loaded.action_space(), agent.action_space());

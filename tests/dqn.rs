@@ -86,7 +86,7 @@ fn a_short_run_clearly_beats_random() {
     let mut agent = train(quick(0), 12_000, &device);
     let mut env = make("CartPole-v1").unwrap();
     let trained = evaluate(&mut agent, env.as_mut(), 10, 100, true).unwrap();
-    let mut random = cinder::agent::RandomAgent::new(Default::default(), env.as_ref());
+    let mut random = cinder::agent::RandomAgent::new(Default::default(), env.as_ref()).unwrap();
     let baseline = evaluate(&mut random, env.as_mut(), 10, 100, true).unwrap();
     assert!(baseline.mean < 40.0, "random policy: {}", baseline.mean);
     // Seeds 0-4 reach 110-500 here; 80 is five times the random policy.

@@ -305,7 +305,7 @@ fn mismatched_inputs_are_typed_errors() {
     ));
     // Demonstrations of a continuous task have no state indices.
     let mut env = make("Pendulum-v1").unwrap();
-    let mut random = RandomAgent::new(RandomConfig::default(), env.as_ref());
+    let mut random = RandomAgent::new(RandomConfig::default(), env.as_ref()).unwrap();
     let demos = Demonstrations::record(&mut random, env.as_mut(), 1, 0, false).unwrap();
     assert!(matches!(
         demonstrated_feature_expectations(&demos, &features, 0.9),
@@ -313,7 +313,7 @@ fn mismatched_inputs_are_typed_errors() {
     ));
     // Demonstrations of another grid: the feature map does not fit.
     let mut env = make("FrozenLakeDeterministic-v1").unwrap();
-    let mut random = RandomAgent::new(RandomConfig::default(), env.as_ref());
+    let mut random = RandomAgent::new(RandomConfig::default(), env.as_ref()).unwrap();
     let demos = Demonstrations::record(&mut random, env.as_mut(), 1, 0, false).unwrap();
     assert!(matches!(
         demonstrated_feature_expectations(&demos, &features, 0.9),

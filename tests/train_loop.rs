@@ -65,7 +65,7 @@ fn metrics_and_checkpoints_land_in_the_run_directory() {
     let dir = std::env::temp_dir().join(format!("cinder-loop-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut env = make("CartPole-v1").unwrap();
-    let mut agent = RandomAgent::new(RandomConfig { seed: 2 }, env.as_ref());
+    let mut agent = RandomAgent::new(RandomConfig { seed: 2 }, env.as_ref()).unwrap();
     let config = TrainConfig {
         total_steps: 3000,
         eval_freq: 1000,
@@ -97,8 +97,8 @@ fn metrics_and_checkpoints_land_in_the_run_directory() {
 #[test]
 fn evaluation_is_seeded_per_episode() {
     let mut env = make("CartPole-v1").unwrap();
-    let mut a = RandomAgent::new(RandomConfig { seed: 1 }, env.as_ref());
-    let mut b = RandomAgent::new(RandomConfig { seed: 1 }, env.as_ref());
+    let mut a = RandomAgent::new(RandomConfig { seed: 1 }, env.as_ref()).unwrap();
+    let mut b = RandomAgent::new(RandomConfig { seed: 1 }, env.as_ref()).unwrap();
     let ra = evaluate(&mut a, env.as_mut(), 5, 40, true).unwrap();
     let rb = evaluate(&mut b, env.as_mut(), 5, 40, true).unwrap();
     assert_eq!(ra, rb);

@@ -198,7 +198,7 @@ impl Bc {
                 message: "no transitions to clone".into(),
             });
         }
-        let info = AgentInfo::new(Self::ID, env, config.seed);
+        let info = AgentInfo::new(Self::ID, env, config.seed)?;
         let mut agent = Self::build(config, info, device, None)?;
         let inputs = demos
             .observations

@@ -260,7 +260,7 @@ impl DiffSr {
 
     /// A fresh agent for `env`.
     pub fn new(config: DiffSrConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        let info = AgentInfo::new(Self::ID, env, config.seed);
+        let info = AgentInfo::new(Self::ID, env, config.seed)?;
         Self::build(config, info, device, None)
     }
 

@@ -311,7 +311,7 @@ impl Dqn {
     /// A fresh agent for `env` (which must have a `Discrete` action space). `device` is a
     /// plain (non-autodiff) device, e.g. `Backend::Flex.device()`.
     pub fn new(config: DqnConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        let info = AgentInfo::new(Self::ID, env, config.seed);
+        let info = AgentInfo::new(Self::ID, env, config.seed)?;
         Self::build(config, info, device, None)
     }
 
@@ -326,7 +326,7 @@ impl Dqn {
         device: &Device,
         q_net: Mlp,
     ) -> Result<Self> {
-        let info = AgentInfo::new(Self::ID, env, config.seed);
+        let info = AgentInfo::new(Self::ID, env, config.seed)?;
         let expected = Self::network_config(
             &config,
             ObservationEncoder::new(&info.observation_space).dim(),

@@ -644,7 +644,7 @@ impl Lqr {
     /// An LQR agent for `env` (ContinuousCartPole-v0 or Pendulum-v1); the controller is
     /// computed by [`fit_offline`](Agent::fit_offline) (or [`Lqr::fit`]).
     pub fn new(config: LqrConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        let info = AgentInfo::new(Self::ID, env, config.seed);
+        let info = AgentInfo::new(Self::ID, env, config.seed)?;
         Self::build(config, info, device)
     }
 

@@ -104,15 +104,26 @@ pub struct AgentInfo {
 
 impl AgentInfo {
     /// A fresh agent's record for `env`.
-    pub fn new(algorithm: &'static str, env: &dyn Env, seed: u64) -> Self {
-        Self {
+    pub fn new(algorithm: &'static str, env: &dyn Env, seed: u64) -> Result<Self> {
+        // A user's env may define its spaces by hand: a malformed one (bounds of another
+        // length than the shape, low above high) is refused here, before anything is sized.
+        for (what, space) in [
+            ("observation", env.observation_space()),
+            ("action", env.action_space()),
+        ] {
+            space.check().map_err(|message| Error::UnsupportedSpace {
+                algorithm: algorithm.into(),
+                what: format!("the env's {what} space: {message}"),
+            })?;
+        }
+        Ok(Self {
             algorithm,
             env: env.spec(),
             observation_space: env.observation_space().clone(),
             action_space: env.action_space().clone(),
             seed,
             steps: 0,
-        }
+        })
     }
 
     /// The checkpoint metadata of an agent with this record and `config`.

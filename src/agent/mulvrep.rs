@@ -550,7 +550,7 @@ impl MuLvRep {
     /// A fresh agent for `env`, whose observations must be windows of `config.window_len`
     /// (wrap it in `HistoryWindow`). Box actions only.
     pub fn new(config: MuLvRepConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        let info = AgentInfo::new(Self::ID, env, config.seed);
+        let info = AgentInfo::new(Self::ID, env, config.seed)?;
         Self::build(config, info, device, None)
     }
 

@@ -94,7 +94,7 @@ impl MuLvRepDiscrete {
         env: &dyn Env,
         device: &burn::tensor::Device,
     ) -> Result<Self> {
-        let info = AgentInfo::new(MuLvRep::ID, env, config.seed);
+        let info = AgentInfo::new(MuLvRep::ID, env, config.seed)?;
         Self::build(config, info, device, None)
     }
 

@@ -254,6 +254,33 @@ impl PolicyExpansion {
         self.centers.len() / self.dim
     }
 
+    /// Checks that an expansion read back from a file is one [`push_fit`](Self::push_fit)
+    /// could have built: whole centers, `n_actions` weights per center (and per center of every
+    /// fit kept), Dirac indices in range, finite values. The error says what is wrong.
+    fn check(&self) -> std::result::Result<(), String> {
+        let (d, na) = (self.dim, self.n_actions);
+        let whole = |centers: &[f32], weights: &[f32]| {
+            d > 0 && centers.len().is_multiple_of(d) && weights.len() == centers.len() / d * na
+        };
+        if !whole(&self.centers, &self.weights) || !self.fits.iter().all(|(c, w)| whole(c, w)) {
+            return Err(format!(
+                "{} center values and {} weights do not make whole centers of {d} values with                  {na} weights each",
+                self.centers.len(),
+                self.weights.len()
+            ));
+        }
+        let n = self.len();
+        if self.index.iter().any(|(key, &i)| key.len() != d || i >= n) {
+            return Err(format!("a center index out of range of {n} centers"));
+        }
+        let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
+        let fits_finite = self.fits.iter().all(|(c, w)| finite(c) && finite(w));
+        if !finite(&self.centers) || !finite(&self.weights) || !fits_finite {
+            return Err("non-finite centers or weights".into());
+        }
+        Ok(())
+    }
+
     /// Adds `w` (length `n_actions`) at center `z`.
     fn add(&mut self, z: &[f32], w: &[f32]) {
         if self.kernel == Kernel::Dirac {
@@ -343,7 +370,7 @@ impl Powr {
 
     /// A fresh agent for an env with `Discrete` actions.
     pub fn new(config: PowrConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        let info = AgentInfo::new(Self::ID, env, config.seed);
+        let info = AgentInfo::new(Self::ID, env, config.seed)?;
         Self::build(config, info, device)
     }
 
@@ -698,9 +725,27 @@ impl Agent for Powr {
                 "the saved POWR policy has another kernel or other spaces than the agent".into(),
             ));
         }
+        policy
+            .check()
+            .map_err(|why| Error::Resume(format!("the saved POWR policy: {why}")))?;
+        data.check(self.dim, self.n_actions)
+            .map_err(|why| Error::Resume(format!("the saved POWR data: {why}")))?;
+        let next_exponent: Vec<f64> = state.value("agent.next_exponent")?;
+        // The cache holds whole rows of `n_actions` values for rows of the data.
+        if !next_exponent.len().is_multiple_of(self.n_actions)
+            || next_exponent.len() > data.rows() * self.n_actions
+            || next_exponent.iter().any(|v| !v.is_finite())
+        {
+            return Err(Error::Resume(format!(
+                "the saved POWR next-state cache of {} values does not fit {} rows of {} actions",
+                next_exponent.len(),
+                data.rows(),
+                self.n_actions
+            )));
+        }
         self.info.steps = state.value("agent.steps")?;
         self.rng = state.value("agent.rng")?;
-        self.next_exponent = state.value("agent.next_exponent")?;
+        self.next_exponent = next_exponent;
         self.episodes_since_fit = state.value("agent.episodes_since_fit")?;
         self.fits = state.value("agent.fits")?;
         self.data = data;

@@ -34,9 +34,9 @@ impl RandomAgent {
     pub const ID: &'static str = "random";
 
     /// A random agent for `env`'s spaces.
-    pub fn new(config: RandomConfig, env: &dyn Env) -> Self {
-        let info = AgentInfo::new(Self::ID, env, config.seed);
-        Self::from_parts(config, info)
+    pub fn new(config: RandomConfig, env: &dyn Env) -> Result<Self> {
+        let info = AgentInfo::new(Self::ID, env, config.seed)?;
+        Ok(Self::from_parts(config, info))
     }
 
     fn from_parts(config: RandomConfig, info: AgentInfo) -> Self {

@@ -176,7 +176,7 @@ pub fn build(
         RandomAgent::ID => {
             let mut config: RandomConfig = parse_table(&table, &source)?;
             config.seed = seeded(config.seed);
-            Ok(Box::new(RandomAgent::new(config, env)))
+            Ok(Box::new(RandomAgent::new(config, env)?))
         }
         other => Err(unknown(other).into()),
     }

@@ -271,7 +271,7 @@ impl Reinforce {
 
     /// A fresh agent for `env` (Gaussian policy for Box actions, categorical for Discrete).
     pub fn new(config: ReinforceConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        let info = AgentInfo::new(Self::ID, env, config.seed);
+        let info = AgentInfo::new(Self::ID, env, config.seed)?;
         Self::build(config, info, device, None)
     }
 

@@ -296,7 +296,7 @@ impl Sac {
 
     /// A fresh agent for `env`, which must have a bounded Box action space.
     pub fn new(config: SacConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        let info = AgentInfo::new(Self::ID, env, config.seed);
+        let info = AgentInfo::new(Self::ID, env, config.seed)?;
         Self::build(config, info, device, None)
     }
 

@@ -244,7 +244,7 @@ impl Spede {
 
     /// A fresh agent for `env`.
     pub fn new(config: SpedeConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        let info = AgentInfo::new(Self::ID, env, config.seed);
+        let info = AgentInfo::new(Self::ID, env, config.seed)?;
         Self::build(config, info, device, None)
     }
 

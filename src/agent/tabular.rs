@@ -234,7 +234,7 @@ impl QLearning {
 
     /// A fresh agent for an env with `Discrete` observations and actions.
     pub fn new(config: QLearningConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        let info = AgentInfo::new(Self::ID, env, config.seed);
+        let info = AgentInfo::new(Self::ID, env, config.seed)?;
         Self::build(config, info, device)
     }
 

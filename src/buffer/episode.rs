@@ -138,7 +138,8 @@ pub fn reward_to_go(rewards: &[f64], gamma: f64, bootstrap: f64) -> Vec<f64> {
 /// Generalised advantage estimation (Schulman et al. 2016):
 /// `δ_k = r_k + γ V(s_{k+1}) − V(s_k)`, `A_k = Σ_j (γλ)^j δ_{k+j}`, with `V(s_T) = bootstrap`
 /// (the value of the final state for a truncated episode, 0 for a terminated one).
-/// `λ = 1` gives reward-to-go minus the baseline; `λ = 0` the one-step TD error.
+/// `λ = 1` gives reward-to-go minus the baseline; `λ = 0` the one-step TD error. Panics if
+/// `values` and `rewards` differ in length (a programming error).
 pub fn gae(rewards: &[f64], values: &[f64], bootstrap: f64, gamma: f64, lambda: f64) -> Vec<f64> {
     assert_eq!(rewards.len(), values.len(), "one value per step");
     let mut out = vec![0.0; rewards.len()];

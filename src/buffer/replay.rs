@@ -62,6 +62,7 @@ pub struct ReplayBuffer {
 
 impl ReplayBuffer {
     /// An empty buffer holding at most `capacity` transitions; sampling is seeded by `seed`.
+    /// Panics if `capacity` is 0 (a programming error: configs check `buffer_size` first).
     pub fn new(capacity: usize, obs_dim: usize, act_dim: usize, seed: u64) -> Self {
         assert!(capacity > 0, "replay capacity must be positive");
         Self {
@@ -147,7 +148,8 @@ impl ReplayBuffer {
             .collect()
     }
 
-    /// The transition in slot `i` (`0..len`, storage order).
+    /// The transition in slot `i` (`0..len`, storage order). Panics past `len`, as slice
+    /// indexing does.
     pub fn get(&self, i: usize) -> Transition<'_> {
         assert!(i < self.len, "index {i} out of {}", self.len);
         let (o, a) = (self.obs_dim, self.act_dim);
@@ -161,7 +163,8 @@ impl ReplayBuffer {
         }
     }
 
-    /// `size` slot indices drawn uniformly with replacement.
+    /// `size` slot indices drawn uniformly with replacement. Panics on an empty buffer (the
+    /// agents sample only after `learning_starts` transitions).
     pub fn sample_indices(&mut self, size: usize) -> Vec<usize> {
         assert!(self.len > 0, "cannot sample from an empty replay buffer");
         (0..size)

@@ -34,9 +34,9 @@ pub enum Space {
 }
 
 impl Space {
-    /// A one-dimensional box with the given bounds.
+    /// A one-dimensional box with the given bounds (bounds of unequal length make a box that
+    /// [`check`](Self::check) refuses, as agents do when built on it).
     pub fn bounded(low: Vec<f32>, high: Vec<f32>) -> Self {
-        assert_eq!(low.len(), high.len(), "box bounds must have equal length");
         let shape = vec![low.len()];
         Space::Box { low, high, shape }
     }

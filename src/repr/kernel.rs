@@ -349,6 +349,50 @@ impl TransitionSet {
     pub fn weights(&self) -> &[f64] {
         &self.weights
     }
+
+    /// Checks that a set read back from a file is one [`add`](Self::add) could have built for
+    /// points of `dim` values and `n_actions` actions: columns of one length, indices in range,
+    /// finite values. The error says what is wrong.
+    pub fn check(&self, dim: usize, n_actions: usize) -> Result<(), String> {
+        let rows = self.rows();
+        for (what, points) in [("states", &self.states), ("next states", &self.next_states)] {
+            if points.dim != dim || points.data.len() != rows * dim {
+                return Err(format!(
+                    "{} {what} values of dimension {} for {rows} rows of dimension {dim}",
+                    points.data.len(),
+                    points.dim
+                ));
+            }
+        }
+        if self.rewards.len() != rows || self.weights.len() != rows {
+            return Err(format!(
+                "{} rewards and {} weights for {rows} rows",
+                self.rewards.len(),
+                self.weights.len()
+            ));
+        }
+        if let Some(a) = self.actions.iter().find(|&&a| a >= n_actions) {
+            return Err(format!("action {a} of {n_actions}"));
+        }
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        if !finite(&self.states.data)
+            || !finite(&self.next_states.data)
+            || !finite(&self.rewards)
+            || !self.weights.iter().all(|w| w.is_finite() && *w > 0.0)
+            || !self.total.is_finite()
+        {
+            return Err("non-finite values or non-positive weights".into());
+        }
+        let pairs = self.pair_rows.len();
+        if self.rows.len() != rows
+            || self.rows.values().any(|&u| u >= rows)
+            || self.pairs.values().any(|&p| p >= pairs)
+            || self.pair_rows.iter().any(|&u| u >= rows)
+        {
+            return Err("a row or pair index out of range".into());
+        }
+        Ok(())
+    }
 }
 
 /// Solves `A X = B` for symmetric positive-definite `A` by Cholesky (`A = LLᵀ`).

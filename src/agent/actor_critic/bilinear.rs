@@ -242,7 +242,7 @@ impl<O: BilinearObjective> BilinearTd3<O> {
 
     /// A fresh agent for `env`.
     pub fn new(config: BilinearConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        let info = AgentInfo::new(O::ID, env, config.seed);
+        let info = AgentInfo::new(O::ID, env, config.seed)?;
         Self::build(config, info, device, None)
     }
 

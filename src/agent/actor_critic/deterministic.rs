@@ -163,7 +163,7 @@ impl ActorCritic {
         env: &dyn Env,
         device: &Device,
     ) -> Result<Self> {
-        let info = AgentInfo::new(algorithm, env, config.seed);
+        let info = AgentInfo::new(algorithm, env, config.seed)?;
         Self::build(config, info, device, None)
     }
 
