@@ -41,6 +41,14 @@ pub enum Error {
         /// Its value.
         value: f32,
     },
+    /// The env returned a NaN or infinite reward: training stopped before an agent stored it.
+    #[error("the env returned reward {value} at step {step}: training stopped")]
+    NonFiniteReward {
+        /// The reward.
+        value: f64,
+        /// The env step.
+        step: u64,
+    },
     /// A loss became NaN or infinite: training stopped.
     #[error("loss `{name}` became {value} at step {step}: training stopped")]
     NonFiniteLoss {

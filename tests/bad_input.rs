@@ -725,6 +725,11 @@ fn action_noise_is_checked_by_every_agent_that_adds_it() {
         for (text, field) in [
             ("kind = \"gaussian\", sigma = -0.1", "action_noise.sigma"),
             ("kind = \"gaussian\", sigma = nan", "action_noise.sigma"),
+            ("kind = \"gaussian\", sigma = inf", "action_noise.sigma"),
+            (
+                "kind = \"ornstein_uhlenbeck\", sigma = 0.1, dt = -0.01",
+                "action_noise.dt",
+            ),
             (
                 "kind = \"ornstein_uhlenbeck\", sigma = 0.1, theta = 0.0",
                 "action_noise.theta",
@@ -789,13 +794,13 @@ fn a_tabular_env_checks_its_table() {
     empty[0][0].clear();
     for (table, initial, says) in [
         (out_of_range, vec![1.0, 0.0], "next state 2 of 2"),
-        (short, vec![1.0, 0.0], "sum to 0.9"),
+        (short, vec![1.0, 0.0], "sums to 0.9"),
         (negative, vec![1.0, 0.0], "outside [0, 1]"),
         (ragged, vec![1.0, 0.0], "state 1 has 2 actions"),
         (infinite, vec![1.0, 0.0], "reward inf"),
-        (empty, vec![1.0, 0.0], "are empty"),
+        (empty, vec![1.0, 0.0], "is empty"),
         (sound(), vec![1.0], "1 initial probabilities for 2 states"),
-        (sound(), vec![0.5, 0.2], "initial distribution sum to 0.7"),
+        (sound(), vec![0.5, 0.2], "initial distribution sums to 0.7"),
         (Vec::new(), Vec::new(), "at least one state"),
     ] {
         let err = build(table, initial).unwrap_err().to_string();
@@ -923,7 +928,7 @@ fn a_powr_resume_state_out_of_shape_is_an_error() {
     let copy = state.with_extension("orig");
     std::fs::rename(&state, &copy).unwrap();
     type Edit = fn(&mut serde_json::Value, &mut serde_json::Value);
-    let edits: [(Edit, &str); 3] = [
+    let edits: [(Edit, &str); 4] = [
         (
             |policy, _| {
                 let w = policy["weights"].as_array_mut().unwrap();
@@ -939,6 +944,7 @@ fn a_powr_resume_state_out_of_shape_is_an_error() {
             },
             "saved POWR data",
         ),
+        (|_, data| data["total"] = (-1.0).into(), "a total of -1"),
     ];
     for (edit, says) in edits {
         rewrite(
@@ -964,9 +970,9 @@ fn a_powr_resume_state_out_of_shape_is_an_error() {
 }
 
 /// A user's env whose hand-made Box has bounds of unequal length is refused when an agent is
-/// built on it (it used to panic inside `Space::bounded`).
+/// built on it (it used to panic inside `Space::bounded`), and by the finite-difference policy.
 #[test]
-fn an_env_with_a_malformed_space_is_refused_by_every_agent() {
+fn an_env_with_a_malformed_space_is_refused_by_the_agents() {
     use cinder::env::{Action, Env, EnvSpec, Step};
     struct Malformed(Space, Space);
     impl Env for Malformed {
@@ -1000,5 +1006,56 @@ fn an_env_with_a_malformed_space_is_refused_by_every_agent() {
                 Ok(_) => panic!("{algo}: accepted"),
             }
         }
+        let mut env = env;
+        let config = cinder::agent::finite_difference::FiniteDifferenceConfig::default();
+        match cinder::agent::finite_difference::train(&mut env, &config) {
+            Err(cinder::Error::UnsupportedSpace { what, .. }) => {
+                assert!(what.contains("needs 2 bounds"), "{what}")
+            }
+            Err(e) => panic!("finite differences: {e}"),
+            Ok(_) => panic!("finite differences: accepted"),
+        }
+    }
+}
+
+/// An env that returns a NaN reward stops training with a typed error at that step, before
+/// an agent stores it.
+#[test]
+fn a_non_finite_reward_stops_training() {
+    use cinder::agent::Agent;
+    use cinder::env::{Action, Env, EnvSpec, Step};
+    struct NanAtThird(u64, Space, Space);
+    impl Env for NanAtThird {
+        fn spec(&self) -> EnvSpec {
+            EnvSpec::new("NanAtThird-v0")
+        }
+        fn observation_space(&self) -> &Space {
+            &self.1
+        }
+        fn action_space(&self) -> &Space {
+            &self.2
+        }
+        fn reset(&mut self, _seed: Option<u64>) -> Vec<f32> {
+            vec![0.0]
+        }
+        fn step(&mut self, _action: &Action) -> Result<Step, EnvError> {
+            self.0 += 1;
+            Ok(Step {
+                observation: vec![0.0],
+                reward: if self.0 == 3 { f64::NAN } else { 1.0 },
+                terminated: false,
+                truncated: false,
+            })
+        }
+    }
+    let mut env = NanAtThird(0, Space::symmetric(&[1.0]), Space::symmetric(&[1.0]));
+    let mut agent = cinder::agent::RandomAgent::new(Default::default(), &env).unwrap();
+    match agent.learn(&mut env, 10) {
+        Err(cinder::Error::NonFiniteReward { step, value }) => {
+            assert_eq!(step, 3);
+            assert!(value.is_nan());
+        }
+        Err(e) => panic!("{e}"),
+        Ok(_) => panic!("a NaN reward was trained on"),
     }
 }

@@ -108,6 +108,11 @@ impl LinearPolicy {
             algorithm: "finite-difference policy gradient".into(),
             what: what.into(),
         };
+        for (what, space) in [("observation", observation_space), ("action", action_space)] {
+            space
+                .check()
+                .map_err(|message| unsupported(&format!("the {what} space: {message}")))?;
+        }
         if observation_space.is_discrete() {
             return Err(unsupported("discrete observations"));
         }

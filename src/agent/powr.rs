@@ -264,7 +264,8 @@ impl PolicyExpansion {
         };
         if !whole(&self.centers, &self.weights) || !self.fits.iter().all(|(c, w)| whole(c, w)) {
             return Err(format!(
-                "{} center values and {} weights do not make whole centers of {d} values with                  {na} weights each",
+                "{} center values and {} weights do not make whole centers of {d} values with \
+                 {na} weights each",
                 self.centers.len(),
                 self.weights.len()
             ));

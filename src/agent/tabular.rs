@@ -300,13 +300,9 @@ impl QLearning {
     }
 
     fn state_of(&self, observation: &[f32]) -> Result<usize> {
-        let n = self.q.len();
-        crate::error::check_observation(observation, 1)?;
-        let v = observation[0];
-        if v < 0.0 || v.fract() != 0.0 || v as usize >= n {
-            return Err(Error::Env(crate::env::EnvError::NotAnIndex { value: v, n }));
-        }
-        Ok(v as usize)
+        // The observation space is Discrete(number of table rows): checked as an index of it.
+        super::check_observation_of(&self.info.observation_space, observation)?;
+        Ok(observation[0] as usize)
     }
 
     fn module(&self) -> QTableModule {

@@ -379,9 +379,17 @@ impl TransitionSet {
             || !finite(&self.next_states.data)
             || !finite(&self.rewards)
             || !self.weights.iter().all(|w| w.is_finite() && *w > 0.0)
-            || !self.total.is_finite()
         {
             return Err("non-finite values or non-positive weights".into());
+        }
+        // `add` counts every transition into `total` and its row's weight: they agree exactly
+        // (integers well below 2⁵³), and a refit's ridge term reads `total`.
+        if self.total != self.weights.iter().sum::<f64>() {
+            return Err(format!(
+                "a total of {} transitions for weights summing to {}",
+                self.total,
+                self.weights.iter().sum::<f64>()
+            ));
         }
         let pairs = self.pair_rows.len();
         if self.rows.len() != rows

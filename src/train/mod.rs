@@ -603,6 +603,13 @@ impl<'a> Trainer<'a> {
         for step in st.step + 1..=config.total_steps {
             let action = agent.explore(&obs)?;
             let outcome = env.step(&action)?;
+            if !outcome.reward.is_finite() {
+                // A user's env can return one; stored, it would poison the replay and resumes.
+                return Err(Error::NonFiniteReward {
+                    value: outcome.reward,
+                    step,
+                });
+            }
             actions.extend(action.to_vec());
             let losses = agent.observe(&Experience {
                 observation: &obs,

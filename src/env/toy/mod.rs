@@ -35,16 +35,16 @@ fn check_distribution(probabilities: impl Iterator<Item = f64>) -> Result<(), St
     let mut count = 0;
     for p in probabilities {
         if !(0.0..=1.0).contains(&p) {
-            return Err(format!("have a probability {p} outside [0, 1]"));
+            return Err(format!("has a probability {p} outside [0, 1]"));
         }
         sum += p;
         count += 1;
     }
     if count == 0 {
-        return Err("are empty".into());
+        return Err("is empty".into());
     }
     if (sum - 1.0).abs() > PROBABILITY_TOLERANCE {
-        return Err(format!("sum to {sum}, not 1"));
+        return Err(format!("sums to {sum}, not 1"));
     }
     Ok(())
 }
@@ -109,8 +109,9 @@ impl TabularEnv {
                         t.next_state, t.reward
                     )));
                 }
-                check_distribution(outcomes.iter().map(|t| t.probability))
-                    .map_err(|why| invalid(format!("state {s}, action {a}: the outcomes {why}")))?;
+                check_distribution(outcomes.iter().map(|t| t.probability)).map_err(|why| {
+                    invalid(format!("state {s}, action {a}: the outcome list {why}"))
+                })?;
             }
         }
         Ok(Self {
@@ -169,9 +170,13 @@ impl TabularEnv {
                     .collect()
             })
             .collect();
-        // Only the rewards change: the checked structure and probabilities still hold.
+        // Only the rewards change: the checked structure and probabilities still hold (the new
+        // rewards are the caller's). A fresh env, as `new` makes: no episode running.
         TabularEnv {
             table,
+            state: None,
+            ended: false,
+            rng: EnvRng::default(),
             ..self.clone()
         }
     }
