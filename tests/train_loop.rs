@@ -7,15 +7,17 @@ use cinder::config::Backend;
 use cinder::env::{Action, Env, EnvError, EnvSpec, Space, Step, make};
 use cinder::train::{MetricsTable, TrainConfig, Trainer, evaluate};
 
-/// A one-step env whose reward is NaN: any value-based learner's loss becomes NaN.
-struct NanReward {
+/// A one-step env whose reward, 10³⁰, is finite in f32 but whose square is not: a value-based
+/// learner's squared TD loss overflows to infinity on every update. (A NaN reward itself is
+/// refused by the loop before any agent sees it: tests/bad_input.rs.)
+struct OverflowingReward {
     obs_space: Space,
     act_space: Space,
 }
 
-impl Env for NanReward {
+impl Env for OverflowingReward {
     fn spec(&self) -> EnvSpec {
-        EnvSpec::new("NanReward-v0")
+        EnvSpec::new("OverflowingReward-v0")
     }
     fn observation_space(&self) -> &Space {
         &self.obs_space
@@ -30,7 +32,7 @@ impl Env for NanReward {
         self.act_space.validate(action)?;
         Ok(Step {
             observation: vec![0.0, 0.0],
-            reward: f64::NAN,
+            reward: 1e30,
             terminated: true,
             truncated: false,
         })
@@ -38,8 +40,8 @@ impl Env for NanReward {
 }
 
 #[test]
-fn a_nan_loss_stops_training_and_names_the_loss() {
-    let mut env = NanReward {
+fn a_non_finite_loss_stops_training_and_names_the_loss() {
+    let mut env = OverflowingReward {
         obs_space: Space::symmetric(&[1.0, 1.0]),
         act_space: Space::Discrete(2),
     };
@@ -48,6 +50,7 @@ fn a_nan_loss_stops_training_and_names_the_loss() {
         train_freq: 1,
         batch_size: 4,
         net_arch: vec![8],
+        loss: cinder::agent::dqn::TdLoss::Mse,
         ..Default::default()
     };
     let mut agent = cinder::agent::Dqn::new(config, &env, &Backend::Flex.device()).unwrap();
@@ -114,7 +117,7 @@ fn evaluation_is_seeded_per_episode() {
 
 #[test]
 fn on_nan_continue_skips_the_non_finite_updates_and_counts_them() {
-    let mut env = NanReward {
+    let mut env = OverflowingReward {
         obs_space: Space::symmetric(&[1.0, 1.0]),
         act_space: Space::Discrete(2),
     };
@@ -123,6 +126,7 @@ fn on_nan_continue_skips_the_non_finite_updates_and_counts_them() {
         train_freq: 1,
         batch_size: 4,
         net_arch: vec![8],
+        loss: cinder::agent::dqn::TdLoss::Mse,
         ..Default::default()
     };
     let device = Backend::Flex.device();
@@ -134,7 +138,7 @@ fn on_nan_continue_skips_the_non_finite_updates_and_counts_them() {
         ..TrainConfig::default()
     };
     let report = Trainer::new(train).run(&mut agent, &mut env).unwrap();
-    // One gradient step per env step after the first 10; every one has a NaN target.
+    // One gradient step per env step after the first 10; every one has an infinite loss.
     assert_eq!(report.skipped_updates, 90);
     let obs = [0.1, -0.2];
     let q = agent.q_values(&obs).unwrap();
@@ -147,10 +151,10 @@ fn on_nan_continue_skips_the_non_finite_updates_and_counts_them() {
 }
 
 #[test]
-fn a_nan_loss_writes_diverged_safetensors_for_inspection() {
+fn a_non_finite_loss_writes_diverged_safetensors_for_inspection() {
     let dir = std::env::temp_dir().join(format!("cinder-diverged-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let mut env = NanReward {
+    let mut env = OverflowingReward {
         obs_space: Space::symmetric(&[1.0, 1.0]),
         act_space: Space::Discrete(2),
     };
@@ -159,6 +163,7 @@ fn a_nan_loss_writes_diverged_safetensors_for_inspection() {
         train_freq: 1,
         batch_size: 4,
         net_arch: vec![8],
+        loss: cinder::agent::dqn::TdLoss::Mse,
         ..Default::default()
     };
     let mut agent = cinder::agent::Dqn::new(config, &env, &Backend::Flex.device()).unwrap();
