@@ -268,6 +268,12 @@ pub fn repeats(field: &str, value: usize) -> Result<(), ConfigError> {
     }
 }
 
+/// Checks a per-round count that must be at least 1 and at most [`MAX_REPEATS`].
+pub fn count(field: &str, value: usize) -> Result<(), ConfigError> {
+    at_least_one(field, value)?;
+    repeats(field, value)
+}
+
 /// Checks that an MLP `input → hidden… → output` has at most [`MAX_PARAMETERS`] parameters and
 /// no zero width (a size read from a file must not exhaust memory).
 pub fn network_size(

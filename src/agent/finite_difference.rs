@@ -16,7 +16,7 @@ use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{ConfigError, at_least_one, positive, repeats};
+use crate::config::{ConfigError, count, positive};
 use crate::env::{Action, Env, Space, standard_normal};
 use crate::error::{Error, Result};
 
@@ -200,10 +200,8 @@ impl Default for FiniteDifferenceConfig {
 impl FiniteDifferenceConfig {
     /// Checks value ranges (the error names the config field).
     pub fn validate(&self) -> std::result::Result<(), ConfigError> {
-        at_least_one("perturbations", self.perturbations)?;
-        repeats("perturbations", self.perturbations)?;
-        at_least_one("episodes", self.episodes)?;
-        repeats("episodes", self.episodes)?;
+        count("perturbations", self.perturbations)?;
+        count("episodes", self.episodes)?;
         positive("perturbation_scale", self.perturbation_scale)?;
         positive("step_size", self.step_size)
     }

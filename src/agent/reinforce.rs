@@ -38,7 +38,7 @@ use serde::{Deserialize, Serialize};
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss, ObservationEncoder};
 use crate::buffer::{Devices, Episode, EpisodeBuffer, EpisodeStep, gae, reward_to_go};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, Preset, in_range, positive, repeats, widths};
+use crate::config::{ConfigError, Preset, count, in_range, positive, widths};
 use crate::env::{Action, Env, Space};
 use crate::error::{Error, Result};
 use crate::estimate::{VTrace, vtrace};
@@ -161,10 +161,8 @@ impl ReinforceConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         positive("learning_rate", self.learning_rate)?;
         positive("value_learning_rate", self.value_learning_rate)?;
-        positive("episodes_per_update", self.episodes_per_update as f64)?;
-        positive("value_steps", self.value_steps as f64)?;
-        repeats("episodes_per_update", self.episodes_per_update)?;
-        repeats("value_steps", self.value_steps)?;
+        count("episodes_per_update", self.episodes_per_update)?;
+        count("value_steps", self.value_steps)?;
         in_range("gamma", self.gamma, 0.0, 1.0)?;
         if let Some(l) = self.gae_lambda {
             in_range("gae_lambda", l, 0.0, 1.0)?;

@@ -43,7 +43,7 @@ use crate::agent::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
 use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{
-    ConfigError, Preset, buffer_size, fraction, in_range, positive, repeats, widths,
+    ConfigError, Preset, buffer_size, count, fraction, in_range, positive, repeats, widths,
 };
 use crate::env::{Action, Env, Space, standard_normal};
 use crate::error::{Error, Result, check_observation};
@@ -166,8 +166,7 @@ impl SpedeConfig {
         buffer_size(self.buffer_size, 1, self.batch_size)?;
         positive("batch_size", self.batch_size as f64)?;
         positive("model_learning_rate", self.model_learning_rate)?;
-        positive("thompson.candidates", self.thompson.candidates as f64)?;
-        repeats("thompson.candidates", self.thompson.candidates)?;
+        count("thompson.candidates", self.thompson.candidates)?;
         repeats("model_updates_per_step", self.model_updates_per_step)?;
         in_range("thompson.scale", self.thompson.scale, 0.0, 1e9)?;
         fraction("feature_tau", self.feature_tau)?;
