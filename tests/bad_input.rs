@@ -969,34 +969,59 @@ fn a_powr_resume_state_out_of_shape_is_an_error() {
     assert!(out.status.success(), "{}", stderr(&out));
 }
 
+/// A user's env with hand-made spaces whose `k`-th step (from 1) earns `reward(k)`; its
+/// observations are zeros.
+struct HandMade {
+    observation_space: Space,
+    action_space: Space,
+    steps: u64,
+    reward: fn(u64) -> f64,
+}
+
+impl HandMade {
+    fn new(observation_space: Space, action_space: Space, reward: fn(u64) -> f64) -> Self {
+        Self {
+            observation_space,
+            action_space,
+            steps: 0,
+            reward,
+        }
+    }
+}
+
+impl cinder::env::Env for HandMade {
+    fn spec(&self) -> cinder::env::EnvSpec {
+        cinder::env::EnvSpec::new("HandMade-v0")
+    }
+    fn observation_space(&self) -> &Space {
+        &self.observation_space
+    }
+    fn action_space(&self) -> &Space {
+        &self.action_space
+    }
+    fn reset(&mut self, _seed: Option<u64>) -> Vec<f32> {
+        vec![0.0; self.observation_space.flat_dim()]
+    }
+    fn step(&mut self, _action: &cinder::env::Action) -> Result<cinder::env::Step, EnvError> {
+        self.steps += 1;
+        Ok(cinder::env::Step {
+            observation: vec![0.0; self.observation_space.flat_dim()],
+            reward: (self.reward)(self.steps),
+            terminated: false,
+            truncated: false,
+        })
+    }
+}
+
 /// A user's env whose hand-made Box has bounds of unequal length is refused when an agent is
 /// built on it (it used to panic inside `Space::bounded`), and by the finite-difference policy.
 #[test]
 fn an_env_with_a_malformed_space_is_refused_by_the_agents() {
-    use cinder::env::{Action, Env, EnvSpec, Step};
-    struct Malformed(Space, Space);
-    impl Env for Malformed {
-        fn spec(&self) -> EnvSpec {
-            EnvSpec::new("Malformed-v0")
-        }
-        fn observation_space(&self) -> &Space {
-            &self.0
-        }
-        fn action_space(&self) -> &Space {
-            &self.1
-        }
-        fn reset(&mut self, _seed: Option<u64>) -> Vec<f32> {
-            vec![0.0; 2]
-        }
-        fn step(&mut self, _action: &Action) -> Result<Step, EnvError> {
-            Err(EnvError::NeedsReset)
-        }
-    }
     let device = Backend::Flex.device();
     let sound = Space::symmetric(&[1.0]);
     let uneven = Space::bounded(vec![-1.0, -1.0], vec![1.0]);
     for (obs, act) in [(uneven.clone(), sound.clone()), (sound.clone(), uneven)] {
-        let env = Malformed(obs, act);
+        let mut env = HandMade::new(obs, act, |_| 0.0);
         for algo in ["td3", "sac", "random", "reinforce"] {
             match cinder::agent::build(algo, &toml::Table::new(), None, &env, &device) {
                 Err(cinder::Error::UnsupportedSpace { what, .. }) => {
@@ -1006,7 +1031,6 @@ fn an_env_with_a_malformed_space_is_refused_by_the_agents() {
                 Ok(_) => panic!("{algo}: accepted"),
             }
         }
-        let mut env = env;
         let config = cinder::agent::finite_difference::FiniteDifferenceConfig::default();
         match cinder::agent::finite_difference::train(&mut env, &config) {
             Err(cinder::Error::UnsupportedSpace { what, .. }) => {
@@ -1023,32 +1047,12 @@ fn an_env_with_a_malformed_space_is_refused_by_the_agents() {
 #[test]
 fn a_non_finite_reward_stops_training() {
     use cinder::agent::Agent;
-    use cinder::env::{Action, Env, EnvSpec, Step};
-    struct NanAtThird(u64, Space, Space);
-    impl Env for NanAtThird {
-        fn spec(&self) -> EnvSpec {
-            EnvSpec::new("NanAtThird-v0")
-        }
-        fn observation_space(&self) -> &Space {
-            &self.1
-        }
-        fn action_space(&self) -> &Space {
-            &self.2
-        }
-        fn reset(&mut self, _seed: Option<u64>) -> Vec<f32> {
-            vec![0.0]
-        }
-        fn step(&mut self, _action: &Action) -> Result<Step, EnvError> {
-            self.0 += 1;
-            Ok(Step {
-                observation: vec![0.0],
-                reward: if self.0 == 3 { f64::NAN } else { 1.0 },
-                terminated: false,
-                truncated: false,
-            })
-        }
-    }
-    let mut env = NanAtThird(0, Space::symmetric(&[1.0]), Space::symmetric(&[1.0]));
+    let nan_at_third = |k| if k == 3 { f64::NAN } else { 1.0 };
+    let mut env = HandMade::new(
+        Space::symmetric(&[1.0]),
+        Space::symmetric(&[1.0]),
+        nan_at_third,
+    );
     let mut agent = cinder::agent::RandomAgent::new(Default::default(), &env).unwrap();
     match agent.learn(&mut env, 10) {
         Err(cinder::Error::NonFiniteReward { step, value }) => {

@@ -46,15 +46,7 @@ impl FrozenLakeConfig {
 
 /// Builds FrozenLake with the given id (`FrozenLake-v1` or `FrozenLakeDeterministic-v1`).
 pub fn frozen_lake(spec: EnvSpec, config: &FrozenLakeConfig) -> Result<TabularEnv, EnvError> {
-    if !(0.0..=1.0).contains(&config.success_rate) {
-        return Err(EnvError::InvalidArgument {
-            env: spec.id,
-            message: format!(
-                "success_rate must be in [0, 1], got {}",
-                config.success_rate
-            ),
-        });
-    }
+    super::check_probability(&spec, "success_rate", config.success_rate)?;
     let grid: Vec<&[u8]> = config.desc.iter().map(|r| r.as_bytes()).collect();
     let nrow = grid.len();
     let ncol = grid.first().map_or(0, |r| r.len());

@@ -49,6 +49,18 @@ fn check_distribution(probabilities: impl Iterator<Item = f64>) -> Result<(), St
     Ok(())
 }
 
+/// Checks a probability parameter of a tabular env (`field` names it in the error).
+fn check_probability(spec: &EnvSpec, field: &str, value: f64) -> Result<(), EnvError> {
+    if (0.0..=1.0).contains(&value) {
+        Ok(())
+    } else {
+        Err(EnvError::InvalidArgument {
+            env: spec.id.clone(),
+            message: format!("{field} must be in [0, 1], got {value}"),
+        })
+    }
+}
+
 /// A finite MDP given by its transition table: `table[s][a]` lists the outcomes in Gymnasium's
 /// order, and sampling follows Gymnasium's `categorical_sample` (cumulative sum > u).
 #[derive(Clone, Debug)]

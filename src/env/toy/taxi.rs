@@ -159,15 +159,7 @@ fn rainy(
 
 /// Builds Taxi-v4.
 pub fn taxi(spec: EnvSpec, config: &TaxiConfig) -> Result<TabularEnv, EnvError> {
-    if !(0.0..=1.0).contains(&config.rainy_probability) {
-        return Err(EnvError::InvalidArgument {
-            env: spec.id,
-            message: format!(
-                "rainy_probability {} is not in [0, 1]",
-                config.rainy_probability
-            ),
-        });
-    }
+    super::check_probability(&spec, "rainy_probability", config.rainy_probability)?;
     let mut table = vec![Vec::new(); 500];
     let mut initial = vec![0.0; 500];
     for row in 0..5 {
