@@ -289,6 +289,121 @@ pub fn matmul_peak_gflops(n: usize, device: &burn::tensor::Device) -> (f64, Opti
     (flop / best_wall * 1e-9, best_cpu.map(|c| flop / c * 1e-9))
 }
 
+/// How a matrix product's operands are laid out, as an update's three products of one linear
+/// layer `Y = X W` meet them: the forward `X W` (`Nn`), the input gradient `dY Wᵀ` (`Nt`, the
+/// right operand a transposed view) and the weight gradient `Xᵀ dY` (`Tn`, the left one).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum Operands {
+    /// Both operands row-major.
+    Nn,
+    /// The right operand a transposed view.
+    Nt,
+    /// The left operand a transposed view.
+    Tn,
+}
+
+/// The measured rate of one product shape.
+#[derive(Clone, Debug, Serialize)]
+pub struct KernelBenchResult {
+    /// Where the shape comes from (e.g. `TD3 critic 400→300, batch 256`).
+    pub case: String,
+    /// Operand layout.
+    pub operands: Operands,
+    /// Matrices in the batch (1 for a plain product).
+    pub batch: usize,
+    /// Rows of the product.
+    pub m: usize,
+    /// Shared dimension.
+    pub k: usize,
+    /// Columns of the product.
+    pub n: usize,
+    /// Microseconds per product (median of 5 blocks).
+    pub us: f64,
+    /// GFLOP/s of wall time (`2·batch·m·k·n` per product).
+    pub gflops: f64,
+    /// GFLOP/s of CPU time, all threads (Linux).
+    pub cpu_gflops: Option<f64>,
+}
+
+/// Times the backend's product `[batch, m, k] × [batch, k, n]` with operands laid out as
+/// `operands` says (a transposed operand is a view of a row-major tensor, as Burn's autodiff
+/// passes it): `reps` products per block, five blocks, the median block.
+pub fn bench_kernel(
+    case: &str,
+    operands: Operands,
+    [batch, m, k, n]: [usize; 4],
+    reps: usize,
+    device: &burn::tensor::Device,
+) -> KernelBenchResult {
+    use burn::tensor::{Tensor, TensorData};
+    let values = |len: usize, scale: f32| -> Vec<f32> {
+        (0..len).map(|i| (i as f32 * scale).sin()).collect()
+    };
+    let tensor = |rows: usize, cols: usize, scale: f32| {
+        Tensor::<3>::from_data(
+            TensorData::new(values(batch * rows * cols, scale), [batch, rows, cols]),
+            device,
+        )
+    };
+    let (lhs, rhs) = match operands {
+        Operands::Nn => (tensor(m, k, 0.37), tensor(k, n, 0.11)),
+        Operands::Nt => (tensor(m, k, 0.37), tensor(n, k, 0.11).swap_dims(1, 2)),
+        Operands::Tn => (tensor(k, m, 0.37).swap_dims(1, 2), tensor(k, n, 0.11)),
+    };
+    let product = |lhs: &Tensor<3>, rhs: &Tensor<3>| {
+        std::hint::black_box(lhs.clone().matmul(rhs.clone()).into_data());
+    };
+    product(&lhs, &rhs);
+    let mut blocks = Vec::new();
+    for _ in 0..5 {
+        let (wall, cpu) = timed(|| {
+            for _ in 0..reps {
+                product(&lhs, &rhs);
+            }
+            Ok(())
+        })
+        .expect("infallible");
+        blocks.push((wall, cpu));
+    }
+    blocks.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let (wall, cpu) = blocks[2];
+    let flop = 2.0 * (batch * m * k * n) as f64 * reps as f64;
+    KernelBenchResult {
+        case: case.to_string(),
+        operands,
+        batch,
+        m,
+        k,
+        n,
+        us: wall * 1e6 / reps as f64,
+        gflops: flop / wall * 1e-9,
+        cpu_gflops: cpu.map(|c| flop / c * 1e-9),
+    }
+}
+
+/// The product shapes that dominate the presets' updates, each in its three layouts
+/// ([`Operands`]): `(case, [batch, m, k, n])` of the forward product.
+pub fn kernel_cases() -> Vec<(&'static str, [usize; 4])> {
+    vec![
+        ("DQN hidden 256→256, batch 64", [1, 64, 256, 256]),
+        ("TD3/DDPG critic 400→300, batch 256", [1, 256, 400, 300]),
+        ("SAC critic 256→256, batch 256", [1, 256, 256, 256]),
+        (
+            "μLV-Rep projection d 64, 128 windows × L 33",
+            [1, 128 * 33, 64, 64],
+        ),
+        (
+            "μLV-Rep feed-forward 64→256, 128 windows × L 33",
+            [1, 128 * 33, 64, 256],
+        ),
+        (
+            "μLV-Rep attention scores, 128 windows × 4 heads, L 33, head 16",
+            [512, 33, 16, 33],
+        ),
+        ("peak 1024³", [1, 1024, 1024, 1024]),
+    ]
+}
+
 /// Multiply-add pairs `Σ in·out` of an MLP's layers (`2·batch·this` FLOPs per forward pass).
 pub fn mlp_macs(input: usize, hidden: &[usize], output: usize) -> f64 {
     let widths: Vec<usize> = std::iter::once(input)
@@ -515,6 +630,22 @@ mod tests {
         // Longer windows cost more than linearly in L (the attention pairs).
         let per_token = |l: usize| window_encoder_flops(b, l, tok, d, f, 2) / l as f64;
         assert!(per_token(64) > per_token(8));
+    }
+
+    #[test]
+    fn a_kernel_result_reports_its_shape_and_a_rate_that_matches_its_time() {
+        let device = crate::config::Backend::Flex.device();
+        for operands in [Operands::Nn, Operands::Nt, Operands::Tn] {
+            let r = bench_kernel("tiny", operands, [2, 3, 5, 7], 4, &device);
+            assert_eq!((r.batch, r.m, r.k, r.n), (2, 3, 5, 7));
+            assert_eq!(r.operands, operands);
+            // 2·batch·m·k·n FLOPs per product.
+            let flop = 2.0 * (2 * 3 * 5 * 7) as f64;
+            assert!(r.us > 0.0 && r.gflops > 0.0);
+            assert!((r.gflops - flop / r.us * 1e-3).abs() < 1e-9 * r.gflops.max(1.0));
+        }
+        // Each case is the forward product of a layer: batch, rows, shared and output widths.
+        assert!(kernel_cases().iter().all(|(_, s)| s.iter().all(|&d| d > 0)));
     }
 
     #[test]

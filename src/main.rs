@@ -11,6 +11,7 @@ use serde_json::json;
 
 use cinder::Error;
 use cinder::agent::{self, ALGORITHMS};
+use cinder::bench::Operands;
 use cinder::config::{Backend, MAX_EVAL_EPISODES, Preset};
 use cinder::env::{self, golden, make_from_spec};
 use cinder::plot::{self, CurveKind, PlotOptions};
@@ -221,7 +222,9 @@ enum BenchCommand {
         #[arg(long)]
         gym: bool,
     },
-    /// MLP training step and batch-1 inference on both CPU backends (DQN's and DDPG's sizes).
+    /// MLP training step and batch-1 inference on both CPU backends (DQN's and DDPG's sizes),
+    /// then the raw matrix product on the shapes the updates spend their time in (forward
+    /// and both backward layouts), in GFLOP/s.
     Backends {
         /// Steps per timed block.
         #[arg(long, default_value_t = 300)]
@@ -658,6 +661,18 @@ fn run(command: Command) -> Result<ExitCode, Error> {
                 ] {
                     for b in [Backend::Flex, Backend::Ndarray] {
                         let r = cinder::bench::bench_backend(b, widths, batch, steps);
+                        println!("{}", serde_json::to_string(&r).expect("serialisable"));
+                    }
+                }
+                // The raw product on the shapes the updates spend their time in, in the three
+                // layouts a linear layer's forward and backward passes use.
+                let device = Backend::Flex.device();
+                for (case, shape) in cinder::bench::kernel_cases() {
+                    let flop = 2.0 * shape.iter().product::<usize>() as f64;
+                    // About 0.2 GFLOP per block, at least 3 products.
+                    let reps = ((2e8 / flop) as usize).clamp(3, steps.max(3));
+                    for operands in [Operands::Nn, Operands::Nt, Operands::Tn] {
+                        let r = cinder::bench::bench_kernel(case, operands, shape, reps, &device);
                         println!("{}", serde_json::to_string(&r).expect("serialisable"));
                     }
                 }
