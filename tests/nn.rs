@@ -658,3 +658,68 @@ fn elementwise_kernels_agree_bit_for_bit_on_every_path() {
     }
     eprintln!("{checked} vector paths checked against the baseline");
 }
+
+/// The fused Adam loop's vector copies give the baseline's bits, moments near the subnormal
+/// range included.
+#[test]
+fn adam_kernel_agrees_bit_for_bit_on_every_path() {
+    use cinder::nn::elementwise::kernels::{self, AdamScalars, VectorPath};
+    let n = 10_007; // not a multiple of any vector width
+    let value = |i: usize, scale: f32| (i as f32 * 0.61).sin() * scale;
+    let theta: Vec<f32> = (0..n).map(|i| value(i, 0.3)).collect();
+    // Every fifth gradient is zero and its moments tiny, so some decay into the subnormal range.
+    let grad: Vec<f32> = (0..n)
+        .map(|i| if i % 5 == 0 { 0.0 } else { value(i + 1, 2.0) })
+        .collect();
+    let moment_1: Vec<f32> = (0..n)
+        .map(|i| {
+            if i % 5 == 0 {
+                1.2e-38
+            } else {
+                value(i + 2, 0.1)
+            }
+        })
+        .collect();
+    let moment_2: Vec<f32> = (0..n)
+        .map(|i| {
+            if i % 5 == 0 {
+                1.176e-38
+            } else {
+                value(i + 3, 0.1).abs()
+            }
+        })
+        .collect();
+    let scalars = AdamScalars {
+        weight_1: 0.1,
+        decay_2: 0.999,
+        weight_2: 1.0 - 0.999,
+        step_size: 1e-3 / (1.0 - 0.9f32.powi(7)),
+        correction_2: (1.0 - 0.999f32.powi(7)).sqrt(),
+        epsilon: 1e-8,
+    };
+    let run = |path: VectorPath| {
+        let (mut t, mut m, mut v) = (theta.clone(), moment_1.clone(), moment_2.clone());
+        assert!(kernels::adam_on(
+            path, &mut t, &grad, &mut m, &mut v, scalars
+        ));
+        [t, m, v].map(|x| x.iter().map(|y| y.to_bits()).collect::<Vec<u32>>())
+    };
+    let baseline = run(VectorPath::Baseline);
+    // The step moved the parameters, and flushed the decayed moments to zero.
+    assert!(
+        baseline[0]
+            .iter()
+            .zip(&theta)
+            .any(|(a, b)| *a != b.to_bits())
+    );
+    assert!(
+        (0..n)
+            .step_by(5)
+            .all(|i| baseline[1][i] == 0 && baseline[2][i] == 0)
+    );
+    for path in [VectorPath::Avx512, VectorPath::Avx2] {
+        if path.is_available() {
+            assert!(run(path) == baseline, "{path:?} differs from the baseline");
+        }
+    }
+}

@@ -23,24 +23,12 @@
 use burn::optim::{LearningRate, ModuleOptimizer, Optimizer, RecordState, StateSink, StateSource};
 use burn::tensor::{Device, Tensor, TensorData};
 
+use super::elementwise::kernels::{self, AdamScalars};
 use super::to_vec;
 
-/// `x`, or 0 if `x` is subnormal (below `f32::MIN_POSITIVE` in magnitude).
-///
-/// A parameter whose gradient stays zero (a dead ReLU unit) has its first moment decay by β₁
-/// every step, into the subnormal range after about 800 steps. Intel CPUs compute on subnormal
-/// floats through a microcode assist, about a hundred times slower: on an Intel Xeon the DQN
-/// preset spent 68% of its time in this loop. A subnormal first moment moves its parameter by
-/// less than `lr`·1e-29, and a subnormal second moment changes `√v` by less than 1.1e-19 next
-/// to ε (1e-8): both are below the last bit of the parameter, so flushing them leaves the
-/// parameters as they were (tested against the same arithmetic without flushing).
-#[inline]
-fn flush_subnormal(x: f32) -> f32 {
-    if x.abs() < f32::MIN_POSITIVE { 0.0 } else { x }
-}
-
 /// Adam (Kingma & Ba 2015) without weight decay or AMSGrad, fused per parameter tensor.
-/// Moments that would be subnormal are stored as zero (see `flush_subnormal`).
+/// Moments that would be subnormal are stored as zero (see
+/// [`flush_subnormal`](super::elementwise::kernels::flush_subnormal)).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FusedAdam {
     /// Decay of the first moment (0.9).
@@ -140,17 +128,22 @@ impl Optimizer for FusedAdam {
         // β₂ = 0.999f32 (= 0.99900001), a step 1.3e-5 too small in every second moment.
         let time = state.time as i32;
         let (b1, b2) = (self.beta_1, self.beta_2);
-        let weight_1 = (1.0 - b1) as f32;
-        let (decay_2, weight_2) = (b2 as f32, (1.0 - b2) as f32);
-        let step_size = (lr / (1.0 - b1.powi(time))) as f32;
-        let correction_2 = ((1.0 - b2.powi(time)).sqrt()) as f32;
-        let epsilon = self.epsilon;
-        let moments = state.moment_1.iter_mut().zip(state.moment_2.iter_mut());
-        for ((p, &g), (m, v)) in theta.iter_mut().zip(&g).zip(moments) {
-            *m = flush_subnormal(*m + weight_1 * (g - *m));
-            *v = flush_subnormal(*v * decay_2 + weight_2 * g * g);
-            *p -= step_size * *m / (v.sqrt() / correction_2 + epsilon);
-        }
+        let scalars = AdamScalars {
+            weight_1: (1.0 - b1) as f32,
+            decay_2: b2 as f32,
+            weight_2: (1.0 - b2) as f32,
+            step_size: (lr / (1.0 - b1.powi(time))) as f32,
+            correction_2: ((1.0 - b2.powi(time)).sqrt()) as f32,
+            epsilon: self.epsilon,
+        };
+        // Vectorised for the CPU's widest path; the same bits on every path.
+        kernels::adam(
+            &mut theta,
+            &g,
+            &mut state.moment_1,
+            &mut state.moment_2,
+            scalars,
+        );
         let tensor = Tensor::<D>::from_data(TensorData::new(theta, shape), &device);
         (tensor, Some(state))
     }

@@ -180,6 +180,91 @@ pub mod kernels {
         fn sin_cos_reduced_on(input: &[f32], sin: &mut [f32], cos: &mut [f32]) => sin_cos_loop
     }
 
+    /// The scalars of one Adam step, already rounded to f32 (see [`FusedAdam`](crate::nn::FusedAdam)).
+    #[derive(Clone, Copy, Debug, PartialEq)]
+    pub struct AdamScalars {
+        /// `1 − β₁`.
+        pub weight_1: f32,
+        /// `β₂`.
+        pub decay_2: f32,
+        /// `1 − β₂`.
+        pub weight_2: f32,
+        /// `lr / (1 − β₁ᵗ)`.
+        pub step_size: f32,
+        /// `√(1 − β₂ᵗ)`.
+        pub correction_2: f32,
+        /// `ε`.
+        pub epsilon: f32,
+    }
+
+    vectorised! {
+        /// One Adam step over a parameter tensor on `path` (equal lengths):
+        /// `m ← m + (1 − β₁)(g − m)`, `v ← v·β₂ + (1 − β₂)·g·g` (each stored as 0 if
+        /// subnormal), `θ ← θ − step_size·m / (√v / √(1 − β₂ᵗ) + ε)`.
+        fn adam_on(
+            theta: &mut [f32],
+            grad: &[f32],
+            moment_1: &mut [f32],
+            moment_2: &mut [f32],
+            scalars: AdamScalars
+        ) => adam_loop
+    }
+
+    /// [`adam_on`] on the widest path this CPU has.
+    ///
+    /// # Panics
+    /// If the slices' lengths differ.
+    pub fn adam(
+        theta: &mut [f32],
+        grad: &[f32],
+        moment_1: &mut [f32],
+        moment_2: &mut [f32],
+        scalars: AdamScalars,
+    ) {
+        let n = theta.len();
+        assert!(grad.len() == n && moment_1.len() == n && moment_2.len() == n);
+        adam_on(
+            VectorPath::widest(),
+            theta,
+            grad,
+            moment_1,
+            moment_2,
+            scalars,
+        );
+    }
+
+    /// `x`, or 0 if `x` is subnormal (below `f32::MIN_POSITIVE` in magnitude).
+    ///
+    /// A parameter whose gradient stays zero (a dead ReLU unit) has its first moment decay by
+    /// β₁ every step, into the subnormal range after about 800 steps. Intel CPUs compute on
+    /// subnormal floats through a microcode assist, about a hundred times slower: on an Intel
+    /// Xeon the DQN preset spent 68% of its time in the Adam loop. A subnormal first moment
+    /// moves its parameter by less than `lr`·1e-29, and a subnormal second moment changes `√v`
+    /// by less than 1.1e-19 next to ε (1e-8): both are below the last bit of the parameter,
+    /// so flushing them leaves the parameters as they were (tested against the same
+    /// arithmetic without flushing).
+    #[inline(always)]
+    pub fn flush_subnormal(x: f32) -> f32 {
+        if x.abs() < f32::MIN_POSITIVE { 0.0 } else { x }
+    }
+
+    // Plain IEEE operations (Rust contracts nothing into FMAs), so every path rounds alike.
+    #[inline(always)]
+    fn adam_loop(
+        theta: &mut [f32],
+        grad: &[f32],
+        moment_1: &mut [f32],
+        moment_2: &mut [f32],
+        s: AdamScalars,
+    ) {
+        let moments = moment_1.iter_mut().zip(moment_2.iter_mut());
+        for ((p, &g), (m, v)) in theta.iter_mut().zip(grad).zip(moments) {
+            *m = flush_subnormal(*m + s.weight_1 * (g - *m));
+            *v = flush_subnormal(*v * s.decay_2 + s.weight_2 * g * g);
+            *p -= s.step_size * *m / (v.sqrt() / s.correction_2 + s.epsilon);
+        }
+    }
+
     /// `output[i] = exp(input[i])`.
     pub fn exp(input: &[f32], output: &mut [f32]) {
         assert_eq!(input.len(), output.len());
