@@ -24,7 +24,6 @@ use burn::optim::{LearningRate, ModuleOptimizer, Optimizer, RecordState, StateSi
 use burn::tensor::{Device, Tensor, TensorData};
 
 use super::elementwise::kernels::{self, AdamScalars};
-use super::to_vec;
 
 /// Adam (Kingma & Ba 2015) without weight decay or AMSGrad, fused per parameter tensor.
 /// Moments that would be subnormal are stored as zero (see
@@ -107,8 +106,11 @@ impl Optimizer for FusedAdam {
     ) -> (Tensor<D>, Option<Self::State<D>>) {
         let shape = tensor.dims();
         let device = tensor.device();
-        let mut theta = to_vec(tensor);
-        let g = to_vec(grad);
+        // Borrowed in place: converting to `Vec<f32>` would copy the gradient (a matrix
+        // product's output, allocated 16-aligned) and any parameter not allocated as f32.
+        let mut theta = tensor.into_data();
+        let grad = grad.into_data();
+        let g = grad.as_slice::<f32>().expect("float gradients are f32");
         let mut state = match state {
             Some(s) if s.moment_1.len() == g.len() => s,
             _ => FusedAdamState {
@@ -138,13 +140,15 @@ impl Optimizer for FusedAdam {
         };
         // Vectorised for the CPU's widest path; the same bits on every path.
         kernels::adam(
-            &mut theta,
-            &g,
+            theta
+                .as_mut_slice::<f32>()
+                .expect("float parameters are f32"),
+            g,
             &mut state.moment_1,
             &mut state.moment_2,
             scalars,
         );
-        let tensor = Tensor::<D>::from_data(TensorData::new(theta, shape), &device);
+        let tensor = Tensor::<D>::from_data(theta, &device);
         (tensor, Some(state))
     }
 
