@@ -668,26 +668,22 @@ fn adam_kernel_agrees_bit_for_bit_on_every_path() {
     let value = |i: usize, scale: f32| (i as f32 * 0.61).sin() * scale;
     let theta: Vec<f32> = (0..n).map(|i| value(i, 0.3)).collect();
     // Every fifth gradient is zero and its moments tiny, so some decay into the subnormal range.
-    let grad: Vec<f32> = (0..n)
-        .map(|i| if i % 5 == 0 { 0.0 } else { value(i + 1, 2.0) })
-        .collect();
-    let moment_1: Vec<f32> = (0..n)
-        .map(|i| {
-            if i % 5 == 0 {
-                1.2e-38
-            } else {
-                value(i + 2, 0.1)
-            }
-        })
-        .collect();
-    let moment_2: Vec<f32> = (0..n)
-        .map(|i| {
-            if i % 5 == 0 {
-                1.176e-38
-            } else {
-                value(i + 3, 0.1).abs()
-            }
-        })
+    let every_fifth = |special: f32, offset: usize, scale: f32| -> Vec<f32> {
+        (0..n)
+            .map(|i| {
+                if i % 5 == 0 {
+                    special
+                } else {
+                    value(i + offset, scale)
+                }
+            })
+            .collect()
+    };
+    let grad = every_fifth(0.0, 1, 2.0);
+    let moment_1 = every_fifth(1.2e-38, 2, 0.1);
+    let moment_2: Vec<f32> = every_fifth(1.176e-38, 3, 0.1)
+        .iter()
+        .map(|v| v.abs())
         .collect();
     let scalars = AdamScalars {
         weight_1: 0.1,
