@@ -508,6 +508,9 @@ impl<'a> Trainer<'a> {
         let (_, actions) = state.f32(ACTIONS_KEY)?;
         replay_env(env, &loop_state, actions)?;
         let actions = actions.to_vec();
+        // The state holds a copy of the replay buffer (GBs for long windows): free it before
+        // training on.
+        drop(state);
         self.run_from(agent, env, Some((loop_state, actions)))
     }
 

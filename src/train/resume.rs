@@ -13,6 +13,7 @@
 //! state (physics, random stream, time-limit counter) without each env serialising itself; the
 //! replayed observation is checked against the saved one.
 
+use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
@@ -21,11 +22,11 @@ use burn::optim::ModuleOptimizer;
 use burn::store::ModuleRecord;
 use burn::tensor::Bytes;
 use safetensors::SafeTensors;
-use safetensors::tensor::{Dtype, TensorView};
+use safetensors::tensor::{Dtype, View};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::{CheckpointError, atomic_write};
+use crate::checkpoint::{CheckpointError, atomic_write, atomic_write_with};
 use crate::error::{Error, Result};
 
 /// Key prefix of the entries written to `replay.safetensors` rather than
@@ -47,6 +48,58 @@ enum Entry {
     Bytes(Vec<u8>),
     /// An f32 array with its shape.
     F32 { shape: Vec<usize>, data: Vec<f32> },
+}
+
+/// An [`Entry`] as safetensors sees it, borrowing its bytes.
+struct EntryView<'a> {
+    dtype: Dtype,
+    shape: Vec<usize>,
+    data: Cow<'a, [u8]>,
+}
+
+impl<'a> EntryView<'a> {
+    fn of(entry: &'a Entry) -> Self {
+        match entry {
+            Entry::Bytes(b) => Self {
+                dtype: Dtype::U8,
+                shape: vec![b.len()],
+                data: Cow::Borrowed(b),
+            },
+            Entry::F32 { shape, data } => Self {
+                dtype: Dtype::F32,
+                shape: shape.clone(),
+                data: f32_le_bytes(data),
+            },
+        }
+    }
+}
+
+/// The little-endian bytes of `values` (safetensors' byte order): a view on little-endian
+/// machines, a copy elsewhere.
+fn f32_le_bytes(values: &[f32]) -> Cow<'_, [u8]> {
+    if cfg!(target_endian = "little") {
+        Cow::Borrowed(bytemuck::cast_slice(values))
+    } else {
+        Cow::Owned(values.iter().flat_map(|x| x.to_le_bytes()).collect())
+    }
+}
+
+impl View for EntryView<'_> {
+    fn dtype(&self) -> Dtype {
+        self.dtype
+    }
+
+    fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+
+    fn data(&self) -> Cow<'_, [u8]> {
+        Cow::Borrowed(&self.data)
+    }
+
+    fn data_len(&self) -> usize {
+        self.data.len()
+    }
 }
 
 /// Named pieces of a run's training state: byte blobs (Burn's module and optimiser records,
@@ -180,26 +233,16 @@ impl TrainingState {
         }
     }
 
-    /// Serialises the entries whose key satisfies `select` as one safetensors file.
-    fn to_safetensors(&self, select: impl Fn(&str) -> bool) -> Result<Vec<u8>> {
-        let mut raw: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
-        for (key, entry) in self.entries.iter().filter(|(k, _)| select(k)) {
-            match entry {
-                Entry::Bytes(b) => raw.push((key.clone(), Dtype::U8, vec![b.len()], b.clone())),
-                Entry::F32 { shape, data } => {
-                    let bytes = data.iter().flat_map(|x| x.to_le_bytes()).collect();
-                    raw.push((key.clone(), Dtype::F32, shape.clone(), bytes));
-                }
-            }
-        }
-        let views = raw
+    /// Writes the entries whose key satisfies `select` as one safetensors file at `path`
+    /// (atomically), streaming each entry from where it lies: a checkpoint of a replay buffer
+    /// of several GB needs no second copy of it in memory.
+    fn write_safetensors(&self, path: &Path, select: impl Fn(&str) -> bool) -> Result<()> {
+        let views: Vec<(&str, EntryView)> = self
+            .entries
             .iter()
-            .map(|(k, dtype, shape, bytes)| {
-                TensorView::new(*dtype, shape.clone(), bytes)
-                    .map(|v| (k.clone(), v))
-                    .map_err(|e| Error::Resume(format!("could not serialise `{k}`: {e}")))
-            })
-            .collect::<Result<Vec<_>>>()?;
+            .filter(|(k, _)| select(k))
+            .map(|(k, entry)| (k.as_str(), EntryView::of(entry)))
+            .collect();
         let mut metadata: HashMap<String, String> = self
             .values
             .iter()
@@ -207,11 +250,14 @@ impl TrainingState {
             .map(|(k, v)| (k.clone(), v.clone()))
             .collect();
         metadata.insert(FORMAT_KEY.into(), STATE_FORMAT.into());
-        safetensors::serialize(views, Some(metadata))
-            .map_err(|e| Error::Resume(format!("could not serialise the training state: {e}")))
+        atomic_write_with(path, |tmp| {
+            safetensors::serialize_to_file(views, Some(metadata), tmp)
+                .map_err(std::io::Error::other)
+        })?;
+        Ok(())
     }
 
-    /// Adds the entries of a file written by [`to_safetensors`](Self::to_safetensors).
+    /// Adds the entries of a file written by [`write_safetensors`](Self::write_safetensors).
     fn merge_file(&mut self, path: &Path) -> Result<()> {
         let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
             path: path.to_path_buf(),
@@ -283,12 +329,10 @@ pub fn write_checkpoint(run_dir: &Path, step: u64, state: &TrainingState) -> Res
     let name = format!("resume-{step}");
     let dir = run_dir.join(&name);
     std::fs::create_dir_all(&dir).map_err(io_error(&dir))?;
-    let main = state.to_safetensors(|k| !k.starts_with(REPLAY_PREFIX))?;
-    atomic_write(&dir.join(STATE_FILE), &main)?;
+    state.write_safetensors(&dir.join(STATE_FILE), |k| !k.starts_with(REPLAY_PREFIX))?;
     let replay_path = dir.join(REPLAY_FILE);
     if state.includes_replay() {
-        let replay = state.to_safetensors(|k| k.starts_with(REPLAY_PREFIX))?;
-        atomic_write(&replay_path, &replay)?;
+        state.write_safetensors(&replay_path, |k| k.starts_with(REPLAY_PREFIX))?;
     } else if replay_path.exists() {
         std::fs::remove_file(&replay_path).map_err(io_error(&replay_path))?;
     }
