@@ -215,3 +215,157 @@ fn sequence_sampling_is_seeded() {
     let mut b = sequence_buffer(100);
     assert_eq!(a.sample(16, 2), b.sample(16, 2));
 }
+
+/// One transition as the tests below store it: (s, a, r, s', terminated, truncated).
+type Row = (Vec<f32>, f32, f32, Vec<f32>, bool, bool);
+
+/// `n` transitions of RepeatPreviousEasy-v0 seen through an 8-step history window, with
+/// actions cycling through the suits (episodes of 51 steps, so several episode starts).
+fn windowed_rows(n: usize, seed: u64) -> Vec<Row> {
+    use cinder::env::Env;
+    use cinder::env::wrappers::HistoryWindow;
+    let mut env =
+        HistoryWindow::new(cinder::env::make("RepeatPreviousEasy-v0").unwrap(), 8).unwrap();
+    let mut observation = env.reset(Some(seed));
+    let mut rows = Vec::new();
+    for t in 0..n {
+        let action = (t * 7 % 4) as f32;
+        let step = env.step(&Action::Discrete(action as usize)).unwrap();
+        let next = step.observation.clone();
+        rows.push((
+            observation,
+            action,
+            step.reward as f32,
+            next.clone(),
+            step.terminated,
+            step.truncated,
+        ));
+        observation = if step.terminated || step.truncated {
+            env.reset(None)
+        } else {
+            next
+        };
+    }
+    rows
+}
+
+fn push_row(buffer: &mut ReplayBuffer, row: &Row) {
+    buffer.push(Transition {
+        observation: &row.0,
+        action: &[row.1],
+        reward: row.2,
+        next_observation: &row.3,
+        terminated: row.4,
+        truncated: row.5,
+    });
+}
+
+/// A flat buffer and a token-by-token one over the same 8-step windows.
+fn flat_and_windowed(capacity: usize, obs_dim: usize) -> (ReplayBuffer, ReplayBuffer) {
+    let flat = ReplayBuffer::new(capacity, obs_dim, 1, 3);
+    let windowed = ReplayBuffer::new(capacity, obs_dim, 1, 3).with_history_window(Some(8));
+    assert!(!flat.stores_windows() && windowed.stores_windows());
+    (flat, windowed)
+}
+
+fn assert_same_contents(a: &ReplayBuffer, b: &ReplayBuffer) {
+    assert_eq!(a.len(), b.len());
+    for i in 0..a.len() {
+        assert_eq!(a.get(i), b.get(i), "slot {i}");
+    }
+}
+
+#[test]
+fn windowed_replay_reads_back_bit_for_bit_what_a_flat_one_stores() {
+    let rows = windowed_rows(1_000, 4);
+    let obs_dim = rows[0].0.len();
+    // Capacity 300 of 1,000 pushes: the ring overwrites and the token log is released.
+    let (mut flat, mut windowed) = flat_and_windowed(300, obs_dim);
+    for row in &rows {
+        push_row(&mut flat, row);
+        push_row(&mut windowed, row);
+    }
+    assert_same_contents(&flat, &windowed);
+    for _ in 0..5 {
+        assert_eq!(flat.sample(64), windowed.sample(64));
+    }
+    // Flat: 2 windows of 8 tokens a row; windowed: about one token a row (plus the released
+    // prefix, compacted at half the log, and one key frame per episode start).
+    let (f, w) = (flat.observation_values(), windowed.observation_values());
+    assert!(w * 5 < f, "windowed holds {w} values, flat {f}");
+}
+
+#[test]
+fn windowed_replay_keeps_windows_of_interleaved_episodes_exactly() {
+    // Two env streams pushed alternately: no window is the previous next window, so each is
+    // stored whole (a key frame) and must still read back exactly.
+    let (a, b) = (windowed_rows(120, 1), windowed_rows(120, 2));
+    let obs_dim = a[0].0.len();
+    let (mut flat, mut windowed) = flat_and_windowed(100, obs_dim);
+    for (ra, rb) in a.iter().zip(&b) {
+        for row in [ra, rb] {
+            push_row(&mut flat, row);
+            push_row(&mut windowed, row);
+        }
+    }
+    assert_same_contents(&flat, &windowed);
+    assert_eq!(flat.sample(32), windowed.sample(32));
+}
+
+#[test]
+fn windowed_replay_checkpoints_restore_into_either_layout() {
+    use cinder::train::TrainingState;
+    let rows = windowed_rows(700, 5);
+    let obs_dim = rows[0].0.len();
+    let (mut flat, mut windowed) = flat_and_windowed(250, obs_dim);
+    for row in &rows[..400] {
+        push_row(&mut flat, row);
+        push_row(&mut windowed, row);
+    }
+    let saved = |buffer: &ReplayBuffer| {
+        let mut state = TrainingState::new(true);
+        buffer.save_state(&mut state, "replay");
+        state
+    };
+    let (flat_state, windowed_state) = (saved(&flat), saved(&windowed));
+    for state in [&flat_state, &windowed_state] {
+        let (mut into_flat, mut into_windowed) = flat_and_windowed(250, obs_dim);
+        into_flat.load_state(state, "replay").unwrap();
+        into_windowed.load_state(state, "replay").unwrap();
+        assert!(into_windowed.stores_windows());
+        assert_same_contents(&flat, &into_flat);
+        assert_same_contents(&flat, &into_windowed);
+        // Training on: the restored buffers sample and fill as the uninterrupted one.
+        let (mut reference, mut a, mut b) = (flat.clone(), into_flat, into_windowed);
+        for row in &rows[400..] {
+            for buffer in [&mut reference, &mut a, &mut b] {
+                push_row(buffer, row);
+            }
+        }
+        let batch = reference.sample(64);
+        assert_eq!(batch, a.sample(64));
+        assert_eq!(batch, b.sample(64));
+    }
+    // The windowed checkpoint is the smaller one.
+    let values = |state: &TrainingState, field: &str| {
+        state
+            .f32(&format!("replay/replay.{field}"))
+            .map(|(_, v)| v.len())
+            .unwrap_or(0)
+    };
+    assert!(values(&windowed_state, "window_tokens") * 5 < values(&flat_state, "observations") * 2);
+
+    // A damaged reference list is an error, not a panic.
+    let mut damaged = windowed_state.clone();
+    let key = "replay/replay.observation_refs";
+    let bytes = damaged.stored_bytes(key).unwrap().to_vec();
+    damaged.put_bytes(key, bytes[..bytes.len() - 5].to_vec());
+    let (_, mut into) = flat_and_windowed(250, obs_dim);
+    let error = into.load_state(&damaged, "replay").unwrap_err().to_string();
+    assert!(error.contains("observation_refs"), "{error}");
+    let mut pointing_outside = windowed_state.clone();
+    let mut bytes = pointing_outside.stored_bytes(key).unwrap().to_vec();
+    bytes[..8].copy_from_slice(&u64::MAX.to_le_bytes());
+    pointing_outside.put_bytes(key, bytes);
+    assert!(into.load_state(&pointing_outside, "replay").is_err());
+}

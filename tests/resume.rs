@@ -220,6 +220,34 @@ fn dqn_resumes_bit_identically() {
 }
 
 #[test]
+fn dqn_with_a_gru_over_windows_stored_token_by_token_resumes_bit_identically() {
+    check_resume_is_exact(
+        &Case {
+            algo: "dqn",
+            env: "RepeatPreviousEasy-v0",
+            window: Some(5),
+            agent: "learning_starts = 100\ntrain_freq = 4\ngradient_steps = 2\nbatch_size = 16\n\
+                    net_arch = [16]\nrecurrent = { window_len = 5, hidden = 8 }",
+        },
+        600,
+    );
+}
+
+#[test]
+fn td3_on_a_frame_stack_resumes_bit_identically() {
+    check_resume_is_exact(
+        &Case {
+            algo: "td3",
+            env: "PendulumNoVel-v1",
+            window: Some(3),
+            agent: "learning_starts = 100\nbatch_size = 16\nactor_arch = [16]\n\
+                    critic_arch = [16]\naction_noise = { kind = \"gaussian\", sigma = 0.1 }",
+        },
+        600,
+    );
+}
+
+#[test]
 fn td3_resumes_bit_identically() {
     check_resume_is_exact(
         &Case {

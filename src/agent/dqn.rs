@@ -384,7 +384,8 @@ impl Dqn {
             encoder.dim(),
             1,
             config.seed.wrapping_add(1),
-        );
+        )
+        .with_history_window(info.env.history_window);
         let schedule = LinearSchedule::new(
             config.exploration_initial_eps,
             config.exploration_final_eps,

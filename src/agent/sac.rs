@@ -323,7 +323,8 @@ impl Sac {
                 obs_dim,
                 act_dim,
                 config.seed.wrapping_add(1),
-            ),
+            )
+            .with_history_window(info.env.history_window),
             rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
             target_entropy: config.target_entropy_for(act_dim),
             exploration: Exploration::new(scaler, &NoiseConfig::None, act_dim, config.seed),

@@ -5,10 +5,12 @@
 mod episode;
 mod replay;
 mod sequence;
+mod window_store;
 
 pub use episode::{Episode, EpisodeBuffer, EpisodeStep, discounted_return, gae, reward_to_go};
-pub use replay::{ReplayBatch, ReplayBuffer, Transition};
+pub use replay::{ReplayBatch, ReplayBuffer, StoredTransition, Transition};
 pub use sequence::{SequenceBatch, SequenceBuffer};
+pub use window_store::{WindowRef, WindowStore};
 
 use burn::tensor::{Device, Int, Tensor, TensorData};
 

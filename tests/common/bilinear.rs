@@ -200,7 +200,7 @@ fn direct_bonus<O: BilinearObjective>(
             let t = replay.get(k);
             // The replay keeps actions scaled to [-1, 1]; Pendulum's bound is 2.
             let env_action: Vec<f32> = t.action.iter().map(|a| 2.0 * a).collect();
-            phi(t.observation, &env_action)
+            phi(&t.observation, &env_action)
         })
         .collect();
     super::closed_form_bonus(&rows, &phi(obs, act), alpha, lambda)
@@ -245,7 +245,7 @@ pub fn ucb_bonus_is_the_closed_form<O: BilinearObjective>(device: &Device) {
         let seen = replay.get(0);
         let seen_action: Vec<f32> = seen.action.iter().map(|a| 2.0 * a).collect();
         let near = agent
-            .exploration_bonus(seen.observation, &seen_action)
+            .exploration_bonus(&seen.observation, &seen_action)
             .unwrap()
             .unwrap();
         assert!(near < far, "seen {near} vs far {far}");

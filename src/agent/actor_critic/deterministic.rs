@@ -186,7 +186,8 @@ impl ActorCritic {
             obs_dim,
             act_dim,
             config.seed.wrapping_add(1),
-        );
+        )
+        .with_history_window(info.env.history_window);
         let exploration = Exploration::new(
             scaler,
             &config.action_noise,

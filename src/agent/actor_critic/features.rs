@@ -401,7 +401,8 @@ impl<C: FeatureCritics> FeatureTd3<C> {
             optimism: ReplayBonus::new(ucb, feature_dim)?,
             exploration: Exploration::new(scaler, noise, act_dim, seed.wrapping_add(2)),
             heads: ActorAndCritics::new(actor, critics, 1e-8),
-            replay: ReplayBuffer::new(buffer_size, obs_dim, act_dim, seed.wrapping_add(1)),
+            replay: ReplayBuffer::new(buffer_size, obs_dim, act_dim, seed.wrapping_add(1))
+                .with_history_window(info.env.history_window),
             rng: Xoshiro256PlusPlus::seed_from_u64(seed.wrapping_add(3)),
             obs_dim,
             act_dim,
