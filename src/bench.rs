@@ -253,6 +253,125 @@ pub fn process_cpu_seconds() -> Option<f64> {
     Some(total_ns as f64 * 1e-9)
 }
 
+/// What a replay of history windows costs kept flat and token by token
+/// ([`ReplayBuffer::with_history_window`](crate::buffer::ReplayBuffer::with_history_window)).
+#[derive(Clone, Debug, Serialize)]
+pub struct ReplayBenchResult {
+    /// Env id.
+    pub env: String,
+    /// History window length L.
+    pub window_len: usize,
+    /// Transitions stored (random actions).
+    pub transitions: usize,
+    /// Observation storage of the flat buffer, MB (both windows of every row).
+    pub flat_mb: f64,
+    /// Observation storage of the windowed buffer, MB (its token log).
+    pub windowed_mb: f64,
+    /// Microseconds per push, flat.
+    pub flat_push_us: f64,
+    /// Microseconds per push, windowed.
+    pub windowed_push_us: f64,
+    /// Microseconds per sampled batch (`batch` rows), flat.
+    pub flat_sample_us: f64,
+    /// Microseconds per sampled batch, windowed.
+    pub windowed_sample_us: f64,
+    /// Rows per batch.
+    pub batch: usize,
+    /// Whether every sampled batch of the two was the same, bit for bit.
+    pub identical: bool,
+}
+
+/// Fills a flat and a windowed replay buffer with `transitions` random-action transitions of
+/// `env_id` seen through a `window_len`-step [`HistoryWindow`](crate::env::wrappers::HistoryWindow),
+/// then samples `samples` batches of `batch` from each (same seed): storage, time per push and
+/// per batch, and whether the batches agree.
+pub fn bench_replay(
+    env_id: &str,
+    window_len: usize,
+    transitions: usize,
+    batch: usize,
+    samples: usize,
+) -> Result<ReplayBenchResult> {
+    use crate::buffer::{ReplayBuffer, Transition};
+    use crate::env::wrappers::HistoryWindow;
+    use crate::env::{Action, Env};
+    let mut env = HistoryWindow::new(make(env_id)?, window_len)?;
+    let space = env.action_space().clone();
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
+    let mut observation = env.reset(Some(0));
+    let obs_dim = observation.len();
+    let act_dim = match &space {
+        crate::env::Space::Discrete(_) => 1,
+        other => other.flat_dim(),
+    };
+    let mut rows = Vec::with_capacity(transitions);
+    for _ in 0..transitions {
+        let action = space.sample(&mut rng);
+        let step = env.step(&action)?;
+        let flat_action = match &action {
+            Action::Discrete(i) => vec![*i as f32],
+            Action::Continuous(v) => v.clone(),
+        };
+        let next = step.observation.clone();
+        rows.push((
+            observation,
+            flat_action,
+            step.reward as f32,
+            next.clone(),
+            step,
+        ));
+        observation = if rows.last().is_some_and(|r| r.4.done()) {
+            env.reset(None)
+        } else {
+            next
+        };
+    }
+    let fill = |buffer: &mut ReplayBuffer| {
+        let start = Instant::now();
+        for (obs, action, reward, next, step) in &rows {
+            buffer.push(Transition {
+                observation: obs,
+                action,
+                reward: *reward,
+                next_observation: next,
+                terminated: step.terminated,
+                truncated: step.truncated,
+            });
+        }
+        start.elapsed().as_secs_f64() * 1e6 / transitions as f64
+    };
+    let mut flat = ReplayBuffer::new(transitions, obs_dim, act_dim, 1);
+    let mut windowed =
+        ReplayBuffer::new(transitions, obs_dim, act_dim, 1).with_history_window(Some(window_len));
+    let (flat_push_us, windowed_push_us) = (fill(&mut flat), fill(&mut windowed));
+    drop(rows);
+    let mut identical = true;
+    let (mut flat_s, mut windowed_s) = (0.0, 0.0);
+    for _ in 0..samples {
+        let start = Instant::now();
+        let a = std::hint::black_box(flat.sample(batch));
+        flat_s += start.elapsed().as_secs_f64();
+        let start = Instant::now();
+        let b = std::hint::black_box(windowed.sample(batch));
+        windowed_s += start.elapsed().as_secs_f64();
+        identical &= a == b;
+    }
+    let mb = |values: usize| values as f64 * 4.0 / 1e6;
+    Ok(ReplayBenchResult {
+        env: env_id.to_string(),
+        window_len,
+        transitions,
+        flat_mb: mb(flat.observation_values()),
+        windowed_mb: mb(windowed.observation_values()),
+        flat_push_us,
+        windowed_push_us,
+        flat_sample_us: flat_s * 1e6 / samples as f64,
+        windowed_sample_us: windowed_s * 1e6 / samples as f64,
+        batch,
+        identical,
+    })
+}
+
 /// Wall and CPU seconds of `work`.
 fn timed(work: impl FnOnce() -> Result<()>) -> Result<(f64, Option<f64>)> {
     let (start, cpu_start) = (Instant::now(), process_cpu_seconds());
@@ -630,6 +749,26 @@ mod tests {
         // Longer windows cost more than linearly in L (the attention pairs).
         let per_token = |l: usize| window_encoder_flops(b, l, tok, d, f, 2) / l as f64;
         assert!(per_token(64) > per_token(8));
+    }
+
+    #[test]
+    fn the_replay_bench_compares_equal_batches_and_reports_the_smaller_store() {
+        let r = bench_replay("RepeatPreviousEasy-v0", 5, 400, 16, 10).unwrap();
+        assert!(r.identical);
+        assert_eq!((r.window_len, r.transitions, r.batch), (5, 400, 16));
+        // Flat: 2 windows of 5 tokens of 9 values a row.
+        assert!(
+            (r.flat_mb - 400.0 * 2.0 * 45.0 * 4.0 / 1e6).abs() < 1e-9,
+            "{}",
+            r.flat_mb
+        );
+        assert!(
+            r.windowed_mb * 4.0 < r.flat_mb,
+            "{} vs {}",
+            r.windowed_mb,
+            r.flat_mb
+        );
+        assert!(bench_replay("NoSuchEnv-v0", 5, 10, 4, 1).is_err());
     }
 
     #[test]

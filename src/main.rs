@@ -242,6 +242,16 @@ enum BenchCommand {
         #[arg(long)]
         only: Option<String>,
     },
+    /// Replay storage of history windows, flat against token by token: MB, µs per push and
+    /// per sampled batch, on the memory tasks' windows and a frame stack.
+    Replay {
+        /// Transitions stored per case.
+        #[arg(long, default_value_t = 100_000)]
+        transitions: usize,
+        /// Rows per sampled batch.
+        #[arg(long, default_value_t = 128)]
+        batch: usize,
+    },
     /// How cost grows: ms per gradient step of DQN and TD3 against batch size and hidden
     /// width (64…1024) and of μLV-Rep against window length (4…128), each beside its GEMM
     /// floor (the step's matrix-product FLOPs at the peak rate measured in the same run).
@@ -757,6 +767,19 @@ fn run(command: Command) -> Result<ExitCode, Error> {
                 }
                 if let Some(dir) = plot_dir {
                     plot_scaling(&points, &dir)?;
+                }
+                Ok(ExitCode::SUCCESS)
+            }
+            BenchCommand::Replay { transitions, batch } => {
+                for (env, window_len) in [
+                    ("CountRecallEasy-v0", 52),
+                    ("RepeatPreviousHard-v0", 65),
+                    ("TMazePassive-v0", 51),
+                    ("PendulumNoVel-v1", 4),
+                ] {
+                    let result =
+                        cinder::bench::bench_replay(env, window_len, transitions, batch, 2_000)?;
+                    println!("{}", serde_json::to_string(&result).expect("serialisable"));
                 }
                 Ok(ExitCode::SUCCESS)
             }
