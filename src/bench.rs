@@ -753,7 +753,7 @@ mod tests {
 
     #[test]
     fn the_replay_bench_compares_equal_batches_and_reports_the_smaller_store() {
-        let r = bench_replay("RepeatPreviousEasy-v0", 5, 400, 16, 10).unwrap();
+        let r = bench_replay("RepeatPreviousEasy-v0", 5, 400, 16, 10).expect("a registered env");
         assert!(r.identical);
         assert_eq!((r.window_len, r.transitions, r.batch), (5, 400, 16));
         // Flat: 2 windows of 5 tokens of 9 values a row.
