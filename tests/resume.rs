@@ -150,6 +150,22 @@ fn check_resume_is_exact(case: &Case, steps: u64) {
         .unwrap();
     let reference = learning_metrics(&whole);
     let reference_weights = tensors(&whole.join("model.safetensors"));
+    #[cfg(unix)]
+    {
+        // The streamed checkpoint files get the permissions of every other file of the run.
+        use std::os::unix::fs::PermissionsExt;
+        let mode = |path: &Path| std::fs::metadata(path).unwrap().permissions().mode();
+        let latest = cinder::train::resume::latest_checkpoint(&whole)
+            .unwrap()
+            .unwrap();
+        for file in ["state.safetensors", "replay.safetensors"] {
+            assert_eq!(
+                mode(&whole.join(&latest.dir).join(file)),
+                mode(&whole.join("model.safetensors")),
+                "{file}"
+            );
+        }
+    }
 
     let flag = Arc::new(AtomicBool::new(false));
     for (label, when) in [

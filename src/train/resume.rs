@@ -251,8 +251,13 @@ impl TrainingState {
             .collect();
         metadata.insert(FORMAT_KEY.into(), STATE_FORMAT.into());
         atomic_write_with(path, |tmp| {
+            // safetensors writes through a private temporary file (mode 0600) that it renames
+            // onto `tmp`: give the result the permissions a plainly created file gets, as every
+            // other file of the run has.
+            let permissions = std::fs::File::create(tmp)?.metadata()?.permissions();
             safetensors::serialize_to_file(views, Some(metadata), tmp)
-                .map_err(std::io::Error::other)
+                .map_err(std::io::Error::other)?;
+            std::fs::set_permissions(tmp, permissions)
         })?;
         Ok(())
     }
