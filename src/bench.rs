@@ -261,8 +261,11 @@ pub struct ReplayBenchResult {
     pub env: String,
     /// History window length L.
     pub window_len: usize,
-    /// Transitions stored (random actions).
+    /// Transitions pushed (random actions).
     pub transitions: usize,
+    /// Transitions held: half of those pushed, so the ring overwrites and the windowed
+    /// buffer releases old tokens.
+    pub capacity: usize,
     /// Observation storage of the flat buffer, MB (both windows of every row).
     pub flat_mb: f64,
     /// Observation storage of the windowed buffer, MB (its token log).
@@ -281,10 +284,25 @@ pub struct ReplayBenchResult {
     pub identical: bool,
 }
 
-/// Fills a flat and a windowed replay buffer with `transitions` random-action transitions of
-/// `env_id` seen through a `window_len`-step [`HistoryWindow`](crate::env::wrappers::HistoryWindow),
-/// then samples `samples` batches of `batch` from each (same seed): storage, time per push and
-/// per batch, and whether the batches agree.
+/// Whether two batches hold the same values bit for bit (NaN payloads and signed zeros
+/// included).
+fn same_bits(a: &crate::buffer::ReplayBatch, b: &crate::buffer::ReplayBatch) -> bool {
+    let same = |x: &[f32], y: &[f32]| {
+        x.len() == y.len() && x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits())
+    };
+    a.size == b.size
+        && same(&a.observations, &b.observations)
+        && same(&a.actions, &b.actions)
+        && same(&a.rewards, &b.rewards)
+        && same(&a.next_observations, &b.next_observations)
+        && same(&a.terminated, &b.terminated)
+}
+
+/// Pushes `transitions` random-action transitions of `env_id` seen through a
+/// `window_len`-step [`HistoryWindow`](crate::env::wrappers::HistoryWindow) into a flat and a
+/// windowed replay buffer of half that capacity, then samples `samples` batches of `batch`
+/// from each (same seed): storage, time per push and per batch, and whether the batches
+/// agree. At least two transitions, a batch of one and one sample are needed.
 pub fn bench_replay(
     env_id: &str,
     window_len: usize,
@@ -295,6 +313,17 @@ pub fn bench_replay(
     use crate::buffer::{ReplayBuffer, Transition};
     use crate::env::wrappers::HistoryWindow;
     use crate::env::{Action, Env};
+    if transitions < 2 || batch == 0 || samples == 0 {
+        return Err(crate::config::ConfigError::Invalid {
+            field: "transitions, batch".into(),
+            message: format!(
+                "the replay bench needs at least 2 transitions, a batch and a sample \
+                 (got {transitions}, {batch}, {samples})"
+            ),
+        }
+        .into());
+    }
+    let capacity = transitions / 2;
     let mut env = HistoryWindow::new(make(env_id)?, window_len)?;
     let space = env.action_space().clone();
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
@@ -340,9 +369,9 @@ pub fn bench_replay(
         }
         start.elapsed().as_secs_f64() * 1e6 / transitions as f64
     };
-    let mut flat = ReplayBuffer::new(transitions, obs_dim, act_dim, 1);
+    let mut flat = ReplayBuffer::new(capacity, obs_dim, act_dim, 1);
     let mut windowed =
-        ReplayBuffer::new(transitions, obs_dim, act_dim, 1).with_history_window(Some(window_len));
+        ReplayBuffer::new(capacity, obs_dim, act_dim, 1).with_history_window(Some(window_len));
     let (flat_push_us, windowed_push_us) = (fill(&mut flat), fill(&mut windowed));
     drop(rows);
     let mut identical = true;
@@ -354,13 +383,14 @@ pub fn bench_replay(
         let start = Instant::now();
         let b = std::hint::black_box(windowed.sample(batch));
         windowed_s += start.elapsed().as_secs_f64();
-        identical &= a == b;
+        identical &= same_bits(&a, &b);
     }
     let mb = |values: usize| values as f64 * 4.0 / 1e6;
     Ok(ReplayBenchResult {
         env: env_id.to_string(),
         window_len,
         transitions,
+        capacity,
         flat_mb: mb(flat.observation_values()),
         windowed_mb: mb(windowed.observation_values()),
         flat_push_us,
@@ -755,10 +785,13 @@ mod tests {
     fn the_replay_bench_compares_equal_batches_and_reports_the_smaller_store() {
         let r = bench_replay("RepeatPreviousEasy-v0", 5, 400, 16, 10).expect("a registered env");
         assert!(r.identical);
-        assert_eq!((r.window_len, r.transitions, r.batch), (5, 400, 16));
-        // Flat: 2 windows of 5 tokens of 9 values a row.
+        assert_eq!(
+            (r.window_len, r.transitions, r.capacity, r.batch),
+            (5, 400, 200, 16)
+        );
+        // Flat: 2 windows of 5 tokens of 9 values a row, 200 rows held.
         assert!(
-            (r.flat_mb - 400.0 * 2.0 * 45.0 * 4.0 / 1e6).abs() < 1e-9,
+            (r.flat_mb - 200.0 * 2.0 * 45.0 * 4.0 / 1e6).abs() < 1e-9,
             "{}",
             r.flat_mb
         );
@@ -769,6 +802,8 @@ mod tests {
             r.flat_mb
         );
         assert!(bench_replay("NoSuchEnv-v0", 5, 10, 4, 1).is_err());
+        assert!(bench_replay("RepeatPreviousEasy-v0", 5, 0, 4, 1).is_err());
+        assert!(bench_replay("RepeatPreviousEasy-v0", 5, 10, 0, 1).is_err());
     }
 
     #[test]

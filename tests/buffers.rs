@@ -369,3 +369,123 @@ fn windowed_replay_checkpoints_restore_into_either_layout() {
     pointing_outside.put_bytes(key, bytes);
     assert!(into.load_state(&pointing_outside, "replay").is_err());
 }
+
+/// A windowed buffer of capacity 2 over windows of 2 one-value tokens, after two pushes, and
+/// its saved state.
+fn tiny_windowed_state() -> (ReplayBuffer, cinder::train::TrainingState) {
+    let mut buffer = ReplayBuffer::new(2, 2, 1, 0).with_history_window(Some(2));
+    for (obs, next) in [([1.0, 2.0], [2.0, 3.0]), ([2.0, 3.0], [3.0, 4.0])] {
+        push_row(
+            &mut buffer,
+            &(obs.to_vec(), 0.0, 0.0, next.to_vec(), false, false),
+        );
+    }
+    let mut state = cinder::train::TrainingState::new(true);
+    buffer.save_state(&mut state, "replay");
+    (buffer, state)
+}
+
+fn refs(pairs: &[(u64, u32)]) -> Vec<u8> {
+    pairs
+        .iter()
+        .flat_map(|(end, valid)| end.to_le_bytes().into_iter().chain(valid.to_le_bytes()))
+        .collect()
+}
+
+#[test]
+fn a_windowed_checkpoint_out_of_push_order_is_rebuilt_not_trusted() {
+    // References that read fine but break push order: row 1's window starts before row 0's
+    // next window. Adopted as saved, the next overwrite released tokens still in use.
+    let (_, mut state) = tiny_windowed_state();
+    state.put_f32(
+        "replay/replay.window_tokens",
+        vec![4, 1],
+        vec![1.0, 2.0, 3.0, 4.0],
+    );
+    state.put_value("replay/replay.window", &(2usize, 0u64, Some((4u64, 2u32))));
+    state.put_value("replay/replay.cursor", &(2usize, 0usize, 2usize));
+    state.put_bytes("replay/replay.observation_refs", refs(&[(2, 2), (4, 2)]));
+    state.put_bytes(
+        "replay/replay.next_observation_refs",
+        refs(&[(4, 2), (2, 2)]),
+    );
+    let mut buffer = ReplayBuffer::new(2, 2, 1, 0).with_history_window(Some(2));
+    buffer.load_state(&state, "replay").unwrap();
+    assert_eq!(buffer.get(0).observation, vec![1.0, 2.0]);
+    assert_eq!(buffer.get(1).next_observation, vec![1.0, 2.0]);
+    for step in 0..4 {
+        let obs = vec![3.0 + step as f32, 4.0 + step as f32];
+        let next = vec![4.0 + step as f32, 5.0 + step as f32];
+        push_row(
+            &mut buffer,
+            &(obs.clone(), 0.0, 0.0, next.clone(), false, false),
+        );
+        let newest = step % 2;
+        assert_eq!(buffer.get(newest).observation, obs);
+        assert_eq!(buffer.get(newest).next_observation, next);
+        let _ = buffer.get(1 - newest);
+    }
+}
+
+#[test]
+fn a_windowed_checkpoint_with_token_numbers_near_the_end_of_u64_is_refused() {
+    let (_, mut state) = tiny_windowed_state();
+    state.put_value(
+        "replay/replay.window",
+        &(2usize, u64::MAX - 1, None::<(u64, u32)>),
+    );
+    let mut buffer = ReplayBuffer::new(2, 2, 1, 0).with_history_window(Some(2));
+    let error = buffer.load_state(&state, "replay").unwrap_err().to_string();
+    assert!(error.contains("token log"), "{error}");
+}
+
+#[test]
+fn a_checkpoint_of_another_window_length_is_stored_in_the_buffers_own() {
+    // Saved with windows of 4 two-value tokens; loaded by a buffer of 2 four-value tokens,
+    // which must then append one 4-value token per shifted push, not whole windows.
+    let window = |t: usize| -> Vec<f32> { (0..8).map(|i| (t * 4 + i) as f32 + 1.0).collect() };
+    let row = |t: usize| (window(t), 0.0, 0.0, window(t + 1), false, false);
+    let mut saved = ReplayBuffer::new(100, 8, 1, 0).with_history_window(Some(4));
+    for t in 0..10 {
+        push_row(&mut saved, &row(t));
+    }
+    let mut state = cinder::train::TrainingState::new(true);
+    saved.save_state(&mut state, "replay");
+    let mut buffer = ReplayBuffer::new(100, 8, 1, 0).with_history_window(Some(2));
+    buffer.load_state(&state, "replay").unwrap();
+    assert_same_contents(&saved, &buffer);
+    let before = buffer.observation_values();
+    for t in 10..30 {
+        push_row(&mut buffer, &row(t));
+    }
+    assert_eq!(buffer.observation_values() - before, 20 * 4);
+}
+
+#[test]
+fn a_window_longer_than_the_observation_keeps_flat_rows() {
+    assert!(
+        !ReplayBuffer::new(10, 0, 1, 0)
+            .with_history_window(Some(4))
+            .stores_windows()
+    );
+    assert!(
+        !ReplayBuffer::new(10, 2, 1, 0)
+            .with_history_window(Some(4))
+            .stores_windows()
+    );
+    assert!(
+        !ReplayBuffer::new(10, 6, 1, 0)
+            .with_history_window(Some(4))
+            .stores_windows()
+    );
+    assert!(
+        !ReplayBuffer::new(10, 8, 1, 0)
+            .with_history_window(Some(1))
+            .stores_windows()
+    );
+    assert!(
+        ReplayBuffer::new(10, 8, 1, 0)
+            .with_history_window(Some(4))
+            .stores_windows()
+    );
+}

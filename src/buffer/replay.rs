@@ -160,7 +160,8 @@ impl ReplayBuffer {
     /// [`HistoryWindow`]: crate::env::wrappers::HistoryWindow
     /// [`EnvSpec::history_window`]: crate::env::EnvSpec::history_window
     pub fn with_history_window(mut self, window_len: Option<usize>) -> Self {
-        if let Some(len) = window_len.filter(|&l| l > 1 && self.obs_dim.is_multiple_of(l)) {
+        let whole_tokens = |l: usize| l > 1 && self.obs_dim >= l && self.obs_dim.is_multiple_of(l);
+        if let Some(len) = window_len.filter(|&l| whole_tokens(l)) {
             self.observations = Observations::Windows {
                 store: WindowStore::new(len, self.obs_dim / len),
                 observations: Vec::new(),
@@ -409,8 +410,9 @@ impl ReplayBuffer {
 
     /// Restores what [`save_state`](Self::save_state) wrote into a buffer of the same
     /// dimensions, whichever way either keeps its observations (a flat checkpoint read into a
-    /// windowed buffer is stored token by token, and the other way round). Without saved
-    /// contents the buffer starts empty (with the saved sampling stream).
+    /// windowed buffer is stored token by token, and the other way round; a saved token log is
+    /// checked and re-pushed, not trusted). Without saved contents the buffer starts empty
+    /// (with the saved sampling stream).
     pub fn load_state(&mut self, state: &TrainingState, name: &str) -> Result<()> {
         self.rng = state.value(&format!("{name}.rng"))?;
         let key = |field: &str| format!("{REPLAY_PREFIX}{name}.{field}");
@@ -480,9 +482,11 @@ impl ReplayBuffer {
                 next_observations: rows("next_observations", o)?.to_vec(),
             }
         };
+        // A saved token log is only read, never adopted: re-pushing its rows (oldest first)
+        // rebuilds a log in this buffer's window length whose rows' first tokens never
+        // decrease, which releasing old tokens relies on and a file cannot be trusted to keep.
         self.observations = match (saved, window_len) {
-            (saved @ Observations::Windows { .. }, Some(_))
-            | (saved @ Observations::Flat { .. }, None) => saved,
+            (saved @ Observations::Flat { .. }, None) => saved,
             (saved, _) => convert(&saved, window_len, len, next, o),
         };
         self.actions = rows("actions", a)?.to_vec();

@@ -178,7 +178,8 @@ impl WindowStore {
     }
 
     /// A store rebuilt from [`logged`](Self::logged), [`base`](Self::base) and
-    /// [`last_next`](Self::last_next); `None` if `tokens` is not whole tokens or `last_next`
+    /// [`last_next`](Self::last_next) to read windows from; `None` if `tokens` is not whole
+    /// tokens, the token numbers would not fit in `u64` with room to spare, or `last_next`
     /// points outside them.
     pub fn from_parts(
         len: usize,
@@ -196,7 +197,12 @@ impl WindowStore {
             last_next,
         };
         let whole = len > 0 && token_dim > 0 && tokens.len().is_multiple_of(token_dim);
-        (whole && last_next.is_none_or(|r| store.covers(r))).then_some(store)
+        // An honest run appends at most 2L tokens a push: 2^62 is out of reach.
+        let numbered = whole
+            && base
+                .checked_add((tokens.len() / token_dim) as u64)
+                .is_some_and(|head| head <= 1 << 62);
+        (numbered && last_next.is_none_or(|r| store.covers(r))).then_some(store)
     }
 
     /// Whether `r` lies inside the log.
