@@ -463,29 +463,19 @@ fn a_checkpoint_of_another_window_length_is_stored_in_the_buffers_own() {
 
 #[test]
 fn a_window_longer_than_the_observation_keeps_flat_rows() {
-    assert!(
-        !ReplayBuffer::new(10, 0, 1, 0)
-            .with_history_window(Some(4))
-            .stores_windows()
-    );
-    assert!(
-        !ReplayBuffer::new(10, 2, 1, 0)
-            .with_history_window(Some(4))
-            .stores_windows()
-    );
-    assert!(
-        !ReplayBuffer::new(10, 6, 1, 0)
-            .with_history_window(Some(4))
-            .stores_windows()
-    );
-    assert!(
-        !ReplayBuffer::new(10, 8, 1, 0)
-            .with_history_window(Some(1))
-            .stores_windows()
-    );
-    assert!(
-        ReplayBuffer::new(10, 8, 1, 0)
-            .with_history_window(Some(4))
-            .stores_windows()
-    );
+    // (observation length, window length, stored token by token)
+    for (obs_dim, window, windowed) in [
+        (0, 4, false),
+        (2, 4, false),
+        (6, 4, false),
+        (8, 1, false),
+        (8, 4, true),
+    ] {
+        let buffer = ReplayBuffer::new(10, obs_dim, 1, 0).with_history_window(Some(window));
+        assert_eq!(
+            buffer.stores_windows(),
+            windowed,
+            "{obs_dim} values, L = {window}"
+        );
+    }
 }
