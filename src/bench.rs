@@ -287,9 +287,7 @@ pub struct ReplayBenchResult {
 /// Whether two batches hold the same values bit for bit (NaN payloads and signed zeros
 /// included).
 fn same_bits(a: &crate::buffer::ReplayBatch, b: &crate::buffer::ReplayBatch) -> bool {
-    let same = |x: &[f32], y: &[f32]| {
-        x.len() == y.len() && x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits())
-    };
+    let same = crate::buffer::bits_equal;
     a.size == b.size
         && same(&a.observations, &b.observations)
         && same(&a.actions, &b.actions)
@@ -311,8 +309,8 @@ pub fn bench_replay(
     samples: usize,
 ) -> Result<ReplayBenchResult> {
     use crate::buffer::{ReplayBuffer, Transition};
+    use crate::env::Env;
     use crate::env::wrappers::HistoryWindow;
-    use crate::env::{Action, Env};
     if transitions < 2 || batch == 0 || samples == 0 {
         return Err(crate::config::ConfigError::Invalid {
             field: "transitions, batch".into(),
@@ -329,40 +327,27 @@ pub fn bench_replay(
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(0);
     let mut observation = env.reset(Some(0));
     let obs_dim = observation.len();
-    let act_dim = match &space {
-        crate::env::Space::Discrete(_) => 1,
-        other => other.flat_dim(),
-    };
+    let act_dim = space.flat_dim();
     let mut rows = Vec::with_capacity(transitions);
     for _ in 0..transitions {
         let action = space.sample(&mut rng);
         let step = env.step(&action)?;
-        let flat_action = match &action {
-            Action::Discrete(i) => vec![*i as f32],
-            Action::Continuous(v) => v.clone(),
-        };
-        let next = step.observation.clone();
-        rows.push((
-            observation,
-            flat_action,
-            step.reward as f32,
-            next.clone(),
-            step,
-        ));
-        observation = if rows.last().is_some_and(|r| r.4.done()) {
+        let next = if step.done() {
             env.reset(None)
         } else {
-            next
+            step.observation.clone()
         };
+        rows.push((observation, action.to_vec(), step.reward as f32, step));
+        observation = next;
     }
     let fill = |buffer: &mut ReplayBuffer| {
         let start = Instant::now();
-        for (obs, action, reward, next, step) in &rows {
+        for (obs, action, reward, step) in &rows {
             buffer.push(Transition {
                 observation: obs,
                 action,
                 reward: *reward,
-                next_observation: next,
+                next_observation: &step.observation,
                 terminated: step.terminated,
                 truncated: step.truncated,
             });

@@ -10,7 +10,7 @@ mod window_store;
 pub use episode::{Episode, EpisodeBuffer, EpisodeStep, discounted_return, gae, reward_to_go};
 pub use replay::{ReplayBatch, ReplayBuffer, StoredTransition, Transition};
 pub use sequence::{SequenceBatch, SequenceBuffer};
-pub use window_store::{WindowRef, WindowStore};
+pub use window_store::{WindowRef, WindowStore, bits_equal};
 
 use burn::tensor::{Device, Int, Tensor, TensorData};
 

@@ -243,6 +243,8 @@ fn leading_zero_tokens(window: &[f32], token_dim: usize) -> usize {
         .count()
 }
 
-fn bits_equal(a: &[f32], b: &[f32]) -> bool {
+/// Whether two slices hold the same values bit for bit (NaN payloads and signed zeros
+/// included).
+pub fn bits_equal(a: &[f32], b: &[f32]) -> bool {
     a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
 }

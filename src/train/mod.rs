@@ -280,12 +280,7 @@ fn replay_env(env: &mut dyn Env, state: &LoopState, actions: &[f32]) -> Result<V
             outcome.observation
         };
     }
-    let same = obs.len() == state.observation.len()
-        && obs
-            .iter()
-            .zip(&state.observation)
-            .all(|(a, b)| a.to_bits() == b.to_bits());
-    if !same {
+    if !crate::buffer::bits_equal(&obs, &state.observation) {
         return Err(Error::Resume(format!(
             "replaying {} logged actions did not bring {} back to the saved observation: the \
              env is not deterministic given its seed and actions",
