@@ -6,10 +6,10 @@
 use cinder::agent::tabular::{
     BellmanTransition, bellman_fixed_point, bellman_sweep, value_iteration, zero_table,
 };
-use cinder::agent::{Agent, QLearning, QLearningConfig};
+use cinder::agent::{QLearning, QLearningConfig};
 use cinder::config::Backend;
 use cinder::env::{make, make_tabular};
-use cinder::train::evaluate;
+use cinder::train::{Learn, evaluate};
 
 fn main() -> cinder::Result<()> {
     // The lecture's two trajectories on the grid  a b c / d e  (0 = right, 1 = down).

@@ -194,6 +194,68 @@ pub struct UpdateBenchResult {
     pub cpu_ms_per_step: Option<f64>,
 }
 
+/// The cases `cinder bench updates` times: `(label, preset, overrides of its [agent] table)`,
+/// the off-policy presets and a few larger or longer-window variants. With `only`, the cases
+/// whose label contains it; the μLV-Rep cases over long windows (L = 33, 65, 128; up to seconds
+/// per step) run only when `only` names them (`window_len`).
+pub fn update_cases(
+    only: Option<&str>,
+) -> Result<Vec<(String, crate::config::Preset, toml::Table)>> {
+    let table = |text: &str| -> toml::Table { toml::from_str(text).expect("valid TOML") };
+    // Diff-SR with the issue's starting sizes, beside the preset's smaller ones.
+    let diffsr_large = table(
+        "feature_dim = 256\nscore_hidden = [512]\nreward_hidden = 256\n\
+         critic_fourier = 256\ncritic_hidden = [256]\npsi_hidden = [256, 256]",
+    );
+    // The same with ψ one hidden layer deep, as the authors' agent
+    // (tests/peers/diffsr_authors_per_update.py times theirs).
+    let mut diffsr_authors = diffsr_large.clone();
+    diffsr_authors.insert(
+        "psi_hidden".into(),
+        toml::Value::Array(vec![toml::Value::Integer(256)]),
+    );
+    let window = |len: usize| table(&format!("window_len = {len}"));
+    let cases = [
+        ("td3-Pendulum-v1", toml::Table::new()),
+        ("td3-PendulumNoVel-v1", toml::Table::new()),
+        ("sac-Pendulum-v1", toml::Table::new()),
+        ("mulvrep-PendulumNoVel-v1", toml::Table::new()),
+        // μLV-Rep with the critic training the representation (one joint step).
+        (
+            "mulvrep-PendulumNoVel-v1",
+            table("critic_trains_representation = true"),
+        ),
+        ("diffsr-Pendulum-v1", toml::Table::new()),
+        ("ctrlsr-Pendulum-v1", toml::Table::new()),
+        ("speder-Pendulum-v1", toml::Table::new()),
+        ("diffsr-Pendulum-v1", diffsr_large),
+        ("diffsr-Pendulum-v1", diffsr_authors),
+        ("mulvrep-PendulumNoVel-v1", window(33)),
+        ("mulvrep-PendulumNoVel-v1", window(65)),
+        ("mulvrep-PendulumNoVel-v1", window(128)),
+    ];
+    let text = only.unwrap_or("");
+    let mut out = Vec::new();
+    for (name, overrides) in cases {
+        let label = if overrides.is_empty() {
+            name.to_string()
+        } else {
+            let shown = toml::to_string(&overrides).unwrap_or_default();
+            format!("{name} + {}", shown.replace('\n', " "))
+        };
+        if !label.contains(text) || (label.contains("window_len") && !text.contains("window_len")) {
+            continue;
+        }
+        let (algo, env) = name.split_once('-').expect("preset names are algo-env");
+        out.push((
+            label,
+            crate::config::Preset::embedded(algo, env)?,
+            overrides,
+        ));
+    }
+    Ok(out)
+}
+
 /// Builds `preset`'s agent (its `[agent]` table with `overrides` on top and `learning_starts`
 /// set to `warmup`), runs the warm-up, then times `steps` learning steps.
 pub fn bench_updates(

@@ -519,3 +519,37 @@ pub fn write_metadata_only(
         .map_err(|e| CheckpointError::Serialize(e.to_string()))?;
     atomic_write(path, &bytes)
 }
+
+/// Serde for a `HashMap` whose keys are not strings (JSON maps need string keys): a list of
+/// `(key, value)` pairs sorted by key, so the same map always writes the same bytes. Use with
+/// `#[serde(with = "crate::checkpoint::map_as_pairs")]`.
+pub mod map_as_pairs {
+    use std::collections::HashMap;
+    use std::hash::Hash;
+
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    /// Writes the pairs in key order.
+    pub fn serialize<K, V, S>(map: &HashMap<K, V>, serializer: S) -> Result<S::Ok, S::Error>
+    where
+        K: Serialize + Ord,
+        V: Serialize,
+        S: Serializer,
+    {
+        let mut pairs: Vec<(&K, &V)> = map.iter().collect();
+        pairs.sort_by(|a, b| a.0.cmp(b.0));
+        serializer.collect_seq(pairs)
+    }
+
+    /// Reads the pairs back into a map.
+    pub fn deserialize<'de, K, V, D>(deserializer: D) -> Result<HashMap<K, V>, D::Error>
+    where
+        K: Deserialize<'de> + Eq + Hash,
+        V: Deserialize<'de>,
+        D: Deserializer<'de>,
+    {
+        Ok(Vec::<(K, V)>::deserialize(deserializer)?
+            .into_iter()
+            .collect())
+    }
+}

@@ -22,8 +22,6 @@ use burn::tensor::Device;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use crate::train::TrainConfig;
-
 /// Errors in configs and presets.
 #[derive(thiserror::Error, Debug, Clone, PartialEq)]
 pub enum ConfigError {
@@ -446,5 +444,75 @@ pub fn kwargs_from_json(text: &str) -> Result<toml::Table, ConfigError> {
         Ok(_) => Err(invalid("must be a JSON object".into())),
         // TOML has no null.
         Err(e) => Err(invalid(format!("cannot be kept in run.toml: {e}"))),
+    }
+}
+
+/// Training-loop settings (the `[train]` table of a preset).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Env steps to train for.
+    pub total_steps: u64,
+    /// Run a deterministic evaluation every this many steps (0: only at the end).
+    pub eval_freq: u64,
+    /// Episodes per evaluation.
+    pub eval_episodes: usize,
+    /// Draw a progress bar on stderr (hidden when stderr is not a terminal).
+    pub progress: bool,
+    /// Write a resumable checkpoint every this many env steps (0: only when stopped by a
+    /// signal). Needs a run directory.
+    pub checkpoint_freq: u64,
+    /// Include the replay buffer in checkpoints (`replay.safetensors`), which makes a resumed
+    /// run bit-identical to an uninterrupted one; without it the buffer refills after a resume.
+    pub save_replay: bool,
+    /// What a NaN or infinite loss does: stop the run (default) or skip that update.
+    pub on_nan: OnNan,
+}
+
+/// What a non-finite loss does to a run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OnNan {
+    /// Stop with [`Error::NonFiniteLoss`] after writing `diverged.safetensors`.
+    #[default]
+    Stop,
+    /// Leave the networks as they were for that update and go on; the skips are counted
+    /// ([`TrainReport::skipped_updates`]).
+    Continue,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            total_steps: 10_000,
+            eval_freq: 0,
+            eval_episodes: 10,
+            progress: false,
+            checkpoint_freq: 0,
+            save_replay: false,
+            on_nan: OnNan::Stop,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Defaults with the given budget.
+    pub fn steps(total_steps: u64) -> Self {
+        Self {
+            total_steps,
+            ..Self::default()
+        }
+    }
+
+    /// Checks value ranges: at most [`MAX_EVAL_EPISODES`] episodes per evaluation (0 turns
+    /// the evaluations off).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.eval_episodes > MAX_EVAL_EPISODES {
+            return Err(ConfigError::Invalid {
+                field: "eval_episodes".into(),
+                message: format!("{} is more than {MAX_EVAL_EPISODES}", self.eval_episodes),
+            });
+        }
+        Ok(())
     }
 }

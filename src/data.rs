@@ -21,10 +21,18 @@ use std::path::Path;
 use safetensors::SafeTensors;
 use safetensors::tensor::{Dtype, TensorView};
 
-use crate::agent::Agent;
 use crate::checkpoint::{CheckpointError, atomic_write, keys};
 use crate::env::{Action, Env, EnvSpec, Space};
 use crate::error::{Error, Result};
+
+/// What [`Demonstrations::record`] rolls out: anything that acts on an observation (every
+/// [`Agent`](crate::agent::Agent) is one).
+pub trait Demonstrator {
+    /// The action for `observation`: the policy's mode if `deterministic`, else a sample.
+    fn demonstrate(&mut self, observation: &[f32], deterministic: bool) -> Result<Action>;
+    /// The name recorded as the demonstrations' source (an agent's algorithm id).
+    fn demonstrator_name(&self) -> &'static str;
+}
 
 /// Format tag of a demonstrations file.
 pub const FORMAT: &str = "cinder-demonstrations/1";
@@ -90,18 +98,18 @@ impl Demonstrations {
 
     /// Rolls out `agent` (deterministic actions unless `stochastic`) for `episodes` episodes,
     /// episode `i` from `reset(Some(seed + i))`, recording every transition.
-    pub fn record(
-        agent: &mut dyn Agent,
+    pub fn record<D: Demonstrator + ?Sized>(
+        agent: &mut D,
         env: &mut dyn Env,
         episodes: usize,
         seed: u64,
         stochastic: bool,
     ) -> Result<Self> {
-        let mut demos = Self::empty(env, agent.algorithm());
+        let mut demos = Self::empty(env, agent.demonstrator_name());
         for i in 0..episodes {
             let mut obs = env.reset(Some(seed.wrapping_add(i as u64)));
             loop {
-                let action = agent.act(&obs, !stochastic)?;
+                let action = agent.demonstrate(&obs, !stochastic)?;
                 let step = env.step(&action)?;
                 demos.observations.extend_from_slice(&obs);
                 demos.actions.extend(action.to_vec());
@@ -315,41 +323,14 @@ impl Demonstrations {
         let tensors = SafeTensors::deserialize(&bytes).map_err(corrupt)?;
         let (_, header) = SafeTensors::read_metadata(&bytes).map_err(corrupt)?;
         let meta = header.metadata().clone().unwrap_or_default();
-        let get = |key: &str| {
-            meta.get(key).ok_or_else(|| {
-                bad(
-                    path,
-                    format!("no `{key}` metadata: not a demonstrations file"),
-                )
-            })
-        };
-        if get(keys::FORMAT)? != FORMAT {
-            return Err(bad(
-                path,
-                format!("format is `{}`, expected `{FORMAT}`", get(keys::FORMAT)?),
-            ));
-        }
-        let parse = |key: &str| -> Result<serde_json::Value> {
-            serde_json::from_str(get(key)?).map_err(|e| bad(path, format!("`{key}`: {e}")))
-        };
-        let from = |key: &str| -> Result<Space> {
-            let space: Space = serde_json::from_value(parse(key)?)
-                .map_err(|e| bad(path, format!("`{key}`: {e}")))?;
-            space
-                .check()
-                .map_err(|m| bad(path, format!("`{key}`: {m}")))?;
-            Ok(space)
-        };
-        let env: EnvSpec = serde_json::from_value(parse(keys::ENV)?)
-            .map_err(|e| bad(path, format!("`{}`: {e}", keys::ENV)))?;
-        let observation_space = from(keys::OBSERVATION_SPACE)?;
-        let action_space = from(keys::ACTION_SPACE)?;
-        let source = get(SOURCE_KEY)?.clone();
-
-        let rewards_view = tensors
+        let (env, observation_space, action_space, source) = read_header(&meta, path)?;
+        let n = tensors
             .tensor("reward")
-            .map_err(|_| bad(path, "no `reward` tensor"))?;
-        let n = rewards_view.shape().first().copied().unwrap_or(0);
+            .map_err(|_| bad(path, "no `reward` tensor"))?
+            .shape()
+            .first()
+            .copied()
+            .unwrap_or(0);
         if n > MAX_TRANSITIONS {
             return Err(bad(
                 path,
@@ -383,8 +364,12 @@ impl Demonstrations {
                 .map(|c| i64::from_le_bytes(c.try_into().expect("8-byte chunk")))
                 .collect()
         };
-        let observations = f32s(column("observation", Dtype::F32, &[n, o])?);
-        let next_observations = f32s(column("next_observation", Dtype::F32, &[n, o])?);
+        let flags = |name: &str| -> Result<Vec<bool>> {
+            Ok(column(name, Dtype::BOOL, &[n])?
+                .into_iter()
+                .map(|b| b != 0)
+                .collect())
+        };
         let actions: Vec<f32> = match action_space {
             Space::Discrete(_) => i64s(column("action", Dtype::I64, &[n])?)
                 .into_iter()
@@ -392,76 +377,55 @@ impl Demonstrations {
                 .collect(),
             Space::Box { .. } => f32s(column("action", Dtype::F32, &[n, a])?),
         };
-        let rewards: Vec<f64> = column("reward", Dtype::F64, &[n])?
-            .chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().expect("8-byte chunk")))
-            .collect();
-        let flags = |name: &str| -> Result<Vec<bool>> {
-            Ok(column(name, Dtype::BOOL, &[n])?
-                .into_iter()
-                .map(|b| b != 0)
-                .collect())
-        };
-        let terminated = flags("terminated")?;
-        let truncated = flags("truncated")?;
+        let (terminated, truncated) = (flags("terminated")?, flags("truncated")?);
         let episode_raw = i64s(column("episode", Dtype::I64, &[n])?);
-
-        // Episodes are numbered 0, 1, … in order, each closed by a terminal or truncated
-        // transition; rows of one episode chain (next observation = following observation).
-        let mut episode = Vec::with_capacity(n);
-        let mut expected = 0i64;
-        for (i, &e) in episode_raw.iter().enumerate() {
-            if e != expected {
-                return Err(bad(
-                    path,
-                    format!(
-                        "row {i} is in episode {e}; episodes must be numbered 0, 1, … in order"
-                    ),
-                ));
-            }
-            episode.push(e as u64);
-            if terminated[i] || truncated[i] {
-                expected += 1;
-            }
-        }
-        if n > 0 && !(terminated[n - 1] || truncated[n - 1]) {
-            return Err(bad(
-                path,
-                "the last episode has no end (terminated or truncated)",
-            ));
-        }
-        if let Some(i) = observations
-            .iter()
-            .chain(&next_observations)
-            .position(|v| !v.is_finite())
-        {
-            return Err(bad(path, format!("observation value {i} is not finite")));
-        }
-        if let Some(i) = rewards.iter().position(|r| !r.is_finite()) {
-            return Err(bad(path, format!("reward of row {i} is not finite")));
-        }
-        if let Some(i) = actions
-            .chunks_exact(a.max(1))
-            .position(|row| Action::from_slice(&action_space, row).is_err())
-        {
-            return Err(bad(
-                path,
-                format!("action of row {i} is not in the action space {action_space}"),
-            ));
-        }
-        Ok(Self {
+        let demos = Self {
+            episode: episode_numbers(&episode_raw, &terminated, &truncated, path)?,
+            observations: f32s(column("observation", Dtype::F32, &[n, o])?),
+            next_observations: f32s(column("next_observation", Dtype::F32, &[n, o])?),
+            rewards: column("reward", Dtype::F64, &[n])?
+                .chunks_exact(8)
+                .map(|c| f64::from_le_bytes(c.try_into().expect("8-byte chunk")))
+                .collect(),
             env,
             observation_space,
             action_space,
             source,
-            observations,
             actions,
-            rewards,
-            next_observations,
             terminated,
             truncated,
-            episode,
-        })
+        };
+        demos.check_values(path)?;
+        Ok(demos)
+    }
+
+    /// Every observation and reward finite, every action in the action space.
+    fn check_values(&self, path: &Path) -> Result<()> {
+        if let Some(i) = self
+            .observations
+            .iter()
+            .chain(&self.next_observations)
+            .position(|v| !v.is_finite())
+        {
+            return Err(bad(path, format!("observation value {i} is not finite")));
+        }
+        if let Some(i) = self.rewards.iter().position(|r| !r.is_finite()) {
+            return Err(bad(path, format!("reward of row {i} is not finite")));
+        }
+        if let Some(i) = self
+            .actions
+            .chunks_exact(self.action_space.flat_dim().max(1))
+            .position(|row| Action::from_slice(&self.action_space, row).is_err())
+        {
+            return Err(bad(
+                path,
+                format!(
+                    "action of row {i} is not in the action space {}",
+                    self.action_space
+                ),
+            ));
+        }
+        Ok(())
     }
 
     /// [`read`](Self::read) followed by [`check_env`](Self::check_env).
@@ -474,4 +438,76 @@ impl Demonstrations {
 
 fn to_json(value: &impl serde::Serialize) -> String {
     serde_json::to_string(value).expect("specs and spaces serialise")
+}
+
+/// The header's env spec, spaces and source algorithm (the format tag checked).
+fn read_header(
+    meta: &HashMap<String, String>,
+    path: &Path,
+) -> Result<(EnvSpec, Space, Space, String)> {
+    let get = |key: &str| {
+        meta.get(key).ok_or_else(|| {
+            bad(
+                path,
+                format!("no `{key}` metadata: not a demonstrations file"),
+            )
+        })
+    };
+    if get(keys::FORMAT)? != FORMAT {
+        return Err(bad(
+            path,
+            format!("format is `{}`, expected `{FORMAT}`", get(keys::FORMAT)?),
+        ));
+    }
+    let parse = |key: &str| -> Result<serde_json::Value> {
+        serde_json::from_str(get(key)?).map_err(|e| bad(path, format!("`{key}`: {e}")))
+    };
+    let from = |key: &str| -> Result<Space> {
+        let space: Space =
+            serde_json::from_value(parse(key)?).map_err(|e| bad(path, format!("`{key}`: {e}")))?;
+        space
+            .check()
+            .map_err(|m| bad(path, format!("`{key}`: {m}")))?;
+        Ok(space)
+    };
+    let env: EnvSpec = serde_json::from_value(parse(keys::ENV)?)
+        .map_err(|e| bad(path, format!("`{}`: {e}", keys::ENV)))?;
+    let observation_space = from(keys::OBSERVATION_SPACE)?;
+    let action_space = from(keys::ACTION_SPACE)?;
+    let source = get(SOURCE_KEY)?.clone();
+    Ok((env, observation_space, action_space, source))
+}
+
+/// The rows' episode numbers, checked: 0, 1, … in order, each episode closed by a terminal or
+/// truncated transition.
+fn episode_numbers(
+    raw: &[i64],
+    terminated: &[bool],
+    truncated: &[bool],
+    path: &Path,
+) -> Result<Vec<u64>> {
+    let n = raw.len();
+    // Episodes are numbered 0, 1, … in order, each closed by a terminal or truncated
+    // transition; rows of one episode chain (next observation = following observation).
+    let mut episode = Vec::with_capacity(n);
+    let mut expected = 0i64;
+    for (i, &e) in raw.iter().enumerate() {
+        if e != expected {
+            return Err(bad(
+                path,
+                format!("row {i} is in episode {e}; episodes must be numbered 0, 1, … in order"),
+            ));
+        }
+        episode.push(e as u64);
+        if terminated[i] || truncated[i] {
+            expected += 1;
+        }
+    }
+    if n > 0 && !(terminated[n - 1] || truncated[n - 1]) {
+        return Err(bad(
+            path,
+            "the last episode has no end (terminated or truncated)",
+        ));
+    }
+    Ok(episode)
 }

@@ -19,12 +19,10 @@ pub enum Error {
     /// From a kernel model fit or query (POWR's world model).
     #[error(transparent)]
     Kernel(#[from] crate::repr::kernel::KernelError),
-    /// From an LQR linearisation or Riccati solve.
+    /// An algorithm's own error (LQR's linearisation or Riccati solve, inverse RL's inputs):
+    /// its type lives with the algorithm; [`Error::algorithm_error`] gives it back typed.
     #[error(transparent)]
-    Lqr(#[from] crate::agent::lqr::LqrError),
-    /// From inverse RL (feature maps, policies, demonstrations that do not fit the env).
-    #[error(transparent)]
-    Irl(#[from] crate::agent::irl::IrlError),
+    Algorithm(Box<dyn std::error::Error + Send + Sync + 'static>),
     /// An observation of the wrong length for the agent.
     #[error("observation has {got} values but the agent expects {expected}")]
     ObservationShape {
@@ -125,6 +123,16 @@ pub enum Error {
         /// The run directory holding the checkpoint, if the run had one.
         run_dir: Option<std::path::PathBuf>,
     },
+}
+
+impl Error {
+    /// The algorithm's own error of type `E` (e.g. `LqrError`), if this is one.
+    pub fn algorithm_error<E: std::error::Error + 'static>(&self) -> Option<&E> {
+        match self {
+            Self::Algorithm(e) => e.downcast_ref::<E>(),
+            _ => None,
+        }
+    }
 }
 
 /// `Result` with the crate's [`Error`].

@@ -6,6 +6,7 @@
 //!
 //! ```
 //! use cinder::agent::{Agent, Dqn, DqnConfig};
+//! use cinder::train::Learn;
 //! use cinder::config::Backend;
 //!
 //! let device = Backend::Flex.device();
@@ -34,7 +35,8 @@
 //!   the score-matching spectral representation of Diff-SR, POWR's kernel world model);
 //! - [`train`]: the shared training loop, evaluation, schedules, exploration noise, metrics;
 //! - [`estimate`]: tabular value estimation (Monte-Carlo, TD(0), n-step, λ-return, TD(λ));
-//! - [`checkpoint`]: safetensors files with self-describing metadata;
+//! - [`checkpoint`]: safetensors files with self-describing metadata; [`state`]: the training
+//!   state a resumable run saves;
 //! - [`data`]: recorded demonstrations (`cinder record`) for behaviour cloning and inverse RL;
 //! - [`config`]: presets and backend choice; [`plot`]: learning curves;
 //!   [`mod@bench`]: benchmarks that print figures.
@@ -51,6 +53,16 @@ pub mod estimate;
 pub mod nn;
 pub mod plot;
 pub mod repr;
+pub mod state;
 pub mod train;
 
 pub use error::{Error, Result, check_observation};
+
+/// What most programs import: `use cinder::prelude::*;`.
+pub mod prelude {
+    pub use crate::agent::Agent;
+    pub use crate::config::Backend;
+    pub use crate::env::{Action, Env, make};
+    pub use crate::train::{Learn, TrainConfig, Trainer, evaluate};
+    pub use crate::{Error, Result};
+}

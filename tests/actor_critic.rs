@@ -11,8 +11,8 @@ use cinder::agent::{ActorCritic, ActorCriticConfig, Agent, Ddpg, Td3};
 use cinder::config::Backend;
 use cinder::env::make;
 use cinder::nn::to_vec;
-use cinder::train::evaluate;
 use cinder::train::noise::{GaussianNoise, NoiseConfig, OrnsteinUhlenbeckNoise};
+use cinder::train::{Learn, evaluate};
 use common::{t2, values};
 
 #[test]

@@ -8,7 +8,7 @@
 //! the code before the refactor:
 //!
 //! ```text
-//! cargo test --release --test actor_critic_core -- --ignored generate_fixture
+//! cargo test --release --test suite actor_critic_core::generate_fixture -- --ignored
 //! ```
 //!
 //! Bit-exact results hold only between machines whose kernels take the same SIMD path (GEMM and
@@ -333,14 +333,14 @@ fn seeded_short_runs_match_the_fixture_exactly() {
 fn generate_fixture() {
     let mut text = String::from(
         "# Seeded short runs of the agents on the shared actor-critic core, recorded by\n\
-         # `cargo test --release --test actor_critic_core -- --ignored generate_fixture` on the\n\
+         # `cargo test --release --test suite actor_critic_core::generate_fixture -- --ignored` on the\n\
          # code before the core moved out of src/agent/ddpg.rs (commit 3206c52); Diff-SR's\n\
          # lines again when its exp, sin and cos moved to vectorised kernels, and μLV-Rep's\n\
          # when its transformer's linear maps became one product over all tokens (the other\n\
          # agents' lines unchanged each time). Re-recorded whole on an AVX2 machine\n\
          # (x86-64-v3) when μLV-Rep's attention softmax moved to the vectorised exp: there\n\
          # every other agent's lines equal the previous code's. Compared line by line by\n\
-         # tests/actor_critic_core.rs; lines starting with # are ignored.\n",
+         # tests/suite/actor_critic_core.rs; lines starting with # are ignored.\n",
     );
     text += &all_runs();
     std::fs::write(fixture_path(), text).unwrap();

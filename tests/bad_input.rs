@@ -7,6 +7,7 @@ use std::process::{Command, Output};
 
 use cinder::config::{Backend, ConfigError};
 use cinder::env::{EnvError, Space};
+use cinder::train::Learn;
 use safetensors::SafeTensors;
 use safetensors::tensor::{Dtype, TensorView};
 
@@ -1046,7 +1047,6 @@ fn an_env_with_a_malformed_space_is_refused_by_the_agents() {
 /// an agent stores it.
 #[test]
 fn a_non_finite_reward_stops_training() {
-    use cinder::agent::Agent;
     let nan_at_third = |k| if k == 3 { f64::NAN } else { 1.0 };
     let mut env = HandMade::new(
         Space::symmetric(&[1.0]),

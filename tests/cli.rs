@@ -731,3 +731,43 @@ fn a_gym_checkpoint_without_the_feature_says_which_feature_eval_needs() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// `record` writes demonstrations; naming the checkpoint itself as `--out` would replace the
+/// model with them, so it is refused and the model is left as it was.
+#[test]
+fn record_refuses_to_overwrite_its_checkpoint() {
+    let d = tmp("record-self");
+    let model = d.join("dqn.safetensors");
+    let shipped =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/dqn-CartPole-v1.safetensors");
+    std::fs::copy(&shipped, &model).unwrap();
+    let before = std::fs::read(&model).unwrap();
+    let p = model.to_str().unwrap();
+    let out = cinder(&["record", p, "--episodes", "1", "--out", p]);
+    assert!(
+        !out.status.success(),
+        "record over its own checkpoint exited 0"
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("the checkpoint itself"), "{stderr}");
+    assert_eq!(
+        std::fs::read(&model).unwrap(),
+        before,
+        "the model was changed"
+    );
+    // Another --out is fine.
+    let demos = d.join("demos.safetensors");
+    let ok = cinder(&[
+        "record",
+        p,
+        "--episodes",
+        "1",
+        "--out",
+        demos.to_str().unwrap(),
+    ]);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+}

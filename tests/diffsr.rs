@@ -12,6 +12,7 @@ use cinder::nn::{Activation, to_vec};
 use cinder::repr::score::{
     NoiseSchedule, ScoreBatch, ScoreModel, ScoreModelConfig, gaussian_minimum, level_features,
 };
+use cinder::train::Learn;
 use common::{t2, values};
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
@@ -249,7 +250,7 @@ fn score_steps_leave_the_critics_alone_and_td3_steps_leave_psi_alone() {
     );
     assert_ne!(values(agent.model()), model);
     let model = values(agent.model());
-    let losses = agent.actor_critic_step(&batch).unwrap();
+    let losses = agent.actor_critic_step(&replay, &batch).unwrap();
     assert_eq!(
         values(agent.model()),
         model,

@@ -9,7 +9,7 @@ use cinder::agent::{Agent, Dqn, DqnConfig};
 use cinder::config::Backend;
 use cinder::env::make;
 use cinder::nn::to_vec;
-use cinder::train::{TrainConfig, Trainer, evaluate};
+use cinder::train::{Learn, TrainConfig, Trainer, evaluate};
 use common::t2;
 
 #[test]
@@ -189,7 +189,7 @@ fn a_gradient_step_leaves_the_target_network_alone() {
     let obs = [0.05, 0.1, -0.02, 0.3];
     let target_before = agent.target_q_values(&obs).unwrap();
     let online_before = agent.q_values(&obs).unwrap();
-    agent.train_round();
+    agent.train_round().unwrap();
     assert_eq!(agent.target_q_values(&obs).unwrap(), target_before);
     assert_ne!(agent.q_values(&obs).unwrap(), online_before);
 }
@@ -244,6 +244,28 @@ fn the_shipped_model_balances_the_pole() {
     let mut env = make("CartPole-v1").unwrap();
     let result = evaluate(&mut agent, env.as_mut(), 10, 0, true).unwrap();
     assert!(result.mean >= 475.0, "shipped model scores {}", result.mean);
+}
+
+/// A trained agent's ε schedule ended at its last step: loaded, it explores with the final ε
+/// (a fresh agent's initial ε = 1 would make `eval --stochastic` a random policy, ~22 here).
+#[test]
+fn a_loaded_agent_explores_with_the_final_epsilon() {
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/dqn-CartPole-v1.safetensors");
+    let mut agent = Dqn::load(&path, &Backend::Flex.device()).unwrap();
+    assert!(agent.steps_trained() > 0);
+    assert_eq!(agent.epsilon(), agent.config().exploration_final_eps);
+    let mut env = make("CartPole-v1").unwrap();
+    let result = evaluate(&mut agent, env.as_mut(), 5, 0, false).unwrap();
+    assert!(result.mean > 200.0, "stochastic return {}", result.mean);
+    // A fresh agent starts at the initial ε.
+    let fresh = Dqn::new(
+        agent.config().clone(),
+        env.as_ref(),
+        &Backend::Flex.device(),
+    )
+    .unwrap();
+    assert_eq!(fresh.epsilon(), fresh.config().exploration_initial_eps);
 }
 
 #[test]

@@ -22,7 +22,7 @@
 //!
 //! ```sh
 //! python tests/peers/dqn_sb3.py dump /tmp/sb3-dump
-//! SB3_DQN_DUMP=/tmp/sb3-dump cargo test --release --test dqn_parity -- --ignored --nocapture
+//! SB3_DQN_DUMP=/tmp/sb3-dump cargo test --release --test suite dqn_parity -- --ignored --nocapture
 //! ```
 //!
 //! That comparison found the one difference in the update: Adam's second moment, 1.3e-5 too
@@ -30,7 +30,7 @@
 //! difference by step 1000. `FusedAdam` now rounds as PyTorch does and the whole dump agrees to
 //! within 1e-4 (the largest difference, 3.6e-5, is in a gradient norm; SB3's own float32 and
 //! float64 runs differ by as much). The fixture round below starts from trained weights, where
-//! that Adam difference stays below float tolerance, so `tests/nn.rs` pins PyTorch's Adam
+//! that Adam difference stays below float tolerance, so `tests/suite/nn.rs` pins PyTorch's Adam
 //! arithmetic separately (`fused_adam_takes_pytorchs_adam_steps`).
 
 use std::collections::HashMap;

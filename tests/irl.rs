@@ -271,12 +271,16 @@ fn mismatched_inputs_are_typed_errors() {
     let wrong = FeatureMap::one_hot(4);
     let policy = uniform_policy(5, 2);
     assert!(matches!(
-        feature_expectations(&model, &policy, &wrong, 0.9),
-        Err(Error::Irl(IrlError::FeatureShape { states: 5, .. }))
+        feature_expectations(&model, &policy, &wrong, 0.9)
+            .err()
+            .and_then(|e| e.algorithm_error::<IrlError>().cloned()),
+        Some(IrlError::FeatureShape { states: 5, .. })
     ));
     assert!(matches!(
-        feature_expectations(&model, &uniform_policy(5, 3), &features, 0.9),
-        Err(Error::Irl(IrlError::PolicyShape { .. }))
+        feature_expectations(&model, &uniform_policy(5, 3), &features, 0.9)
+            .err()
+            .and_then(|e| e.algorithm_error::<IrlError>().cloned()),
+        Some(IrlError::PolicyShape { .. })
     ));
     assert!(matches!(
         FeatureMap::from_rows(vec![vec![1.0], vec![1.0, 2.0]]),
@@ -297,31 +301,39 @@ fn mismatched_inputs_are_typed_errors() {
         ));
     }
     assert!(matches!(
-        apprenticeship_learning(&model, &features, &[0.0; 3], &IrlConfig::default()),
-        Err(Error::Irl(IrlError::ExpertShape {
+        apprenticeship_learning(&model, &features, &[0.0; 3], &IrlConfig::default())
+            .err()
+            .and_then(|e| e.algorithm_error::<IrlError>().cloned()),
+        Some(IrlError::ExpertShape {
             expected: 5,
             got: 3
-        }))
+        })
     ));
     // Demonstrations of a continuous task have no state indices.
     let mut env = make("Pendulum-v1").unwrap();
     let mut random = RandomAgent::new(RandomConfig::default(), env.as_ref()).unwrap();
     let demos = Demonstrations::record(&mut random, env.as_mut(), 1, 0, false).unwrap();
     assert!(matches!(
-        demonstrated_feature_expectations(&demos, &features, 0.9),
-        Err(Error::Irl(IrlError::NotTabular { .. }))
+        demonstrated_feature_expectations(&demos, &features, 0.9)
+            .err()
+            .and_then(|e| e.algorithm_error::<IrlError>().cloned()),
+        Some(IrlError::NotTabular { .. })
     ));
     // Demonstrations of another grid: the feature map does not fit.
     let mut env = make("FrozenLakeDeterministic-v1").unwrap();
     let mut random = RandomAgent::new(RandomConfig::default(), env.as_ref()).unwrap();
     let demos = Demonstrations::record(&mut random, env.as_mut(), 1, 0, false).unwrap();
     assert!(matches!(
-        demonstrated_feature_expectations(&demos, &features, 0.9),
-        Err(Error::Irl(IrlError::FeatureShape { states: 16, .. }))
+        demonstrated_feature_expectations(&demos, &features, 0.9)
+            .err()
+            .and_then(|e| e.algorithm_error::<IrlError>().cloned()),
+        Some(IrlError::FeatureShape { states: 16, .. })
     ));
     let empty = Demonstrations::empty(env.as_ref(), "random");
     assert!(matches!(
-        demonstrated_feature_expectations(&empty, &FeatureMap::one_hot(16), 0.9),
-        Err(Error::Irl(IrlError::NoDemonstrations))
+        demonstrated_feature_expectations(&empty, &FeatureMap::one_hot(16), 0.9)
+            .err()
+            .and_then(|e| e.algorithm_error::<IrlError>().cloned()),
+        Some(IrlError::NoDemonstrations)
     ));
 }

@@ -331,9 +331,9 @@ fn envs_lqr_cannot_linearise_are_typed_errors() {
             Err(e) => e,
             Ok(_) => panic!("{id}: built an LQR agent"),
         };
-        match &err {
-            Error::Lqr(LqrError::CannotLinearise { env, .. }) => assert_eq!(env, id),
-            other => panic!("{id}: {other}"),
+        match err.algorithm_error::<LqrError>() {
+            Some(LqrError::CannotLinearise { env, .. }) => assert_eq!(env, id),
+            _ => panic!("{id}: {err}"),
         }
         assert!(err.to_string().contains(id), "{err}");
     }

@@ -3,6 +3,7 @@
 //! model.
 
 mod common;
+use common::t2;
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::Device;
@@ -15,8 +16,7 @@ use cinder::nn::{Activation, WindowEncoderConfig, to_vec};
 use cinder::repr::elbo::{
     DiagGaussian, LatentModel, LatentModelConfig, SequenceTensors, gaussian_kl,
 };
-use cinder::train::evaluate;
-use common::t2;
+use cinder::train::{Learn, evaluate};
 use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 
@@ -529,8 +529,9 @@ fn lv_rep_ucb_bonus_is_the_closed_form_on_the_prior_mean() {
         let mut agent = MuLvRep::new(config, env.as_ref(), &device).unwrap();
         for steps in [first, second].into_iter().filter(|&n| n > 0) {
             agent.learn(env.as_mut(), steps).unwrap();
-            let batch = agent.buffer().clone().sample(32, agent.config().future_len);
-            let losses = agent.actor_critic_step(&batch).unwrap();
+            let buffer = agent.buffer().clone();
+            let batch = buffer.clone().sample(32, agent.config().future_len);
+            let losses = agent.actor_critic_step(&buffer, &batch).unwrap();
             let mean_bonus = losses.iter().find(|(n, _)| *n == "ucb_bonus").unwrap().1;
             assert!(mean_bonus > 0.0 && mean_bonus.is_finite(), "{label}");
         }
@@ -551,7 +552,8 @@ fn lv_rep_ucb_bonus_is_the_closed_form_on_the_prior_mean() {
         let features: Vec<Vec<f64>> = (0..stored.len())
             .map(|i| phi(&rows.windows[i * w..(i + 1) * w], &rows.actions[i..i + 1]))
             .collect();
-        let expected = common::closed_form_bonus(&features, &phi(&window, &[0.5]), alpha, lambda);
+        let expected =
+            common::closed_form_bonus(&features, &phi(&window, &[0.5]), alpha, lambda);
         let got = agent.exploration_bonus(&window, &[0.5]).unwrap().unwrap();
         assert!(
             (got - expected).abs() <= 1e-4 * expected,
@@ -682,13 +684,19 @@ fn with_critic_trains_representation_the_critic_gradient_reaches_the_encoder_and
         common::values(&b.posterior),
         "the posterior learns from the ELBO alone"
     );
-    assert_eq!(common::values(&a.decoder), common::values(&b.decoder));
+    assert_eq!(
+        common::values(&a.decoder),
+        common::values(&b.decoder)
+    );
     assert_ne!(
         common::values(&a.encoder),
         common::values(&b.encoder),
         "the critic's gradient reaches the transformer"
     );
-    assert_ne!(common::values(&a.prior), common::values(&b.prior));
+    assert_ne!(
+        common::values(&a.prior),
+        common::values(&b.prior)
+    );
 
     let path = std::env::temp_dir().join(format!(
         "cinder-mulvrep-joint-{}.safetensors",

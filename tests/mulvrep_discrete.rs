@@ -9,6 +9,7 @@ use cinder::buffer::SequenceBatch;
 use cinder::config::Backend;
 use cinder::env::wrappers::HistoryWindow;
 use cinder::env::{Action, Env, make};
+use cinder::train::Learn;
 use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 

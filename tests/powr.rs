@@ -11,6 +11,7 @@ use cinder::repr::kernel::{
     FitConfig, Kernel, KernelError, Landmarks, TransitionSet, WorldModel, cholesky_solve, lu_solve,
     top_eigenvectors,
 };
+use cinder::train::Learn;
 use faer::Mat;
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};

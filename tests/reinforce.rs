@@ -9,7 +9,7 @@ use cinder::buffer::{Episode, EpisodeStep};
 use cinder::config::Backend;
 use cinder::env::{Action, Env, EnvError, EnvSpec, Space, Step, make};
 use cinder::nn::to_vec;
-use cinder::train::evaluate;
+use cinder::train::{Learn, evaluate};
 
 #[test]
 fn gaussian_log_density_and_its_gradients_match_the_closed_form() {

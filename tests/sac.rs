@@ -2,14 +2,14 @@
 //! determinism, checkpoints and bad input.
 
 mod common;
+use common::{t2, values};
 use cinder::Error;
 use cinder::agent::sac::squashed_log_prob;
 use cinder::agent::{Agent, Sac, SacConfig, Td3};
 use cinder::config::Backend;
 use cinder::env::make;
 use cinder::nn::to_vec;
-use cinder::train::evaluate;
-use common::{t2, values};
+use cinder::train::{Learn, evaluate};
 
 /// Small networks so tests run in seconds.
 fn quick(seed: u64) -> SacConfig {

@@ -36,3 +36,82 @@ fn no_unwrap_in_library_or_cli_code() {
     }
     assert!(found.is_empty(), "unwrap() in src/:\n{}", found.join("\n"));
 }
+
+/// The top-level modules of `src/` that `src/<path>` belongs to (`agent` for
+/// `src/agent/dqn.rs`, `config` for `src/config.rs`); the crate root and the binary are none.
+fn top_level_module(src: &Path, file: &Path) -> Option<String> {
+    let first = file.strip_prefix(src).ok()?.components().next()?;
+    let name = first
+        .as_os_str()
+        .to_str()?
+        .trim_end_matches(".rs")
+        .to_string();
+    (!matches!(name.as_str(), "lib" | "main")).then_some(name)
+}
+
+/// The layers read bottom-up (env → buffer/nn → repr → agents → training loop → CLI): no
+/// top-level module of the library reaches, through `crate::` paths, one that reaches it back.
+#[test]
+fn top_level_modules_import_each_other_in_no_circle() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    rust_files(&src, &mut files);
+    let mut edges: std::collections::BTreeMap<String, std::collections::BTreeSet<String>> =
+        Default::default();
+    for file in &files {
+        let Some(module) = top_level_module(&src, file) else {
+            continue;
+        };
+        let deps = edges.entry(module.clone()).or_default();
+        for line in std::fs::read_to_string(file).unwrap().lines() {
+            let code = line.split("//").next().unwrap_or_default();
+            for (i, _) in code.match_indices("crate::") {
+                let rest = &code[i + "crate::".len()..];
+                let name: String = rest
+                    .chars()
+                    .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
+                    .collect();
+                if !name.is_empty() && name != module {
+                    deps.insert(name);
+                }
+            }
+        }
+    }
+    assert!(edges.len() > 10, "found only {} modules", edges.len());
+    // Depth-first search for a back edge; the path to it is the circle.
+    fn visit(
+        m: &str,
+        edges: &std::collections::BTreeMap<String, std::collections::BTreeSet<String>>,
+        path: &mut Vec<String>,
+        done: &mut std::collections::BTreeSet<String>,
+    ) -> Option<Vec<String>> {
+        if let Some(at) = path.iter().position(|p| p == m) {
+            let mut circle = path[at..].to_vec();
+            circle.push(m.to_string());
+            return Some(circle);
+        }
+        if !done.insert(m.to_string()) {
+            return None;
+        }
+        path.push(m.to_string());
+        for dep in edges.get(m).into_iter().flatten() {
+            if edges.contains_key(dep)
+                && let Some(circle) = visit(dep, edges, path, done)
+            {
+                return Some(circle);
+            }
+        }
+        path.pop();
+        None
+    }
+    let mut done = Default::default();
+    for m in edges.keys() {
+        if let Some(circle) = visit(m, &edges, &mut Vec::new(), &mut done) {
+            panic!(
+                "top-level modules import each other: {}",
+                circle.join(" → ")
+            );
+        }
+    }
+}
+

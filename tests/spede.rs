@@ -4,6 +4,7 @@
 //! unbounded observations, checkpoints and determinism.
 
 mod common;
+use common::{t2, values};
 use cinder::agent::Agent;
 use cinder::agent::spede::{Spede, SpedeConfig, ThompsonConfig};
 use cinder::config::Backend;
@@ -11,7 +12,7 @@ use cinder::env::{Action, make, standard_normal};
 use cinder::nn::{Activation, to_vec};
 use cinder::repr::dynamics::{RffDynamics, RffDynamicsConfig, column_moments};
 use cinder::repr::ucb::UcbBonus;
-use common::{t2, values};
+use cinder::train::Learn;
 use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 
@@ -257,7 +258,7 @@ fn model_steps_leave_the_critics_alone_and_td3_steps_leave_the_model_alone() {
     for _ in 0..2 {
         assert!(
             agent
-                .actor_critic_step(&batch)
+                .actor_critic_step(&replay, &batch)
                 .unwrap()
                 .iter()
                 .all(|(_, v)| v.is_finite())

@@ -3,11 +3,11 @@
 //! features that follow the online ones, update isolation, checkpoints and determinism.
 
 mod common;
+use common::{bilinear, t2};
 use cinder::agent::ctrlsr::InfoNce;
 use cinder::agent::speder::Spectral;
 use cinder::config::Backend;
 use cinder::repr::spectral::spectral_loss;
-use common::{bilinear, t2};
 
 /// φ(s_i, a_i) and μ(s'_j) of a hand-made batch of B = 4, d = 2.
 const PHI: [[f64; 2]; 4] = [[1.0, 0.5], [-0.3, 2.0], [0.8, -1.2], [0.1, 0.4]];

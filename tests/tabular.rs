@@ -13,7 +13,7 @@ use cinder::estimate::{
     Visit, lambda_return, lambda_return_update, monte_carlo_returns, monte_carlo_update,
     n_step_return, td_lambda_update, td0_update,
 };
-use cinder::train::evaluate;
+use cinder::train::{Learn, evaluate};
 use rand::SeedableRng;
 
 const A: usize = 0;

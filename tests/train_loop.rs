@@ -5,11 +5,11 @@ use cinder::Error;
 use cinder::agent::{Agent, RandomAgent, RandomConfig};
 use cinder::config::Backend;
 use cinder::env::{Action, Env, EnvError, EnvSpec, Space, Step, make};
-use cinder::train::{MetricsTable, TrainConfig, Trainer, evaluate};
+use cinder::train::{Learn, MetricsTable, TrainConfig, Trainer, evaluate};
 
 /// A one-step env whose reward, 10³⁰, is finite in f32 but whose square is not: a value-based
 /// learner's squared TD loss overflows to infinity on every update. (A NaN reward itself is
-/// refused by the loop before any agent sees it: tests/bad_input.rs.)
+/// refused by the loop before any agent sees it: tests/suite/bad_input.rs.)
 struct OverflowingReward {
     obs_space: Space,
     act_space: Space,

@@ -7,6 +7,7 @@ use cinder::buffer::{Episode, EpisodeStep};
 use cinder::config::Backend;
 use cinder::env::make;
 use cinder::estimate::vtrace;
+use cinder::train::Learn;
 
 fn close(a: f64, b: f64) -> bool {
     (a - b).abs() < 1e-12 * (1.0 + a.abs().max(b.abs()))

@@ -8,10 +8,13 @@
 //!   L_CTRL = (1/B) Σ_i [ logsumexp_j L_ij − L_ii ]  +  c_r · mean (φ(s_i, a_i)ᵀθ_r − r_i)²
 //! ```
 //!
-//! so that `exp(φᵀμ)` learns the density ratio `T(s' | s, a) / ρ'(s')` and the reward stays in
-//! the span of `φ`. The critics `Q_i = w_i([sin, cos](W_i LayerNorm(φ̄)))` read an **EMA copy**
-//! `φ̄ ← (1 − τ_φ) φ̄ + τ_φ φ` of the features — the authors' code keeps a frozen target copy that
-//! is never updated (issue 16); here the copy follows, and `tests/ctrlsr.rs` checks it moves by exactly that formula. TD3 on top, as
+//! so that `φᵀμ` learns `log T(s' | s, a) / ρ'(s')` up to a term in `(s, a)` (a log-linear model:
+//! `Q` is not linear in `φ` in general), and the reward stays in the span of `φ`. The critics
+//! `Q_i = w_i([sin, cos](W_i LayerNorm(φ̄)))` read an **EMA copy** `φ̄ ← (1 − τ_φ) φ̄ + τ_φ φ` of
+//! the features (`tests/suite/ctrlsr.rs` checks it moves by exactly that formula). This deviates from
+//! the authors' code (haotiansun14/rl-rep, `agent/ctrlsac/ctrlsac_agent.py`), whose critics and
+//! actor read a copy of the current `φ` reloaded at every update (lines 343–346); their EMA copy
+//! is updated but never read. TD3 on top, as
 //! [`actor_critic::bilinear`](super::actor_critic::bilinear) describes; no critic gradient
 //! reaches `φ`.
 

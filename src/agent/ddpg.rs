@@ -59,6 +59,6 @@ impl Ddpg {
 
     /// Loads a DDPG checkpoint.
     pub fn load(path: &Path, device: &Device) -> Result<ActorCritic> {
-        ActorCritic::load_checkpoint(ID, path, device)
+        ActorCritic::load_as(ID, path, device)
     }
 }

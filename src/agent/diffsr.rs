@@ -36,18 +36,18 @@ use super::actor_critic::features::{
     FeatureTd3, Features, HeadSizes, Td3Settings, UcbConfig, td3_settings_of,
 };
 use super::actor_critic::{Actor, continuous_spaces};
-use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
+use super::off_policy::{Cadence, OffPolicy, OffPolicyLearner};
+use super::{ActInfo, AgentInfo, Experience, Loss};
+use crate::agent::noise::NoiseConfig;
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
-use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{
     ConfigError, Preset, buffer_size, fraction, in_range, positive, repeats, widths,
 };
 use crate::env::{Action, Env, standard_normals};
 use crate::error::Result;
-use crate::nn::{Activation, FusedAdam, first_non_finite, frozen_autodiff, to_vec};
+use crate::nn::{Activation, FusedAdam, frozen_autodiff, to_vec};
 use crate::repr::score::{NoiseSchedule, ScoreBatch, ScoreModel, ScoreModelConfig, level_features};
-use crate::train::TrainingState;
-use crate::train::noise::NoiseConfig;
+use crate::state::TrainingState;
 
 /// Diff-SR hyperparameters. The defaults are the values settled on for Pendulum-v1 (see
 /// docs/diffsr.md).
@@ -235,10 +235,13 @@ pub struct DiffSrNetworks {
     pub critics: FourierCritics,
 }
 
-/// A Diff-SR agent for a Box observation and a bounded Box action space.
-pub struct DiffSr {
+/// A Diff-SR agent for a Box observation and a bounded Box action space: the
+/// [`DiffSrLearner`] on the off-policy runner.
+pub type DiffSr = OffPolicy<DiffSrLearner>;
+
+/// Diff-SR's own part of a [`DiffSr`] agent: the score model, its EMA copy and the TD3 core.
+pub struct DiffSrLearner {
     config: DiffSrConfig,
-    info: AgentInfo,
     schedule: NoiseSchedule,
     model: ScoreModel,
     model_ema: ScoreModel,
@@ -255,14 +258,21 @@ impl Features for ScoreModel {
 impl DiffSr {
     /// Algorithm id.
     pub const ID: &'static str = "diffsr";
-    /// Loss names reported to the metrics.
-    pub const LOSSES: [&'static str; 4] = ["score", "reward", "critic", "actor"];
 
     /// A fresh agent for `env`.
     pub fn new(config: DiffSrConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        let info = AgentInfo::new(Self::ID, env, config.seed)?;
-        Self::build(config, info, device, None)
+        Self::create(Self::ID, config, env, device)
     }
+
+    /// Rebuilds a saved agent.
+    pub fn load(path: &Path, device: &Device) -> Result<Self> {
+        Self::load_as(Self::ID, path, device)
+    }
+}
+
+impl DiffSrLearner {
+    /// Loss names reported to the metrics.
+    pub const LOSSES: [&'static str; 4] = ["score", "reward", "critic", "actor"];
 
     fn init_networks(
         config: &DiffSrConfig,
@@ -289,41 +299,6 @@ impl DiffSr {
         }
     }
 
-    fn build(
-        config: DiffSrConfig,
-        info: AgentInfo,
-        device: &Device,
-        networks: Option<DiffSrNetworks>,
-    ) -> Result<Self> {
-        config.validate()?;
-        let (_, obs_dim, act_dim) = continuous_spaces(&info)?;
-        let devices = Devices::new(device);
-        let n = match networks {
-            Some(n) => n,
-            None => Self::init_networks(&config, obs_dim, act_dim, &devices.autodiff),
-        };
-        let core = FeatureTd3::new(
-            &info,
-            n.actor,
-            n.critics,
-            config.buffer_size,
-            &config.action_noise,
-            config.seed,
-            devices,
-            &config.ucb,
-            config.feature_dim,
-        )?;
-        Ok(Self {
-            schedule: NoiseSchedule::vp(config.noise_levels),
-            model_ema: n.model_ema.valid(),
-            model: n.model,
-            repr_optimizer: FusedAdam::new(1e-8).init(),
-            core,
-            config,
-            info,
-        })
-    }
-
     /// The config.
     pub fn config(&self) -> &DiffSrConfig {
         &self.config
@@ -342,11 +317,6 @@ impl DiffSr {
     /// The noise schedule.
     pub fn schedule(&self) -> &NoiseSchedule {
         &self.schedule
-    }
-
-    /// The replay buffer.
-    pub fn replay(&self) -> &ReplayBuffer {
-        &self.core.replay
     }
 
     /// The actor's scaled action for one observation.
@@ -420,10 +390,74 @@ impl DiffSr {
         values
     }
 
-    /// TD3's step on the EMA representation; returns the losses.
-    pub fn actor_critic_step(&mut self, batch: &ReplayBatch) -> Result<Vec<Loss>> {
+    /// TD3's step on the EMA representation (the bonus's `Σ` over `replay`); returns the
+    /// losses.
+    pub fn actor_critic_step(
+        &mut self,
+        replay: &ReplayBuffer,
+        batch: &ReplayBatch,
+    ) -> Result<Vec<Loss>> {
         let settings = self.config.td3();
-        self.core.step(&self.model_ema, batch, &settings)
+        self.core.step(replay, &self.model_ema, batch, &settings)
+    }
+}
+
+impl OffPolicyLearner for DiffSrLearner {
+    type Config = DiffSrConfig;
+    type Networks = DiffSrNetworks;
+    type Buffer = ReplayBuffer;
+
+    fn seed(config: &DiffSrConfig) -> u64 {
+        config.seed
+    }
+
+    fn build(
+        config: DiffSrConfig,
+        info: &AgentInfo,
+        device: &Device,
+        networks: Option<DiffSrNetworks>,
+    ) -> Result<(Self, ReplayBuffer)> {
+        config.validate()?;
+        let (_, obs_dim, act_dim) = continuous_spaces(info)?;
+        let devices = Devices::new(device);
+        let n = match networks {
+            Some(n) => n,
+            None => Self::init_networks(&config, obs_dim, act_dim, &devices.autodiff),
+        };
+        let (core, replay) = FeatureTd3::new(
+            info,
+            n.actor,
+            n.critics,
+            config.buffer_size,
+            &config.action_noise,
+            config.seed,
+            devices,
+            &config.ucb,
+            config.feature_dim,
+        )?;
+        let learner = Self {
+            schedule: NoiseSchedule::vp(config.noise_levels),
+            model_ema: n.model_ema.valid(),
+            model: n.model,
+            repr_optimizer: FusedAdam::new(1e-8).init(),
+            core,
+            config,
+        };
+        Ok((learner, replay))
+    }
+
+    fn skeleton(
+        config: &DiffSrConfig,
+        info: &AgentInfo,
+        autodiff: &Device,
+    ) -> Result<DiffSrNetworks> {
+        config.validate()?;
+        let (_, obs_dim, act_dim) = continuous_spaces(info)?;
+        Ok(Self::init_networks(config, obs_dim, act_dim, autodiff))
+    }
+
+    fn config(&self) -> &DiffSrConfig {
+        &self.config
     }
 
     fn networks(&self) -> DiffSrNetworks {
@@ -435,26 +469,15 @@ impl DiffSr {
         }
     }
 
-    /// Rebuilds a saved agent.
-    pub fn load(path: &Path, device: &Device) -> Result<Self> {
-        let ckpt = Checkpoint::read(path)?;
-        let (info, config): (AgentInfo, DiffSrConfig) = AgentInfo::read(&ckpt, Self::ID)?;
-        config.validate()?;
-        let autodiff = device.clone().inner().autodiff();
-        let skeleton = Self::init_networks(
-            &config,
-            info.observation_space.flat_dim(),
-            info.action_space.flat_dim(),
-            &autodiff,
-        );
-        let networks = ckpt.load_into(skeleton)?;
-        Self::build(config, info, device, Some(networks))
+    fn cadence(&self) -> Cadence {
+        Cadence {
+            learning_starts: self.config.learning_starts,
+            train_freq: 1,
+        }
     }
-}
 
-impl Agent for DiffSr {
-    fn info(&self) -> &AgentInfo {
-        &self.info
+    fn loss_names(&self) -> Vec<&'static str> {
+        self.core.loss_names(&Self::LOSSES)
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
@@ -465,63 +488,42 @@ impl Agent for DiffSr {
         self.core.inspect(observation)
     }
 
-    fn explore(&mut self, observation: &[f32]) -> Result<Action> {
-        self.core
-            .explore(observation, self.info.steps, self.config.learning_starts)
+    fn warmup_action(&mut self, observation: &[f32]) -> Result<Action> {
+        self.core.warmup_action(observation)
     }
 
-    fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
-        self.core.record(e, Self::ID)?;
-        self.info.steps += 1;
-        if self.info.steps <= self.config.learning_starts {
-            return Ok(Vec::new());
-        }
+    fn record(&mut self, replay: &mut ReplayBuffer, e: &Experience<'_>) -> Result<()> {
+        self.core.record(replay, e, DiffSr::ID)
+    }
+
+    /// `repr_updates_per_step` score-matching steps, each on a fresh batch, then TD3's step on
+    /// the last of them.
+    fn train(&mut self, replay: &mut ReplayBuffer) -> Result<Vec<Loss>> {
         let mut losses = Vec::new();
         let mut batch = None;
         for _ in 0..self.config.repr_updates_per_step {
-            let b = self.core.replay.sample(self.config.batch_size);
+            let b = replay.sample(self.config.batch_size);
             let (score, reward) = self.representation_step(&b);
             losses.extend([("score", score), ("reward", reward)]);
             batch = Some(b);
         }
-        let batch = batch.unwrap_or_else(|| self.core.replay.sample(self.config.batch_size));
-        losses.extend(self.actor_critic_step(&batch)?);
+        let batch = batch.unwrap_or_else(|| replay.sample(self.config.batch_size));
+        losses.extend(self.actor_critic_step(replay, &batch)?);
         Ok(losses)
     }
 
-    fn loss_names(&self) -> Vec<&'static str> {
-        self.core.loss_names(&Self::LOSSES)
-    }
-
-    fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
-        let metadata = self.info.metadata(&self.config);
-        Ok(checkpoint::write(
-            &self.networks(),
-            &metadata,
-            path,
-            layout,
-        )?)
-    }
-
-    fn non_finite_parameter(&self) -> Option<String> {
-        first_non_finite(&self.networks())
-    }
-
-    fn skip_non_finite_updates(&mut self) -> Result<()> {
+    fn skip_non_finite_updates(&mut self) {
         self.core.heads.skip_non_finite = true;
-        Ok(())
     }
 
-    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
-        state.put_value("agent.steps", &self.info.steps);
+    fn save_state(&self, state: &mut TrainingState) -> Result<()> {
         state.put_module("model", &self.model)?;
         state.put_module("model_ema", &self.model_ema)?;
         state.put_optimizer("repr_optimizer", &self.repr_optimizer)?;
         self.core.save_state(state)
     }
 
-    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
-        self.info.steps = state.value("agent.steps")?;
+    fn load_state(&mut self, state: &TrainingState, _: &ReplayBuffer) -> Result<()> {
         self.model = state.module("model", self.model.clone())?;
         self.model_ema = state.module("model_ema", self.model_ema.clone())?;
         self.repr_optimizer = state.optimizer("repr_optimizer", self.repr_optimizer.clone())?;

@@ -30,30 +30,21 @@ use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use super::{ActInfo, Agent, AgentInfo, Experience, Loss, ObservationEncoder};
+use super::off_policy::{Cadence, OffPolicy, OffPolicyLearner};
+use super::{ActInfo, AgentInfo, Experience, Loss, ObservationEncoder};
+use crate::agent::LinearSchedule;
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer, Transition, int_column};
-use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{
-    ConfigError, Preset, buffer_size, fraction, in_range, network_size, positive, repeats,
+    ConfigError, Preset, buffer_size, count, fraction, in_range, network_size, positive,
 };
 use crate::env::{Action, Env, Space};
 use crate::error::{Error, Result};
 use crate::nn::{
-    Activation, FusedAdam, Mlp, MlpConfig, WindowGru, build_seeded, clip_grad_norm,
-    first_non_finite, hard_update, polyak_update, to_vec,
+    Activation, FusedAdam, Mlp, MlpConfig, WindowGru, build_seeded, clip_grad_norm, hard_update,
+    polyak_update, to_vec,
 };
-use crate::train::{LinearSchedule, TrainingState};
-
-/// The TD loss `ℓ`.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum TdLoss {
-    /// Huber loss with δ = 1 (PyTorch's `smooth_l1_loss`, SB3's default).
-    #[default]
-    Huber,
-    /// Squared error.
-    Mse,
-}
+pub use crate::nn::{TdLoss, td_loss};
+use crate::state::TrainingState;
 
 /// DQN hyperparameters. Defaults are Stable-Baselines3's.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -153,7 +144,7 @@ impl DqnConfig {
         positive("buffer_size", self.buffer_size as f64)?;
         positive("batch_size", self.batch_size as f64)?;
         positive("train_freq", self.train_freq as f64)?;
-        repeats("gradient_steps", self.gradient_steps)?;
+        count("gradient_steps", self.gradient_steps)?;
         positive("target_update_interval", self.target_update_interval as f64)?;
         fraction("tau", self.tau)?;
         in_range("gamma", self.gamma, 0.0, 1.0)?;
@@ -270,23 +261,14 @@ fn target_values(
     out
 }
 
-/// The elementwise TD loss `ℓ(x)`; Huber written as `½q² + δ(|x| − q)`, `q = min(|x|, δ)`,
-/// which equals `½x²` for `|x| ≤ δ` and `δ(|x| − ½δ)` beyond, with the same gradient.
-pub fn td_loss(error: Tensor<2>, loss: TdLoss) -> Tensor<1> {
-    match loss {
-        TdLoss::Mse => error.powi_scalar(2).mean(),
-        TdLoss::Huber => {
-            let abs = error.abs();
-            let quad = abs.clone().clamp_max(1.0);
-            (quad.clone().powi_scalar(2).mul_scalar(0.5) + (abs - quad)).mean()
-        }
-    }
-}
+/// A DQN agent for a `Discrete` action space: the [`DqnLearner`] on the off-policy runner.
+pub type Dqn = OffPolicy<DqnLearner>;
 
-/// A DQN agent for a `Discrete` action space.
-pub struct Dqn {
+/// DQN's own part of a [`Dqn`] agent: the online, target and acting Q-networks, Adam, ε-greedy
+/// exploration, and the update.
+pub struct DqnLearner {
     config: DqnConfig,
-    info: AgentInfo,
+    action_space: Space,
     encoder: ObservationEncoder,
     n_actions: usize,
     devices: Devices,
@@ -294,30 +276,34 @@ pub struct Dqn {
     target: QNetworks,
     acting: QNetworks,
     optimizer: ModuleOptimizer,
-    replay: ReplayBuffer,
     rng: Xoshiro256PlusPlus,
     schedule: LinearSchedule,
-    total_steps: u64,
-    epsilon: f64,
+    progress: DqnProgress,
     skip_non_finite: bool,
+}
+
+/// DQN's counters and random stream in the training state.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct DqnProgress {
+    /// The env step at which the run ends (ε's schedule is a fraction of it).
+    total_steps: u64,
+    /// The current ε.
+    epsilon: f64,
 }
 
 impl Dqn {
     /// Algorithm id.
     pub const ID: &'static str = "dqn";
-    /// Loss names reported to the metrics.
-    pub const LOSSES: [&'static str; 1] = ["td"];
 
     /// A fresh agent for `env` (which must have a `Discrete` action space). `device` is a
     /// plain (non-autodiff) device, e.g. `Backend::Flex.device()`.
     pub fn new(config: DqnConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        let info = AgentInfo::new(Self::ID, env, config.seed)?;
-        Self::build(config, info, device, None)
+        Self::create(Self::ID, config, env, device)
     }
 
     /// A fresh agent for `env` whose online and target networks start as `q_net` instead of
     /// a seeded initialisation (e.g. weights written by another library, to compare updates
-    /// from the same start; `tests/dqn_parity.rs` starts from Stable-Baselines3's). `q_net`
+    /// from the same start; `tests/suite/dqn_parity.rs` starts from Stable-Baselines3's). `q_net`
     /// must be on `device`'s autodiff device and match the config's `net_arch` and the env's
     /// spaces.
     pub fn with_q_network(
@@ -327,10 +313,10 @@ impl Dqn {
         q_net: Mlp,
     ) -> Result<Self> {
         let info = AgentInfo::new(Self::ID, env, config.seed)?;
-        let expected = Self::network_config(
+        let expected = DqnLearner::network_config(
             &config,
             ObservationEncoder::new(&info.observation_space).dim(),
-            Self::n_actions(&info.action_space)?,
+            DqnLearner::n_actions(&info.action_space)?,
         );
         let widths: Vec<usize> = q_net.layers.iter().map(|l| l.weight.dims()[1]).collect();
         let mut expected_widths = expected.hidden.clone();
@@ -356,63 +342,23 @@ impl Dqn {
             q_net,
             recurrent: None,
         };
-        Self::build(config, info, device, Some(nets))
+        Self::from_parts(config, info, device, Some(nets))
     }
 
-    fn build(
-        config: DqnConfig,
-        info: AgentInfo,
-        device: &Device,
-        q_net: Option<QNetworks>,
-    ) -> Result<Self> {
-        config.validate()?;
-        let n_actions = Self::n_actions(&info.action_space)?;
-        let encoder = ObservationEncoder::new(&info.observation_space);
-        config.check_sizes(encoder.dim(), n_actions)?;
-        Self::check_window(&config, encoder.dim())?;
-        let devices = Devices::new(device);
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
-        let q_net = match q_net {
-            Some(net) => net,
-            None => Self::init_networks(&config, encoder.dim(), n_actions, &mut rng, &devices),
-        };
-        let target = hard_update(&q_net);
-        let acting = q_net.valid();
-        let optimizer = FusedAdam::new(config.adam_epsilon as f32).init();
-        let replay = ReplayBuffer::new(
-            config.buffer_size,
-            encoder.dim(),
-            1,
-            config.seed.wrapping_add(1),
-        )
-        .with_history_window(info.env.history_window);
-        let schedule = LinearSchedule::new(
-            config.exploration_initial_eps,
-            config.exploration_final_eps,
-            config.exploration_fraction,
-        );
-        Ok(Self {
-            epsilon: config.exploration_initial_eps,
-            config,
-            info,
-            encoder,
-            n_actions,
-            devices,
-            q_net,
-            target,
-            acting,
-            optimizer,
-            replay,
-            rng,
-            schedule,
-            total_steps: 0,
-            skip_non_finite: false,
-        })
+    /// Rebuilds a saved agent (ready to act, with ε where training left it; training
+    /// continues with a fresh replay buffer and optimizer state).
+    pub fn load(path: &Path, device: &Device) -> Result<Self> {
+        Self::load_as(Self::ID, path, device)
     }
+}
+
+impl DqnLearner {
+    /// Loss names reported to the metrics.
+    pub const LOSSES: [&'static str; 1] = ["td"];
 
     fn n_actions(action_space: &Space) -> Result<usize> {
         action_space.n().ok_or_else(|| Error::UnsupportedSpace {
-            algorithm: Self::ID.into(),
+            algorithm: Dqn::ID.into(),
             what: format!("the continuous action space {action_space}"),
         })
     }
@@ -445,12 +391,18 @@ impl Dqn {
         QNetworks { q_net, recurrent }
     }
 
-    /// With a GRU front, the observation must be a window of `window_len` whole tokens.
-    fn check_window(config: &DqnConfig, input: usize) -> Result<()> {
+    /// Checks `config` for `info`'s spaces; returns the encoded input width and the number of
+    /// actions. With a GRU front, the observation must be a window of `window_len` whole
+    /// tokens.
+    fn check(config: &DqnConfig, info: &AgentInfo) -> Result<(usize, usize)> {
+        config.validate()?;
+        let n_actions = Self::n_actions(&info.action_space)?;
+        let input = ObservationEncoder::new(&info.observation_space).dim();
+        config.check_sizes(input, n_actions)?;
         match &config.recurrent {
             Some(r) if !input.is_multiple_of(r.window_len) || input < r.window_len => {
                 Err(Error::UnsupportedSpace {
-                    algorithm: Self::ID.into(),
+                    algorithm: Dqn::ID.into(),
                     what: format!(
                         "observations of {input} values for a GRU over windows of {} steps (wrap \
                          the env in a HistoryWindow of that length)",
@@ -458,7 +410,7 @@ impl Dqn {
                     ),
                 })
             }
-            _ => Ok(()),
+            _ => Ok((input, n_actions)),
         }
     }
 
@@ -469,17 +421,12 @@ impl Dqn {
 
     /// The current ε.
     pub fn epsilon(&self) -> f64 {
-        self.epsilon
+        self.progress.epsilon
     }
 
     /// The online Q-network's MLP.
     pub fn q_network(&self) -> &Mlp {
         &self.q_net.q_net
-    }
-
-    /// The replay buffer.
-    pub fn replay(&self) -> &ReplayBuffer {
-        &self.replay
     }
 
     /// Q-values of one observation under the online network.
@@ -508,13 +455,17 @@ impl Dqn {
         Ok((best, q))
     }
 
+    fn uniform(&mut self) -> Action {
+        Action::Discrete(self.rng.random_range(0..self.n_actions))
+    }
+
     /// The target network's MLP `θ⁻`.
     pub fn target_network(&self) -> &Mlp {
         &self.target.q_net
     }
 
-    /// The target update `observe` runs every `target_update_interval` env steps: a hard copy
-    /// `θ⁻ ← θ` when `tau = 1`, else `θ⁻ ← (1 − τ) θ⁻ + τ θ`.
+    /// The target update the runner's step runs every `target_update_interval` env steps: a
+    /// hard copy `θ⁻ ← θ` when `tau = 1`, else `θ⁻ ← (1 − τ) θ⁻ + τ θ`.
     pub fn update_target(&mut self) {
         self.target = if self.config.tau >= 1.0 {
             hard_update(&self.q_net)
@@ -527,61 +478,77 @@ impl Dqn {
         };
     }
 
-    /// One training round: `gradient_steps` minibatches sampled up front, one gradient step
-    /// each (see [`Dqn::train_batches`]); returns the mean TD loss.
-    pub fn train_round(&mut self) -> f64 {
-        let batches: Vec<ReplayBatch> = (0..self.config.gradient_steps)
-            .map(|_| self.replay.sample(self.config.batch_size))
-            .collect();
-        self.train_batches(&batches)
-    }
-
     /// One gradient step on each of `batches` in turn, against the current target network,
     /// which stays fixed meanwhile; returns the mean TD loss. This is a training round with
     /// given minibatches instead of sampled ones (a hook to feed two libraries the same data).
-    ///
-    /// Because the target network is fixed, without Double DQN a worker thread computes the
-    /// next-state values of later batches while this thread runs the gradient steps of
-    /// earlier ones. The result is the same as computing them in turn.
     pub fn train_batches(&mut self, batches: &[ReplayBatch]) -> f64 {
-        let n = batches.len();
+        let mut next = batches.iter().cloned();
+        self.train_on(batches.len(), || next.next())
+    }
+
+    /// `rounds` gradient steps on minibatches drawn one by one from `draw`; returns the mean
+    /// TD loss.
+    ///
+    /// Because the target network is fixed during a round, without Double DQN a worker thread
+    /// computes the next-state values of later batches while this thread runs the gradient
+    /// steps of earlier ones. At most a few chunks of batches are alive at once (the draws
+    /// stay in order, so the batches are the same as drawing each before its step), and the
+    /// result is the same as computing the values in turn.
+    fn train_on(&mut self, rounds: usize, mut draw: impl FnMut() -> Option<ReplayBatch>) -> f64 {
         let mut total = 0.0;
         if self.config.double_dqn {
-            for batch in batches {
+            for batch in std::iter::from_fn(&mut draw).take(rounds) {
                 let next_obs =
                     self.devices
                         .tensor(&batch.next_observations, self.encoder.dim(), false);
                 let online = self.q_net.valid().forward(next_obs.clone());
                 let next_value = next_state_value(self.target.forward(next_obs), Some(online));
-                total += self.gradient_step(batch, next_value);
+                total += self.gradient_step(&batch, next_value);
             }
         } else {
             let target = self.target.clone();
             let (device, dim) = (self.devices.plain.clone(), self.encoder.dim());
-            let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<Vec<f32>>>(2);
+            let (to_worker, worker_in) = std::sync::mpsc::sync_channel::<Vec<ReplayBatch>>(1);
+            let (worker_out, from_worker) =
+                std::sync::mpsc::sync_channel::<(Vec<ReplayBatch>, Vec<Vec<f32>>)>(1);
+            let mut chunks = (0..rounds).step_by(TARGET_CHUNK).map(|start| {
+                let len = TARGET_CHUNK.min(rounds - start);
+                std::iter::from_fn(&mut draw).take(len).collect::<Vec<_>>()
+            });
             std::thread::scope(|scope| {
                 scope.spawn(move || {
-                    for chunk in batches.chunks(TARGET_CHUNK) {
-                        if tx
-                            .send(target_values(&target, chunk, dim, &device))
-                            .is_err()
-                        {
+                    for chunk in worker_in {
+                        let values = target_values(&target, &chunk, dim, &device);
+                        if worker_out.send((chunk, values)).is_err() {
                             break;
                         }
                     }
                 });
-                let mut values = rx.iter().flatten();
-                for batch in batches {
-                    let v = values
-                        .next()
-                        .expect("the worker sends one value row per batch");
-                    let next_value = self.devices.tensor(&v, 1, false);
-                    total += self.gradient_step(batch, next_value);
+                // Two chunks ahead of the gradient steps: one in the worker, one queued.
+                let mut in_flight = 0;
+                for chunk in chunks.by_ref().take(2) {
+                    in_flight += 1;
+                    let _ = to_worker.send(chunk);
                 }
+                while in_flight > 0 {
+                    let Ok((chunk, values)) = from_worker.recv() else {
+                        break;
+                    };
+                    in_flight -= 1;
+                    if let Some(next) = chunks.next() {
+                        in_flight += 1;
+                        let _ = to_worker.send(next);
+                    }
+                    for (batch, v) in chunk.iter().zip(values) {
+                        let next_value = self.devices.tensor(&v, 1, false);
+                        total += self.gradient_step(batch, next_value);
+                    }
+                }
+                drop(to_worker);
             });
         }
         self.acting = self.q_net.valid();
-        total / n.max(1) as f64
+        total / rounds.max(1) as f64
     }
 
     /// One gradient step on `batch` given the next-state values `V(x')` (`[batch, 1]`);
@@ -612,48 +579,97 @@ impl Dqn {
         self.q_net = self.optimizer.step(self.config.learning_rate, q_net, grads);
         value
     }
+}
+
+impl OffPolicyLearner for DqnLearner {
+    type Config = DqnConfig;
+    type Networks = QNetworks;
+    type Buffer = ReplayBuffer;
+
+    fn seed(config: &DqnConfig) -> u64 {
+        config.seed
+    }
+
+    fn build(
+        config: DqnConfig,
+        info: &AgentInfo,
+        device: &Device,
+        q_net: Option<QNetworks>,
+    ) -> Result<(Self, ReplayBuffer)> {
+        let (input, n_actions) = Self::check(&config, info)?;
+        let devices = Devices::new(device);
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
+        let q_net = match q_net {
+            Some(net) => net,
+            None => Self::init_networks(&config, input, n_actions, &mut rng, &devices),
+        };
+        let replay = ReplayBuffer::new(config.buffer_size, input, 1, config.seed.wrapping_add(1))
+            .with_history_window(info.env.history_window);
+        let schedule = LinearSchedule::new(
+            config.exploration_initial_eps,
+            config.exploration_final_eps,
+            config.exploration_fraction,
+        );
+        // A trained agent's schedule ended at its last step: a loaded one explores with the
+        // final ε, not the first (a resumed run restores its own ε).
+        let epsilon = if info.steps > 0 {
+            config.exploration_final_eps
+        } else {
+            config.exploration_initial_eps
+        };
+        let learner = Self {
+            progress: DqnProgress {
+                total_steps: 0,
+                epsilon,
+            },
+            action_space: info.action_space.clone(),
+            encoder: ObservationEncoder::new(&info.observation_space),
+            n_actions,
+            devices,
+            target: hard_update(&q_net),
+            acting: q_net.valid(),
+            q_net,
+            optimizer: FusedAdam::new(config.adam_epsilon as f32).init(),
+            rng,
+            schedule,
+            config,
+            skip_non_finite: false,
+        };
+        Ok((learner, replay))
+    }
+
+    fn skeleton(config: &DqnConfig, info: &AgentInfo, autodiff: &Device) -> Result<QNetworks> {
+        let (input, n_actions) = Self::check(config, info)?;
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
+        let devices = Devices::new(autodiff);
+        Ok(Self::init_networks(
+            config, input, n_actions, &mut rng, &devices,
+        ))
+    }
+
+    fn config(&self) -> &DqnConfig {
+        &self.config
+    }
 
     fn networks(&self) -> QNetworks {
         self.q_net.clone()
     }
 
-    /// Rebuilds a saved agent (ready to act; training continues with a fresh replay buffer
-    /// and optimizer state).
-    pub fn load(path: &Path, device: &Device) -> Result<Self> {
-        let ckpt = Checkpoint::read(path)?;
-        let (info, config): (AgentInfo, DqnConfig) = AgentInfo::read(&ckpt, Self::ID)?;
-        config.validate()?;
-        let autodiff = device.clone().inner().autodiff();
-        let encoder = ObservationEncoder::new(&info.observation_space);
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
-        let n_actions = Self::n_actions(&info.action_space)?;
-        config.check_sizes(encoder.dim(), n_actions)?;
-        Self::check_window(&config, encoder.dim())?;
-        let skeleton = Self::init_networks(
-            &config,
-            encoder.dim(),
-            n_actions,
-            &mut rng,
-            &Devices::new(&autodiff),
-        );
-        let nets = ckpt.load_into(skeleton)?;
-        Self::build(config, info, device, Some(nets))
-    }
-}
-
-impl Agent for Dqn {
-    fn info(&self) -> &AgentInfo {
-        &self.info
+    fn cadence(&self) -> Cadence {
+        Cadence {
+            learning_starts: self.config.learning_starts,
+            train_freq: self.config.train_freq,
+        }
     }
 
-    fn begin_training(&mut self, total_steps: u64) {
-        self.total_steps = self.info.steps + total_steps;
+    fn loss_names(&self) -> Vec<&'static str> {
+        Self::LOSSES.to_vec()
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
-        if !deterministic && self.rng.random::<f64>() < self.epsilon {
+        if !deterministic && self.rng.random::<f64>() < self.progress.epsilon {
             self.encoder.check(observation)?;
-            return Ok(Action::Discrete(self.rng.random_range(0..self.n_actions)));
+            return Ok(self.uniform());
         }
         Ok(Action::Discrete(self.greedy(observation)?.0))
     }
@@ -667,26 +683,27 @@ impl Agent for Dqn {
         })
     }
 
-    fn explore(&mut self, observation: &[f32]) -> Result<Action> {
-        if self.info.steps < self.config.learning_starts {
-            self.encoder.check(observation)?;
-            return Ok(Action::Discrete(self.rng.random_range(0..self.n_actions)));
-        }
-        self.act(observation, false)
+    fn warmup_action(&mut self, observation: &[f32]) -> Result<Action> {
+        self.encoder.check(observation)?;
+        Ok(self.uniform())
     }
 
-    fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
+    fn begin_training(&mut self, steps_done: u64, total_steps: u64) {
+        self.progress.total_steps = steps_done + total_steps;
+    }
+
+    fn record(&mut self, replay: &mut ReplayBuffer, e: &Experience<'_>) -> Result<()> {
         let Action::Discrete(a) = e.action else {
             return Err(Error::UnsupportedSpace {
-                algorithm: Self::ID.into(),
+                algorithm: Dqn::ID.into(),
                 what: "a continuous action".into(),
             });
         };
         // An index past the Q-head would be stored, then gathered by (a Burn panic).
-        self.info.action_space.validate(e.action)?;
+        self.action_space.validate(e.action)?;
         let observation = self.encoder.encode_one(e.observation)?;
         let next_observation = self.encoder.encode_one(e.next_observation)?;
-        self.replay.push(Transition {
+        replay.push(Transition {
             observation: &observation,
             action: &[*a as f32],
             reward: e.reward as f32,
@@ -694,71 +711,47 @@ impl Agent for Dqn {
             terminated: e.terminated,
             truncated: e.truncated,
         });
-        self.info.steps += 1;
-        let total = self.total_steps.max(self.info.steps);
-        self.epsilon = self.schedule.value(self.info.steps, total);
-        if self
-            .info
-            .steps
-            .is_multiple_of(self.config.target_update_interval)
-        {
-            self.update_target();
-        }
-        let mut losses = Vec::new();
-        if self.info.steps.is_multiple_of(self.config.train_freq)
-            && self.info.steps > self.config.learning_starts
-            && self.config.gradient_steps > 0
-        {
-            losses.push(("td", self.train_round()));
-        }
-        Ok(losses)
-    }
-
-    fn loss_names(&self) -> Vec<&'static str> {
-        Self::LOSSES.to_vec()
-    }
-
-    fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
-        let metadata = self.info.metadata(&self.config);
-        Ok(checkpoint::write(
-            &self.networks(),
-            &metadata,
-            path,
-            layout,
-        )?)
-    }
-
-    fn non_finite_parameter(&self) -> Option<String> {
-        first_non_finite(&self.networks())
-    }
-
-    fn skip_non_finite_updates(&mut self) -> Result<()> {
-        self.skip_non_finite = true;
         Ok(())
     }
 
-    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
-        state.put_value("agent.steps", &self.info.steps);
-        state.put_value("agent.total_steps", &self.total_steps);
-        state.put_value("agent.epsilon", &self.epsilon);
+    /// ε moves along its schedule; every `target_update_interval` steps the target update.
+    fn after_step(&mut self, steps: u64, _: &Experience<'_>) {
+        let total = self.progress.total_steps.max(steps);
+        self.progress.epsilon = self.schedule.value(steps, total);
+        if steps.is_multiple_of(self.config.target_update_interval) {
+            self.update_target();
+        }
+    }
+
+    /// `gradient_steps` gradient steps, each on a minibatch drawn just before it (see
+    /// [`DqnLearner::train_batches`]); the mean TD loss.
+    fn train(&mut self, replay: &mut ReplayBuffer) -> Result<Vec<Loss>> {
+        let (rounds, size) = (self.config.gradient_steps, self.config.batch_size);
+        Ok(vec![(
+            "td",
+            self.train_on(rounds, || Some(replay.sample(size))),
+        )])
+    }
+
+    fn skip_non_finite_updates(&mut self) {
+        self.skip_non_finite = true;
+    }
+
+    fn save_state(&self, state: &mut TrainingState) -> Result<()> {
+        state.put_value("agent.progress", &self.progress);
         state.put_value("agent.rng", &self.rng);
-        // The MLPs under the names they had before the GRU front existed, so that runs saved
-        // then still resume.
+        // The MLPs under the names they had before the GRU front existed.
         state.put_module("q_net", &self.q_net.q_net)?;
         state.put_module("target", &self.target.q_net)?;
         if let (Some(online), Some(target)) = (&self.q_net.recurrent, &self.target.recurrent) {
             state.put_module("q_net_recurrent", online)?;
             state.put_module("target_recurrent", target)?;
         }
-        state.put_optimizer("optimizer", &self.optimizer)?;
-        self.replay.save_state(state, "replay");
-        Ok(())
+        state.put_optimizer("optimizer", &self.optimizer)
     }
 
-    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
-        self.info.steps = state.value("agent.steps")?;
-        self.total_steps = state.value("agent.total_steps")?;
-        self.epsilon = state.value("agent.epsilon")?;
+    fn load_state(&mut self, state: &TrainingState, replay: &ReplayBuffer) -> Result<()> {
+        self.progress = state.value("agent.progress")?;
         self.rng = state.value("agent.rng")?;
         self.q_net.q_net = state.module("q_net", self.q_net.q_net.clone())?;
         self.target.q_net = state.module("target", self.target.q_net.clone())?;
@@ -770,7 +763,6 @@ impl Agent for Dqn {
         }
         self.optimizer = state.optimizer("optimizer", self.optimizer.clone())?;
         self.acting = self.q_net.valid();
-        self.replay.load_state(state, "replay")?;
-        self.replay.check_discrete_actions("replay", self.n_actions)
+        replay.check_discrete_actions("replay", self.n_actions)
     }
 }

@@ -40,7 +40,7 @@ use crate::config::{ConfigError, at_least_one, in_range, positive};
 use crate::data::Demonstrations;
 use crate::env::Space;
 use crate::env::toy::TabularEnv;
-use crate::error::Result;
+use crate::error::{Error, Result};
 
 /// What can go wrong in inverse RL.
 #[derive(thiserror::Error, Debug, Clone, PartialEq)]
@@ -96,6 +96,12 @@ pub enum IrlError {
     /// The discounted occupancy system could not be solved.
     #[error("the discounted occupancy (I − γP_π) system is singular")]
     Singular,
+}
+
+impl From<IrlError> for Error {
+    fn from(e: IrlError) -> Self {
+        Error::Algorithm(Box::new(e))
+    }
 }
 
 /// `π[s][a]`: the probability of action `a` in state `s`.

@@ -94,6 +94,12 @@ pub enum LqrError {
     Eigenvalues,
 }
 
+impl From<LqrError> for Error {
+    fn from(e: LqrError) -> Self {
+        Error::Algorithm(Box::new(e))
+    }
+}
+
 /// A discrete-time linear model `x' = A x + B u` (deviations from an equilibrium).
 #[derive(Clone, Debug, PartialEq)]
 pub struct LinearModel {

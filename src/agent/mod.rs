@@ -12,11 +12,14 @@ pub mod irl;
 pub mod lqr;
 pub mod mulvrep;
 pub mod mulvrep_discrete;
+pub mod noise;
+pub mod off_policy;
 pub mod powr;
 mod random;
 mod registry;
 pub mod reinforce;
 pub mod sac;
+pub mod schedule;
 pub mod spede;
 pub mod speder;
 pub mod tabular;
@@ -28,17 +31,19 @@ pub use actor_critic::{ActorCritic, ActorCriticConfig};
 pub use bc::{Bc, BcConfig};
 pub use ctrlsr::{CtrlSr, CtrlSrConfig};
 pub use ddpg::Ddpg;
-pub use diffsr::{DiffSr, DiffSrConfig};
-pub use dqn::{Dqn, DqnConfig, RecurrentConfig};
+pub use diffsr::{DiffSr, DiffSrConfig, DiffSrLearner};
+pub use dqn::{Dqn, DqnConfig, DqnLearner, RecurrentConfig};
 pub use lqr::{Lqr, LqrConfig};
-pub use mulvrep::{ActorInput, DiscreteHead, MuLvRep, MuLvRepConfig};
-pub use mulvrep_discrete::MuLvRepDiscrete;
+pub use mulvrep::{ActorInput, DiscreteHead, MuLvRep, MuLvRepConfig, MuLvRepLearner};
+pub use mulvrep_discrete::{MuLvRepDiscrete, MuLvRepDiscreteLearner};
+pub use off_policy::{Cadence, OffPolicy, OffPolicyLearner, ReplayStore};
 pub use powr::{Powr, PowrConfig};
 pub use random::{RandomAgent, RandomConfig};
 pub use registry::{ALGORITHMS, build, load, required_window};
 pub use reinforce::{Reinforce, ReinforceConfig};
-pub use sac::{Sac, SacConfig};
-pub use spede::{Spede, SpedeConfig};
+pub use sac::{Sac, SacConfig, SacLearner};
+pub use schedule::LinearSchedule;
+pub use spede::{Spede, SpedeConfig, SpedeLearner};
 pub use speder::{Speder, SpederConfig};
 pub use tabular::{QLearning, QLearningConfig};
 pub use td3::Td3;
@@ -49,7 +54,7 @@ use serde::de::DeserializeOwned;
 use crate::checkpoint::{Checkpoint, CheckpointError, Layout, Metadata, keys};
 use crate::env::{Action, Env, EnvSpec, Space};
 use crate::error::{Error, Result, check_observation};
-use crate::train::{TrainConfig, TrainReport, Trainer, TrainingState};
+use crate::state::TrainingState;
 
 /// One transition, as the training loop hands it to [`Agent::observe`].
 #[derive(Clone, Copy, Debug)]
@@ -172,8 +177,8 @@ impl AgentInfo {
 
 /// The interface every agent implements.
 ///
-/// Acting: [`act`](Agent::act). Training: the shared loop ([`Trainer`], or
-/// [`learn`](Agent::learn)) calls [`explore`](Agent::explore) for each step and
+/// Acting: [`act`](Agent::act). Training: the shared loop
+/// ([`Trainer`](crate::train::Trainer), or [`Learn::learn`](crate::train::Learn::learn)) calls [`explore`](Agent::explore) for each step and
 /// [`observe`](Agent::observe) with the outcome; the agent decides when to update.
 pub trait Agent: Send {
     /// The agent's record: algorithm, env, spaces, seed, steps trained.
@@ -297,11 +302,14 @@ pub trait Agent: Send {
     fn save_torch_layout(&self, path: &Path) -> Result<()> {
         self.write_checkpoint(path, Layout::PyTorch)
     }
+}
 
-    /// Trains for `steps` env steps with the default loop settings (no files written);
-    /// use [`Trainer`] for evaluation, metrics and checkpoints.
-    fn learn(&mut self, env: &mut dyn Env, steps: u64) -> Result<TrainReport> {
-        Trainer::new(TrainConfig::steps(steps)).run(self, env)
+impl<A: Agent + ?Sized> crate::data::Demonstrator for A {
+    fn demonstrate(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
+        self.act(observation, deterministic)
+    }
+    fn demonstrator_name(&self) -> &'static str {
+        self.algorithm()
     }
 }
 

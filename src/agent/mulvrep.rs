@@ -59,10 +59,10 @@ use super::actor_critic::{
     ActionScaler, Actor, ActorAndCritics, Exploration, critic_target, critic_td_loss,
     smoothed_target_action,
 };
-use super::dqn::TdLoss;
-use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
+use super::off_policy::{Cadence, OffPolicy, OffPolicyLearner};
+use super::{ActInfo, AgentInfo, Experience, Loss};
+use crate::agent::noise::NoiseConfig;
 use crate::buffer::{Devices, SequenceBatch, SequenceBuffer};
-use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{
     ConfigError, Preset, buffer_size, fraction, in_range, positive, repeats, widths,
 };
@@ -70,12 +70,11 @@ use crate::env::wrappers::{HistoryLayout, encoded_action_dim};
 use crate::env::{Action, Env, Space, standard_normals};
 use crate::error::{Error, Result, check_action, check_observation};
 use crate::nn::{
-    Activation, FusedAdam, Mlp, MlpConfig, WindowEncoderConfig, build_seeded, first_non_finite,
+    Activation, FusedAdam, Mlp, MlpConfig, TdLoss, WindowEncoderConfig, build_seeded,
     frozen_autodiff, polyak_update, to_vec,
 };
 use crate::repr::elbo::{DiagGaussian, LatentModel, LatentModelConfig, SequenceTensors};
-use crate::train::TrainingState;
-use crate::train::noise::NoiseConfig;
+use crate::state::TrainingState;
 
 /// μLV-Rep hyperparameters. The defaults are the values tuned on PendulumNoVel-v1 (see
 /// docs/mulvrep.md); the starting point was K = 20, β = 1, lr 3e-4, batch 256.
@@ -524,10 +523,14 @@ pub struct MuLvRepNetworks {
 }
 
 /// A μLV-Rep agent. Its observations are [`HistoryWindow`](crate::env::wrappers::HistoryWindow)
-/// windows of length `window_len` (the CLI and `agent::build` wrap the env).
-pub struct MuLvRep {
+/// windows of length `window_len` (the CLI and `agent::build` wrap the env). The
+/// [`MuLvRepLearner`] on the off-policy runner, whose buffer keeps whole sequences.
+pub type MuLvRep = OffPolicy<MuLvRepLearner>;
+
+/// μLV-Rep's own part of a [`MuLvRep`] agent: the latent model, its EMA copy, actor, critics
+/// and the update.
+pub struct MuLvRepLearner {
     config: MuLvRepConfig,
-    info: AgentInfo,
     layout: HistoryLayout,
     exploration: Exploration,
     devices: Devices,
@@ -535,7 +538,6 @@ pub struct MuLvRep {
     model_ema: LatentModel,
     heads: ActorAndCritics<Actor, LatentCritics, Actor>,
     repr_optimizer: ModuleOptimizer,
-    buffer: SequenceBuffer,
     optimism: ReplayBonus,
     rng: Xoshiro256PlusPlus,
     updates: u64,
@@ -544,15 +546,27 @@ pub struct MuLvRep {
 impl MuLvRep {
     /// Algorithm id.
     pub const ID: &'static str = "mulvrep";
-    /// Loss names reported to the metrics.
-    pub const LOSSES: [&'static str; 5] = ["elbo", "recon", "kl", "critic", "actor"];
 
     /// A fresh agent for `env`, whose observations must be windows of `config.window_len`
     /// (wrap it in `HistoryWindow`). Box actions only.
     pub fn new(config: MuLvRepConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        let info = AgentInfo::new(Self::ID, env, config.seed)?;
-        Self::build(config, info, device, None)
+        Self::create(Self::ID, config, env, device)
     }
+
+    /// Rebuilds a saved agent, transformer included.
+    pub fn load(path: &Path, device: &Device) -> Result<Self> {
+        Self::load_as(Self::ID, path, device)
+    }
+
+    /// The sequence buffer.
+    pub fn buffer(&self) -> &SequenceBuffer {
+        self.replay()
+    }
+}
+
+impl MuLvRepLearner {
+    /// Loss names reported to the metrics.
+    pub const LOSSES: [&'static str; 5] = ["elbo", "recon", "kl", "critic", "actor"];
 
     fn init_networks(
         config: &MuLvRepConfig,
@@ -593,55 +607,6 @@ impl MuLvRep {
         }
     }
 
-    fn build(
-        config: MuLvRepConfig,
-        info: AgentInfo,
-        device: &Device,
-        networks: Option<MuLvRepNetworks>,
-    ) -> Result<Self> {
-        config.validate()?;
-        let scaler = ActionScaler::for_space(Self::ID, &info.action_space)?;
-        let layout = window_layout(&config, &info.observation_space, &info.action_space)?;
-        let devices = Devices::new(device);
-        let n = match networks {
-            Some(n) => n,
-            // Burn's transformer initialiser draws lazily from the device's global stream.
-            None => build_seeded(&devices.autodiff, config.seed, || {
-                Self::init_networks(&config, layout, &devices.autodiff)
-            }),
-        };
-        let buffer = SequenceBuffer::new(
-            config.buffer_size,
-            config.window_len,
-            &Space::bounded(
-                vec![f32::NEG_INFINITY; layout.obs_dim],
-                vec![f32::INFINITY; layout.obs_dim],
-            ),
-            &info.action_space,
-            config.seed.wrapping_add(1),
-        );
-        Ok(Self {
-            optimism: ReplayBonus::new(&config.ucb, config.latent_dim)?,
-            model_ema: n.model_ema.valid(),
-            model: n.model,
-            heads: ActorAndCritics::new(n.actor, n.critics, 1e-8),
-            repr_optimizer: FusedAdam::new(1e-8).init(),
-            buffer,
-            exploration: Exploration::new(
-                scaler,
-                &config.action_noise,
-                layout.act_dim,
-                config.seed.wrapping_add(2),
-            ),
-            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
-            config,
-            info,
-            layout,
-            devices,
-            updates: 0,
-        })
-    }
-
     /// The config.
     pub fn config(&self) -> &MuLvRepConfig {
         &self.config
@@ -655,11 +620,6 @@ impl MuLvRep {
     /// The representation trained by the ELBO.
     pub fn model(&self) -> &LatentModel {
         &self.model
-    }
-
-    /// The sequence buffer.
-    pub fn buffer(&self) -> &SequenceBuffer {
-        &self.buffer
     }
 
     /// The actor's scaled action for one window.
@@ -734,20 +694,20 @@ impl MuLvRep {
         to_vec(self.model_ema.prior(self.model_ema.embed(x), a).mean)
     }
 
-    /// `φ` of the stored steps `logical`, in chunks.
-    fn stored_features(&self, logical: &[u64]) -> Vec<f32> {
+    /// `φ` of `buffer`'s stored steps `logical`, in chunks.
+    fn stored_features(&self, buffer: &SequenceBuffer, logical: &[u64]) -> Vec<f32> {
         logical
             .chunks(BONUS_CHUNK)
             .flat_map(|chunk| {
-                let rows = self.buffer.gather(chunk, 0);
+                let rows = buffer.gather(chunk, 0);
                 self.ema_features(&rows.windows, &self.scaled_actions(&rows))
             })
             .collect()
     }
 
     /// Brings the bonus's `Σ` up to date before an update (see [`ReplayBonus`]).
-    fn update_bonus(&mut self) -> Result<()> {
-        let stored = self.buffer.stored_steps();
+    fn update_bonus(&mut self, buffer: &SequenceBuffer) -> Result<()> {
+        let stored = buffer.stored_steps();
         let Some(rows) = self.optimism.rows_due(self.updates, stored.clone().count()) else {
             return Ok(());
         };
@@ -755,7 +715,7 @@ impl MuLvRep {
             BonusRows::All => stored.collect(),
             BonusRows::Newest(n) => (stored.end - n as u64..stored.end).collect(),
         };
-        let features = self.stored_features(&steps);
+        let features = self.stored_features(buffer, &steps);
         self.optimism.absorb(rows, &features)
     }
 
@@ -821,6 +781,7 @@ impl MuLvRep {
     /// caller has it); also the batch's mean bonus.
     fn td_target(
         &mut self,
+        buffer: &SequenceBuffer,
         batch: &SequenceBatch,
         ema_phi: Option<&Tensor<2>>,
     ) -> Result<(Tensor<2>, Option<f64>)> {
@@ -843,7 +804,7 @@ impl MuLvRep {
             .heads
             .critics_target
             .forward(&self.model_ema.prior(h_next, next_action));
-        self.update_bonus()?;
+        self.update_bonus(buffer)?;
         let (rewards, mean_bonus) =
             self.optimism
                 .optimistic_rewards(&batch.rewards, || match ema_phi {
@@ -876,8 +837,13 @@ impl MuLvRep {
         ("actor", actor_loss)
     }
 
-    /// The TD3 step on a batch, critics on the EMA representation; returns the losses.
-    pub fn actor_critic_step(&mut self, batch: &SequenceBatch) -> Result<Vec<Loss>> {
+    /// The TD3 step on a batch of `buffer`, critics on the EMA representation; returns the
+    /// losses.
+    pub fn actor_critic_step(
+        &mut self,
+        buffer: &SequenceBuffer,
+        batch: &SequenceBatch,
+    ) -> Result<Vec<Loss>> {
         self.updates += 1;
         let m = self.layout.act_dim;
         let windows = self
@@ -886,7 +852,7 @@ impl MuLvRep {
         let h = self.model_ema.embed(windows.clone());
         let actions = self.devices.tensor(&self.scaled_actions(batch), m, false);
         let prior = self.model_ema.prior(h.clone(), actions);
-        let (y, mean_bonus) = self.td_target(batch, Some(&prior.mean))?;
+        let (y, mean_bonus) = self.td_target(buffer, batch, Some(&prior.mean))?;
         let y = y.autodiff();
         let prior = DiagGaussian {
             mean: prior.mean.autodiff(),
@@ -918,14 +884,18 @@ impl MuLvRep {
     /// `policy_delay` steps, the actor (on that embedding, detached). Returns the losses (the
     /// actor's only on its steps; none of the updates when a loss is not finite and skipping
     /// is on).
-    pub fn joint_step(&mut self, batch: &SequenceBatch) -> Result<Vec<Loss>> {
+    pub fn joint_step(
+        &mut self,
+        buffer: &SequenceBuffer,
+        batch: &SequenceBatch,
+    ) -> Result<Vec<Loss>> {
         self.updates += 1;
         let tensors = self.batch_tensors(batch, true);
         let eps = standard_normals(&mut self.rng, batch.size * self.config.latent_dim);
         let eps = self.devices.tensor(&eps, self.config.latent_dim, true);
         let h = self.model.embed(tensors.windows.clone());
         let terms = self.model.elbo_of_embedding(h.clone(), &tensors, eps);
-        let (y, mean_bonus) = self.td_target(batch, None)?;
+        let (y, mean_bonus) = self.td_target(buffer, batch, None)?;
         let y = y.autodiff();
         let prior = self.model.prior(h.clone(), tensors.actions.clone());
         let critic_loss = critic_td_loss(
@@ -965,6 +935,80 @@ impl MuLvRep {
         self.heads.refresh_acting();
         Ok(losses)
     }
+}
+
+impl OffPolicyLearner for MuLvRepLearner {
+    type Config = MuLvRepConfig;
+    type Networks = MuLvRepNetworks;
+    type Buffer = SequenceBuffer;
+
+    fn seed(config: &MuLvRepConfig) -> u64 {
+        config.seed
+    }
+
+    fn build(
+        config: MuLvRepConfig,
+        info: &AgentInfo,
+        device: &Device,
+        networks: Option<MuLvRepNetworks>,
+    ) -> Result<(Self, SequenceBuffer)> {
+        config.validate()?;
+        let scaler = ActionScaler::for_space(MuLvRep::ID, &info.action_space)?;
+        let layout = window_layout(&config, &info.observation_space, &info.action_space)?;
+        let devices = Devices::new(device);
+        let n = match networks {
+            Some(n) => n,
+            // Burn's transformer initialiser draws lazily from the device's global stream.
+            None => build_seeded(&devices.autodiff, config.seed, || {
+                Self::init_networks(&config, layout, &devices.autodiff)
+            }),
+        };
+        let buffer = SequenceBuffer::new(
+            config.buffer_size,
+            config.window_len,
+            &Space::bounded(
+                vec![f32::NEG_INFINITY; layout.obs_dim],
+                vec![f32::INFINITY; layout.obs_dim],
+            ),
+            &info.action_space,
+            config.seed.wrapping_add(1),
+        );
+        let learner = Self {
+            optimism: ReplayBonus::new(&config.ucb, config.latent_dim)?,
+            model_ema: n.model_ema.valid(),
+            model: n.model,
+            heads: ActorAndCritics::new(n.actor, n.critics, 1e-8),
+            repr_optimizer: FusedAdam::new(1e-8).init(),
+            exploration: Exploration::new(
+                scaler,
+                &config.action_noise,
+                layout.act_dim,
+                config.seed.wrapping_add(2),
+            ),
+            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
+            config,
+            layout,
+            devices,
+            updates: 0,
+        };
+        Ok((learner, buffer))
+    }
+
+    fn skeleton(
+        config: &MuLvRepConfig,
+        info: &AgentInfo,
+        autodiff: &Device,
+    ) -> Result<MuLvRepNetworks> {
+        config.validate()?;
+        let layout = window_layout(config, &info.observation_space, &info.action_space)?;
+        Ok(build_seeded(autodiff, config.seed, || {
+            Self::init_networks(config, layout, autodiff)
+        }))
+    }
+
+    fn config(&self) -> &MuLvRepConfig {
+        &self.config
+    }
 
     fn networks(&self) -> MuLvRepNetworks {
         MuLvRepNetworks {
@@ -975,24 +1019,19 @@ impl MuLvRep {
         }
     }
 
-    /// Rebuilds a saved agent, transformer included.
-    pub fn load(path: &Path, device: &Device) -> Result<Self> {
-        let ckpt = Checkpoint::read(path)?;
-        let (info, config): (AgentInfo, MuLvRepConfig) = AgentInfo::read(&ckpt, Self::ID)?;
-        config.validate()?;
-        let layout = window_layout(&config, &info.observation_space, &info.action_space)?;
-        let autodiff = device.clone().inner().autodiff();
-        let skeleton = build_seeded(&autodiff, config.seed, || {
-            Self::init_networks(&config, layout, &autodiff)
-        });
-        let networks = ckpt.load_into(skeleton)?;
-        Self::build(config, info, device, Some(networks))
+    fn cadence(&self) -> Cadence {
+        Cadence {
+            learning_starts: self.config.learning_starts,
+            train_freq: self.config.update_every,
+        }
     }
-}
 
-impl Agent for MuLvRep {
-    fn info(&self) -> &AgentInfo {
-        &self.info
+    fn loss_names(&self) -> Vec<&'static str> {
+        let mut names = Self::LOSSES.to_vec();
+        if self.optimism.is_on() {
+            names.push("ucb_bonus");
+        }
+        names
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
@@ -1004,18 +1043,15 @@ impl Agent for MuLvRep {
         Ok(self.exploration.inspect(&self.policy(observation)?))
     }
 
-    fn explore(&mut self, observation: &[f32]) -> Result<Action> {
-        if self.info.steps < self.config.learning_starts {
-            check_observation(observation, self.layout.flat_dim())?;
-            return Ok(self.exploration.uniform(&mut self.rng));
-        }
-        self.act(observation, false)
+    fn warmup_action(&mut self, observation: &[f32]) -> Result<Action> {
+        check_observation(observation, self.layout.flat_dim())?;
+        Ok(self.exploration.uniform(&mut self.rng))
     }
 
-    fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
+    fn record(&mut self, buffer: &mut SequenceBuffer, e: &Experience<'_>) -> Result<()> {
         let Action::Continuous(action) = e.action else {
             return Err(Error::UnsupportedSpace {
-                algorithm: Self::ID.into(),
+                algorithm: MuLvRep::ID.into(),
                 what: "a discrete action".into(),
             });
         };
@@ -1026,7 +1062,7 @@ impl Agent for MuLvRep {
         let next = self.layout.current_observation(e.next_observation).to_vec();
         // The buffer keeps the env's action, so the windows it cuts carry the same previous
         // actions as the HistoryWindow the agent acts on; batches are scaled to [-1, 1].
-        self.buffer.push(
+        buffer.push(
             &obs,
             e.action,
             e.reward as f32,
@@ -1035,79 +1071,51 @@ impl Agent for MuLvRep {
             e.truncated,
         );
         self.optimism.record();
-        self.info.steps += 1;
+        Ok(())
+    }
+
+    fn after_step(&mut self, _: u64, e: &Experience<'_>) {
         if e.terminated || e.truncated {
             self.exploration.end_episode();
         }
-        if self.info.steps <= self.config.learning_starts
-            || !self.info.steps.is_multiple_of(self.config.update_every)
-        {
-            return Ok(Vec::new());
-        }
+    }
+
+    /// `repr_updates_per_step` ELBO steps, each on a fresh batch, then TD3's step on the last
+    /// of them; with `critic_trains_representation` the last ELBO step is the joint one.
+    fn train(&mut self, buffer: &mut SequenceBuffer) -> Result<Vec<Loss>> {
+        let (size, future) = (self.config.batch_size, self.config.future_len);
         let mut losses = Vec::new();
         if self.config.critic_trains_representation {
             // All but the last ELBO step alone, the last one with the critic's.
             for _ in 1..self.config.repr_updates_per_step {
-                let b = self
-                    .buffer
-                    .sample(self.config.batch_size, self.config.future_len);
+                let b = buffer.sample(size, future);
                 let (elbo, recon, kl) = self.representation_step(&b);
                 losses.extend([("elbo", elbo), ("recon", recon), ("kl", kl)]);
             }
-            let b = self
-                .buffer
-                .sample(self.config.batch_size, self.config.future_len);
-            losses.extend(self.joint_step(&b)?);
+            let b = buffer.sample(size, future);
+            losses.extend(self.joint_step(buffer, &b)?);
             return Ok(losses);
         }
         let mut batch = None;
         for _ in 0..self.config.repr_updates_per_step {
-            let b = self
-                .buffer
-                .sample(self.config.batch_size, self.config.future_len);
+            let b = buffer.sample(size, future);
             let (elbo, recon, kl) = self.representation_step(&b);
             losses.extend([("elbo", elbo), ("recon", recon), ("kl", kl)]);
             batch = Some(b);
         }
         let batch = match batch {
             Some(b) => b,
-            None => self
-                .buffer
-                .sample(self.config.batch_size, self.config.future_len),
+            None => buffer.sample(size, future),
         };
-        losses.extend(self.actor_critic_step(&batch)?);
+        losses.extend(self.actor_critic_step(buffer, &batch)?);
         Ok(losses)
     }
 
-    fn loss_names(&self) -> Vec<&'static str> {
-        let mut names = Self::LOSSES.to_vec();
-        if self.optimism.is_on() {
-            names.push("ucb_bonus");
-        }
-        names
-    }
-
-    fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
-        let metadata = self.info.metadata(&self.config);
-        Ok(checkpoint::write(
-            &self.networks(),
-            &metadata,
-            path,
-            layout,
-        )?)
-    }
-
-    fn non_finite_parameter(&self) -> Option<String> {
-        first_non_finite(&self.networks())
-    }
-
-    fn skip_non_finite_updates(&mut self) -> Result<()> {
+    fn skip_non_finite_updates(&mut self) {
         self.heads.skip_non_finite = true;
-        Ok(())
     }
 
-    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
-        state.put_value("agent.steps", &self.info.steps);
+    fn save_state(&self, state: &mut TrainingState) -> Result<()> {
         state.put_value("agent.updates", &self.updates);
         state.put_value("agent.rng", &self.rng);
         state.put_module("model", &self.model)?;
@@ -1115,12 +1123,10 @@ impl Agent for MuLvRep {
         state.put_optimizer("repr_optimizer", &self.repr_optimizer)?;
         self.optimism.save_state(state);
         self.exploration.save_state(state);
-        self.buffer.save_state(state, "sequences");
         self.heads.save_state(state)
     }
 
-    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
-        self.info.steps = state.value("agent.steps")?;
+    fn load_state(&mut self, state: &TrainingState, _: &SequenceBuffer) -> Result<()> {
         self.updates = state.value("agent.updates")?;
         self.rng = state.value("agent.rng")?;
         self.model = state.module("model", self.model.clone())?;
@@ -1128,7 +1134,6 @@ impl Agent for MuLvRep {
         self.repr_optimizer = state.optimizer("repr_optimizer", self.repr_optimizer.clone())?;
         self.optimism.load_state(state)?;
         self.exploration.load_state(state)?;
-        self.buffer.load_state(state, "sequences")?;
         self.heads.load_state(state)
     }
 }

@@ -25,26 +25,26 @@ use std::path::Path;
 
 use burn::module::Module;
 use burn::optim::{GradientsParams, ModuleOptimizer};
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::{Device, Tensor, TensorData};
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
+use serde::{Deserialize, Serialize};
 
 use super::actor_critic::critic_td_loss;
 use super::mulvrep::{
     DiscreteHead, LatentCritics, MuLvRep, MuLvRepConfig, critic_model, step_representation,
     window_layout,
 };
-use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
+use super::off_policy::{Cadence, OffPolicy, OffPolicyLearner};
+use super::{ActInfo, AgentInfo, Experience, Loss};
+use crate::agent::LinearSchedule;
 use crate::buffer::{Devices, SequenceBatch, SequenceBuffer};
-use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::env::wrappers::HistoryLayout;
 use crate::env::{Action, Env, Space, standard_normals};
 use crate::error::{Error, Result, check_observation};
-use crate::nn::{
-    FusedAdam, build_seeded, first_non_finite, frozen_autodiff, hard_update, polyak_update, to_vec,
-};
+use crate::nn::{FusedAdam, build_seeded, frozen_autodiff, hard_update, polyak_update, to_vec};
 use crate::repr::elbo::{DiagGaussian, LatentModel, SequenceTensors};
-use crate::train::{LinearSchedule, TrainingState};
+use crate::state::TrainingState;
 
 /// The networks a discrete μLV-Rep checkpoint holds.
 #[derive(Module, Debug)]
@@ -60,11 +60,15 @@ pub struct MuLvRepDiscreteNetworks {
 /// A μLV-Rep agent for a `Discrete` action space; `cinder train --algo mulvrep` builds it for
 /// such envs. Its observations are [`HistoryWindow`](crate::env::wrappers::HistoryWindow)
 /// windows of length `window_len`. The config is [`MuLvRepConfig`]: the actor's fields are
-/// unused, and `discrete` sets the exploration and the target.
-pub struct MuLvRepDiscrete {
+/// unused, and `discrete` sets the exploration and the target. The [`MuLvRepDiscreteLearner`]
+/// on the off-policy runner.
+pub type MuLvRepDiscrete = OffPolicy<MuLvRepDiscreteLearner>;
+
+/// The discrete μLV-Rep agent's own part: the latent model, its EMA copy, the Double-DQN critics
+/// and ε-greedy exploration.
+pub struct MuLvRepDiscreteLearner {
     config: MuLvRepConfig,
     head: DiscreteHead,
-    info: AgentInfo,
     layout: HistoryLayout,
     n_actions: usize,
     devices: Devices,
@@ -74,29 +78,44 @@ pub struct MuLvRepDiscrete {
     critics_target: LatentCritics,
     critic_optimizer: ModuleOptimizer,
     repr_optimizer: ModuleOptimizer,
-    buffer: SequenceBuffer,
     rng: Xoshiro256PlusPlus,
     schedule: LinearSchedule,
-    epsilon: f64,
-    total_steps: u64,
-    updates: u64,
+    progress: DiscreteProgress,
     skip_non_finite: bool,
 }
 
-impl MuLvRepDiscrete {
-    /// Loss names reported to the metrics.
-    pub const LOSSES: [&'static str; 4] = ["elbo", "recon", "kl", "critic"];
+/// The discrete agent's counters in the training state.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct DiscreteProgress {
+    /// The env step at which the run ends (ε's schedule is a fraction of it).
+    total_steps: u64,
+    /// The current ε.
+    epsilon: f64,
+    /// Critic updates so far.
+    updates: u64,
+}
 
+impl MuLvRepDiscrete {
     /// A fresh agent for `env`, whose observations must be windows of `config.window_len` and
     /// whose action space must be `Discrete`.
-    pub fn new(
-        config: MuLvRepConfig,
-        env: &dyn Env,
-        device: &burn::tensor::Device,
-    ) -> Result<Self> {
-        let info = AgentInfo::new(MuLvRep::ID, env, config.seed)?;
-        Self::build(config, info, device, None)
+    pub fn new(config: MuLvRepConfig, env: &dyn Env, device: &Device) -> Result<Self> {
+        Self::create(MuLvRep::ID, config, env, device)
     }
+
+    /// Rebuilds a saved agent, transformer included (ε where training left it).
+    pub fn load(path: &Path, device: &Device) -> Result<Self> {
+        Self::load_as(MuLvRep::ID, path, device)
+    }
+
+    /// The sequence buffer.
+    pub fn buffer(&self) -> &SequenceBuffer {
+        self.replay()
+    }
+}
+
+impl MuLvRepDiscreteLearner {
+    /// Loss names reported to the metrics.
+    pub const LOSSES: [&'static str; 4] = ["elbo", "recon", "kl", "critic"];
 
     fn n_actions(action_space: &Space) -> Result<usize> {
         action_space.n().ok_or_else(|| Error::UnsupportedSpace {
@@ -108,7 +127,7 @@ impl MuLvRepDiscrete {
     fn init_networks(
         config: &MuLvRepConfig,
         layout: HistoryLayout,
-        device: &burn::tensor::Device,
+        device: &Device,
     ) -> MuLvRepDiscreteNetworks {
         // Callers build these inside `build_seeded` (the transformer draws from the stream).
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(config.seed);
@@ -126,12 +145,9 @@ impl MuLvRepDiscrete {
         }
     }
 
-    fn build(
-        config: MuLvRepConfig,
-        info: AgentInfo,
-        device: &burn::tensor::Device,
-        networks: Option<MuLvRepDiscreteNetworks>,
-    ) -> Result<Self> {
+    /// Checks `config` for `info`'s spaces (Discrete actions, no UCB bonus); the window
+    /// layout.
+    fn check(config: &MuLvRepConfig, info: &AgentInfo) -> Result<HistoryLayout> {
         config.validate()?;
         if config.ucb.alpha > 0.0 {
             return Err(crate::config::ConfigError::Invalid {
@@ -140,53 +156,8 @@ impl MuLvRepDiscrete {
             }
             .into());
         }
-        let n_actions = Self::n_actions(&info.action_space)?;
-        let layout = window_layout(&config, &info.observation_space, &info.action_space)?;
-        let devices = Devices::new(device);
-        let n = match networks {
-            Some(n) => n,
-            // As the continuous agent: the transformer draws lazily from the device's stream.
-            None => build_seeded(&devices.autodiff, config.seed, || {
-                Self::init_networks(&config, layout, &devices.autodiff)
-            }),
-        };
-        let buffer = SequenceBuffer::new(
-            config.buffer_size,
-            config.window_len,
-            &Space::bounded(
-                vec![f32::NEG_INFINITY; layout.obs_dim],
-                vec![f32::INFINITY; layout.obs_dim],
-            ),
-            &info.action_space,
-            config.seed.wrapping_add(1),
-        );
-        let head = config.discrete.clone().unwrap_or_default();
-        let adam = FusedAdam::new(1e-8);
-        Ok(Self {
-            schedule: LinearSchedule::new(
-                head.exploration_initial_eps,
-                head.exploration_final_eps,
-                head.exploration_fraction,
-            ),
-            epsilon: head.exploration_initial_eps,
-            head,
-            model_ema: n.model_ema.valid(),
-            model: n.model,
-            critics_target: hard_update(&n.critics),
-            critics: n.critics,
-            critic_optimizer: adam.init(),
-            repr_optimizer: adam.init(),
-            buffer,
-            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
-            config,
-            info,
-            layout,
-            n_actions,
-            devices,
-            total_steps: 0,
-            updates: 0,
-            skip_non_finite: false,
-        })
+        Self::n_actions(&info.action_space)?;
+        window_layout(config, &info.observation_space, &info.action_space)
     }
 
     /// The config.
@@ -212,7 +183,7 @@ impl MuLvRepDiscrete {
 
     /// The current ε.
     pub fn epsilon(&self) -> f64 {
-        self.epsilon
+        self.progress.epsilon
     }
 
     /// The representation the critics read.
@@ -345,7 +316,7 @@ impl MuLvRepDiscrete {
 
     /// The critic step on the EMA representation (which it does not move); returns `L_Q`.
     pub fn critic_step(&mut self, batch: &SequenceBatch) -> f64 {
-        self.updates += 1;
+        self.progress.updates += 1;
         let y = self.td_target(batch).autodiff();
         let windows = self
             .devices
@@ -371,7 +342,7 @@ impl MuLvRepDiscrete {
     /// pass of `ELBO + L_Q` through the online encoder and prior (as
     /// [`MuLvRep::joint_step`]); returns the four losses.
     pub fn joint_step(&mut self, batch: &SequenceBatch) -> Vec<Loss> {
-        self.updates += 1;
+        self.progress.updates += 1;
         let tensors = self.batch_tensors(batch, true);
         let eps = standard_normals(&mut self.rng, batch.size * self.config.latent_dim);
         let eps = self.devices.tensor(&eps, self.config.latent_dim, true);
@@ -413,29 +384,6 @@ impl MuLvRepDiscrete {
             .step(self.config.learning_rate, owned, grads);
         let target = std::mem::replace(&mut self.critics_target, self.critics.valid());
         self.critics_target = polyak_update(target, &self.critics, self.config.tau);
-    }
-
-    fn networks(&self) -> MuLvRepDiscreteNetworks {
-        MuLvRepDiscreteNetworks {
-            model: self.model.clone(),
-            model_ema: frozen_autodiff(&self.model_ema),
-            critics: self.critics.clone(),
-        }
-    }
-
-    /// Rebuilds a saved agent, transformer included.
-    pub fn load(path: &Path, device: &burn::tensor::Device) -> Result<Self> {
-        let ckpt = Checkpoint::read(path)?;
-        let (info, config): (AgentInfo, MuLvRepConfig) = AgentInfo::read(&ckpt, MuLvRep::ID)?;
-        config.validate()?;
-        Self::n_actions(&info.action_space)?;
-        let layout = window_layout(&config, &info.observation_space, &info.action_space)?;
-        let autodiff = device.clone().inner().autodiff();
-        let skeleton = build_seeded(&autodiff, config.seed, || {
-            Self::init_networks(&config, layout, &autodiff)
-        });
-        let networks = ckpt.load_into(skeleton)?;
-        Self::build(config, info, device, Some(networks))
     }
 
     /// Whether an update with loss `value` is skipped (not finite, and skipping is on).
@@ -498,17 +446,118 @@ fn argmax(values: &[f32]) -> usize {
         .0
 }
 
-impl Agent for MuLvRepDiscrete {
-    fn info(&self) -> &AgentInfo {
-        &self.info
+impl OffPolicyLearner for MuLvRepDiscreteLearner {
+    type Config = MuLvRepConfig;
+    type Networks = MuLvRepDiscreteNetworks;
+    type Buffer = SequenceBuffer;
+
+    fn seed(config: &MuLvRepConfig) -> u64 {
+        config.seed
     }
 
-    fn begin_training(&mut self, total_steps: u64) {
-        self.total_steps = self.info.steps + total_steps;
+    fn build(
+        config: MuLvRepConfig,
+        info: &AgentInfo,
+        device: &Device,
+        networks: Option<MuLvRepDiscreteNetworks>,
+    ) -> Result<(Self, SequenceBuffer)> {
+        let layout = Self::check(&config, info)?;
+        let n_actions = Self::n_actions(&info.action_space)?;
+        let devices = Devices::new(device);
+        let n = match networks {
+            Some(n) => n,
+            // As the continuous agent: the transformer draws lazily from the device's stream.
+            None => build_seeded(&devices.autodiff, config.seed, || {
+                Self::init_networks(&config, layout, &devices.autodiff)
+            }),
+        };
+        let buffer = SequenceBuffer::new(
+            config.buffer_size,
+            config.window_len,
+            &Space::bounded(
+                vec![f32::NEG_INFINITY; layout.obs_dim],
+                vec![f32::INFINITY; layout.obs_dim],
+            ),
+            &info.action_space,
+            config.seed.wrapping_add(1),
+        );
+        let head = config.discrete.clone().unwrap_or_default();
+        let adam = FusedAdam::new(1e-8);
+        // A trained agent's schedule ended at its last step: a loaded one explores with the
+        // final ε (a resumed run restores its own ε).
+        let epsilon = if info.steps > 0 {
+            head.exploration_final_eps
+        } else {
+            head.exploration_initial_eps
+        };
+        let learner = Self {
+            schedule: LinearSchedule::new(
+                head.exploration_initial_eps,
+                head.exploration_final_eps,
+                head.exploration_fraction,
+            ),
+            progress: DiscreteProgress {
+                total_steps: 0,
+                epsilon,
+                updates: 0,
+            },
+            head,
+            model_ema: n.model_ema.valid(),
+            model: n.model,
+            critics_target: hard_update(&n.critics),
+            critics: n.critics,
+            critic_optimizer: adam.init(),
+            repr_optimizer: adam.init(),
+            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
+            config,
+            layout,
+            n_actions,
+            devices,
+            skip_non_finite: false,
+        };
+        Ok((learner, buffer))
+    }
+
+    fn skeleton(
+        config: &MuLvRepConfig,
+        info: &AgentInfo,
+        autodiff: &Device,
+    ) -> Result<MuLvRepDiscreteNetworks> {
+        let layout = Self::check(config, info)?;
+        Ok(build_seeded(autodiff, config.seed, || {
+            Self::init_networks(config, layout, autodiff)
+        }))
+    }
+
+    fn config(&self) -> &MuLvRepConfig {
+        &self.config
+    }
+
+    fn networks(&self) -> MuLvRepDiscreteNetworks {
+        MuLvRepDiscreteNetworks {
+            model: self.model.clone(),
+            model_ema: frozen_autodiff(&self.model_ema),
+            critics: self.critics.clone(),
+        }
+    }
+
+    fn cadence(&self) -> Cadence {
+        Cadence {
+            learning_starts: self.config.learning_starts,
+            train_freq: self.config.update_every,
+        }
+    }
+
+    fn loss_names(&self) -> Vec<&'static str> {
+        Self::LOSSES.to_vec()
+    }
+
+    fn begin_training(&mut self, steps_done: u64, total_steps: u64) {
+        self.progress.total_steps = steps_done + total_steps;
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
-        if !deterministic && self.rng.random::<f64>() < self.epsilon {
+        if !deterministic && self.rng.random::<f64>() < self.progress.epsilon {
             check_observation(observation, self.layout.flat_dim())?;
             return Ok(self.uniform());
         }
@@ -524,15 +573,12 @@ impl Agent for MuLvRepDiscrete {
         })
     }
 
-    fn explore(&mut self, observation: &[f32]) -> Result<Action> {
-        if self.info.steps < self.config.learning_starts {
-            check_observation(observation, self.layout.flat_dim())?;
-            return Ok(self.uniform());
-        }
-        self.act(observation, false)
+    fn warmup_action(&mut self, observation: &[f32]) -> Result<Action> {
+        check_observation(observation, self.layout.flat_dim())?;
+        Ok(self.uniform())
     }
 
-    fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
+    fn record(&mut self, buffer: &mut SequenceBuffer, e: &Experience<'_>) -> Result<()> {
         if !matches!(e.action, Action::Discrete(a) if *a < self.n_actions) {
             return Err(Error::UnsupportedSpace {
                 algorithm: MuLvRep::ID.into(),
@@ -543,7 +589,7 @@ impl Agent for MuLvRepDiscrete {
         check_observation(e.next_observation, self.layout.flat_dim())?;
         let obs = self.layout.current_observation(e.observation).to_vec();
         let next = self.layout.current_observation(e.next_observation).to_vec();
-        self.buffer.push(
+        buffer.push(
             &obs,
             e.action,
             e.reward as f32,
@@ -551,14 +597,17 @@ impl Agent for MuLvRepDiscrete {
             e.terminated,
             e.truncated,
         );
-        self.info.steps += 1;
-        let total = self.total_steps.max(self.info.steps);
-        self.epsilon = self.schedule.value(self.info.steps, total);
-        if self.info.steps <= self.config.learning_starts
-            || !self.info.steps.is_multiple_of(self.config.update_every)
-        {
-            return Ok(Vec::new());
-        }
+        Ok(())
+    }
+
+    fn after_step(&mut self, steps: u64, _: &Experience<'_>) {
+        let total = self.progress.total_steps.max(steps);
+        self.progress.epsilon = self.schedule.value(steps, total);
+    }
+
+    /// `repr_updates_per_step` ELBO steps, each on a fresh batch, then the critic step on
+    /// another; with `critic_trains_representation` the last ELBO step is the joint one.
+    fn train(&mut self, buffer: &mut SequenceBuffer) -> Result<Vec<Loss>> {
         let (size, future) = (self.config.batch_size, self.config.future_len);
         let mut losses = Vec::new();
         let joint = self.config.critic_trains_representation;
@@ -568,11 +617,11 @@ impl Agent for MuLvRepDiscrete {
             .repr_updates_per_step
             .saturating_sub(usize::from(joint));
         for _ in 0..alone {
-            let b = self.buffer.sample(size, future);
+            let b = buffer.sample(size, future);
             let (elbo, recon, kl) = self.representation_step(&b);
             losses.extend([("elbo", elbo), ("recon", recon), ("kl", kl)]);
         }
-        let b = self.buffer.sample(size, future);
+        let b = buffer.sample(size, future);
         if joint {
             losses.extend(self.joint_step(&b));
         } else {
@@ -581,50 +630,23 @@ impl Agent for MuLvRepDiscrete {
         Ok(losses)
     }
 
-    fn loss_names(&self) -> Vec<&'static str> {
-        Self::LOSSES.to_vec()
-    }
-
-    fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
-        let metadata = self.info.metadata(&self.config);
-        Ok(checkpoint::write(
-            &self.networks(),
-            &metadata,
-            path,
-            layout,
-        )?)
-    }
-
-    fn non_finite_parameter(&self) -> Option<String> {
-        first_non_finite(&self.networks())
-    }
-
-    fn skip_non_finite_updates(&mut self) -> Result<()> {
+    fn skip_non_finite_updates(&mut self) {
         self.skip_non_finite = true;
-        Ok(())
     }
 
-    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
-        state.put_value("agent.steps", &self.info.steps);
-        state.put_value("agent.total_steps", &self.total_steps);
-        state.put_value("agent.epsilon", &self.epsilon);
-        state.put_value("agent.updates", &self.updates);
+    fn save_state(&self, state: &mut TrainingState) -> Result<()> {
+        state.put_value("agent.progress", &self.progress);
         state.put_value("agent.rng", &self.rng);
         state.put_module("model", &self.model)?;
         state.put_module("model_ema", &self.model_ema)?;
         state.put_module("critics", &self.critics)?;
         state.put_module("critics_target", &self.critics_target)?;
         state.put_optimizer("repr_optimizer", &self.repr_optimizer)?;
-        state.put_optimizer("critic_optimizer", &self.critic_optimizer)?;
-        self.buffer.save_state(state, "sequences");
-        Ok(())
+        state.put_optimizer("critic_optimizer", &self.critic_optimizer)
     }
 
-    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
-        self.info.steps = state.value("agent.steps")?;
-        self.total_steps = state.value("agent.total_steps")?;
-        self.epsilon = state.value("agent.epsilon")?;
-        self.updates = state.value("agent.updates")?;
+    fn load_state(&mut self, state: &TrainingState, _: &SequenceBuffer) -> Result<()> {
+        self.progress = state.value("agent.progress")?;
         self.rng = state.value("agent.rng")?;
         self.model = state.module("model", self.model.clone())?;
         self.model_ema = state.module("model_ema", self.model_ema.clone())?;
@@ -633,6 +655,6 @@ impl Agent for MuLvRepDiscrete {
         self.repr_optimizer = state.optimizer("repr_optimizer", self.repr_optimizer.clone())?;
         self.critic_optimizer =
             state.optimizer("critic_optimizer", self.critic_optimizer.clone())?;
-        self.buffer.load_state(state, "sequences")
+        Ok(())
     }
 }

@@ -44,7 +44,7 @@ use crate::nn::{first_non_finite, to_vec};
 use crate::repr::kernel::{
     FitConfig, Kernel, KernelError, Landmarks, TransitionSet, WorldModel, lu_solve,
 };
-use crate::train::TrainingState;
+use crate::state::TrainingState;
 
 /// Which kernel POWR uses on observations.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -203,7 +203,7 @@ struct PolicyExpansion {
     centers: Vec<f32>,
     weights: Vec<f32>,
     /// Dirac only: center bits → index, to merge equal centers and look them up.
-    #[serde(with = "crate::train::resume::map_as_pairs")]
+    #[serde(with = "crate::checkpoint::map_as_pairs")]
     index: HashMap<Vec<u32>, usize>,
     /// The fits kept, oldest first: `(centers, weights)` of each (for the q_memories window).
     fits: std::collections::VecDeque<(Vec<f32>, Vec<f32>)>,

@@ -11,7 +11,7 @@ use super::{Agent, AgentInfo, Experience, Loss};
 use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::env::{Action, Env};
 use crate::error::{Result, check_observation};
-use crate::train::TrainingState;
+use crate::state::TrainingState;
 
 /// The random agent's config.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]

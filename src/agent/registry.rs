@@ -3,36 +3,18 @@
 use std::path::Path;
 
 use burn::tensor::Device;
+use serde::de::DeserializeOwned;
 
 use super::{
     ActorCritic, ActorCriticConfig, Agent, Bc, BcConfig, CtrlSr, CtrlSrConfig, Ddpg, DiffSr,
     DiffSrConfig, Dqn, DqnConfig, Lqr, LqrConfig, MuLvRep, MuLvRepConfig, MuLvRepDiscrete, Powr,
     PowrConfig, QLearning, QLearningConfig, RandomAgent, RandomConfig, Reinforce, ReinforceConfig,
-    Sac, SacConfig, Spede, SpedeConfig, Speder, SpederConfig, Td3, ddpg, td3,
+    Sac, SacConfig, Spede, SpedeConfig, Speder, Td3, ddpg, td3,
 };
 use crate::checkpoint::Checkpoint;
 use crate::config::{ConfigError, Preset, merge_onto, parse_table};
 use crate::env::{Env, Space};
 use crate::error::Result;
-
-/// The algorithm ids `build` and `load` know.
-pub const ALGORITHMS: &[&str] = &[
-    Bc::ID,
-    CtrlSr::ID,
-    Ddpg::ID,
-    DiffSr::ID,
-    Dqn::ID,
-    Lqr::ID,
-    MuLvRep::ID,
-    Powr::ID,
-    QLearning::ID,
-    RandomAgent::ID,
-    Reinforce::ID,
-    Sac::ID,
-    Spede::ID,
-    Speder::ID,
-    Td3::ID,
-];
 
 /// The DDPG/TD3 core's id for `algorithm`: `td3` for TD3, `ddpg` for anything else.
 fn actor_critic_id(algorithm: &str) -> &'static str {
@@ -78,8 +60,215 @@ impl ActorCritic {
 
     /// Rebuilds a saved DDPG or TD3 agent (`algorithm` must match the file).
     pub fn load(algorithm: &str, path: &Path, device: &Device) -> Result<Self> {
-        Self::load_checkpoint(actor_critic_id(algorithm), path, device)
+        Self::load_as(actor_critic_id(algorithm), path, device)
     }
+}
+
+/// An algorithm the registry knows: its id, a fresh agent from an `[agent]` table (with the
+/// seed override), a saved agent from a checkpoint, and the history window its config needs.
+struct Algorithm {
+    id: &'static str,
+    build: fn(&toml::Table, &str, Option<u64>, &dyn Env, &Device) -> Result<Box<dyn Agent>>,
+    load: fn(&Path, &Device) -> Result<Box<dyn Agent>>,
+    window: fn(&toml::Table, &str) -> Result<Option<usize>>,
+}
+
+/// A config with a seed the CLI's `--seed` overrides.
+trait Seeded: DeserializeOwned {
+    fn seed_mut(&mut self) -> &mut u64;
+}
+
+macro_rules! seeded {
+    ($($config:ty),*) => {$(
+        impl Seeded for $config {
+            fn seed_mut(&mut self) -> &mut u64 {
+                &mut self.seed
+            }
+        }
+    )*};
+}
+seeded!(
+    BcConfig,
+    DqnConfig,
+    ActorCriticConfig,
+    LqrConfig,
+    DiffSrConfig,
+    CtrlSrConfig,
+    SpedeConfig,
+    MuLvRepConfig,
+    PowrConfig,
+    QLearningConfig,
+    ReinforceConfig,
+    SacConfig,
+    RandomConfig
+);
+
+/// The `[agent]` table parsed as `C` (defaults for missing keys), with `seed` overriding the
+/// table's. The seed is set on the parsed config, not in the table: TOML integers are i64,
+/// seeds are u64.
+fn config<C: Seeded>(table: &toml::Table, algo: &str, seed: Option<u64>) -> Result<C> {
+    let mut config: C = parse_table(table, &format!("[agent] config of {algo}"))?;
+    if let Some(seed) = seed {
+        *config.seed_mut() = seed;
+    }
+    Ok(config)
+}
+
+/// No history window.
+fn no_window(_: &toml::Table, _: &str) -> Result<Option<usize>> {
+    Ok(None)
+}
+
+/// The registry: one row per algorithm id.
+const REGISTRY: [Algorithm; 15] = [
+    Algorithm {
+        id: Bc::ID,
+        build: |t, a, s, env, d| Ok(Box::new(Bc::new(config(t, a, s)?, env, d)?)),
+        load: |path, d| Ok(Box::new(Bc::load(path, d)?)),
+        window: no_window,
+    },
+    Algorithm {
+        id: CtrlSr::ID,
+        build: |t, a, s, env, d| Ok(Box::new(CtrlSr::new(config(t, a, s)?, env, d)?)),
+        load: |path, d| Ok(Box::new(CtrlSr::load(path, d)?)),
+        window: no_window,
+    },
+    Algorithm {
+        id: Ddpg::ID,
+        build: build_actor_critic,
+        load: |path, d| Ok(Box::new(Ddpg::load(path, d)?)),
+        window: no_window,
+    },
+    Algorithm {
+        id: DiffSr::ID,
+        build: |t, a, s, env, d| Ok(Box::new(DiffSr::new(config(t, a, s)?, env, d)?)),
+        load: |path, d| Ok(Box::new(DiffSr::load(path, d)?)),
+        window: no_window,
+    },
+    Algorithm {
+        id: Dqn::ID,
+        build: |t, a, s, env, d| Ok(Box::new(Dqn::new(config(t, a, s)?, env, d)?)),
+        load: |path, d| Ok(Box::new(Dqn::load(path, d)?)),
+        window: |t, a| {
+            Ok(config::<DqnConfig>(t, a, None)?
+                .recurrent
+                .map(|r| r.window_len))
+        },
+    },
+    Algorithm {
+        id: Lqr::ID,
+        build: |t, a, s, env, d| Ok(Box::new(Lqr::new(config(t, a, s)?, env, d)?)),
+        load: |path, d| Ok(Box::new(Lqr::load(path, d)?)),
+        window: no_window,
+    },
+    Algorithm {
+        id: MuLvRep::ID,
+        build: build_mulvrep,
+        load: load_mulvrep,
+        window: |t, a| Ok(Some(config::<MuLvRepConfig>(t, a, None)?.window_len)),
+    },
+    Algorithm {
+        id: Powr::ID,
+        build: |t, a, s, env, d| Ok(Box::new(Powr::new(config(t, a, s)?, env, d)?)),
+        load: |path, d| Ok(Box::new(Powr::load(path, d)?)),
+        window: no_window,
+    },
+    Algorithm {
+        id: QLearning::ID,
+        build: |t, a, s, env, d| Ok(Box::new(QLearning::new(config(t, a, s)?, env, d)?)),
+        load: |path, d| Ok(Box::new(QLearning::load(path, d)?)),
+        window: no_window,
+    },
+    Algorithm {
+        id: RandomAgent::ID,
+        build: |t, a, s, env, _| Ok(Box::new(RandomAgent::new(config(t, a, s)?, env)?)),
+        load: |path, _| Ok(Box::new(RandomAgent::load(path)?)),
+        window: no_window,
+    },
+    Algorithm {
+        id: Reinforce::ID,
+        build: |t, a, s, env, d| Ok(Box::new(Reinforce::new(config(t, a, s)?, env, d)?)),
+        load: |path, d| Ok(Box::new(Reinforce::load(path, d)?)),
+        window: no_window,
+    },
+    Algorithm {
+        id: Sac::ID,
+        build: |t, a, s, env, d| Ok(Box::new(Sac::new(config(t, a, s)?, env, d)?)),
+        load: |path, d| Ok(Box::new(Sac::load(path, d)?)),
+        window: no_window,
+    },
+    Algorithm {
+        id: Spede::ID,
+        build: |t, a, s, env, d| Ok(Box::new(Spede::new(config(t, a, s)?, env, d)?)),
+        load: |path, d| Ok(Box::new(Spede::load(path, d)?)),
+        window: no_window,
+    },
+    Algorithm {
+        id: Speder::ID,
+        build: |t, a, s, env, d| Ok(Box::new(Speder::new(config(t, a, s)?, env, d)?)),
+        load: |path, d| Ok(Box::new(Speder::load(path, d)?)),
+        window: no_window,
+    },
+    Algorithm {
+        id: Td3::ID,
+        build: build_actor_critic,
+        load: |path, d| Ok(Box::new(Td3::load(path, d)?)),
+        window: no_window,
+    },
+];
+
+/// The ids of [`REGISTRY`], in its order.
+const fn ids<const N: usize>(table: &[Algorithm; N]) -> [&'static str; N] {
+    let mut out = [""; N];
+    let mut i = 0;
+    while i < N {
+        out[i] = table[i].id;
+        i += 1;
+    }
+    out
+}
+
+/// The algorithm ids `build` and `load` know.
+pub const ALGORITHMS: &[&str] = &ids(&REGISTRY);
+
+/// DDPG or TD3: the `[agent]` table over that algorithm's defaults.
+fn build_actor_critic(
+    table: &toml::Table,
+    algo: &str,
+    seed: Option<u64>,
+    env: &dyn Env,
+    device: &Device,
+) -> Result<Box<dyn Agent>> {
+    let source = format!("[agent] config of {algo}");
+    let mut config: ActorCriticConfig =
+        merge_onto(&ActorCriticConfig::defaults(algo), table, &source)?;
+    config.seed = seed.unwrap_or(config.seed);
+    Ok(Box::new(ActorCritic::new(algo, config, env, device)?))
+}
+
+/// μLV-Rep: the discrete agent for a `Discrete` action space, the TD3 one otherwise.
+fn build_mulvrep(
+    table: &toml::Table,
+    algo: &str,
+    seed: Option<u64>,
+    env: &dyn Env,
+    device: &Device,
+) -> Result<Box<dyn Agent>> {
+    let config: MuLvRepConfig = config(table, algo, seed)?;
+    if env.action_space().n().is_some() {
+        return Ok(Box::new(MuLvRepDiscrete::new(config, env, device)?));
+    }
+    Ok(Box::new(MuLvRep::new(config, env, device)?))
+}
+
+/// A μLV-Rep checkpoint: discrete or continuous by its action space.
+fn load_mulvrep(path: &Path, device: &Device) -> Result<Box<dyn Agent>> {
+    let metadata = Checkpoint::read_metadata(path)?;
+    let actions: Space = metadata.get_json(crate::checkpoint::keys::ACTION_SPACE)?;
+    if actions.n().is_some() {
+        return Ok(Box::new(MuLvRepDiscrete::load(path, device)?));
+    }
+    Ok(Box::new(MuLvRep::load(path, device)?))
 }
 
 fn unknown(algo: &str) -> ConfigError {
@@ -87,6 +276,13 @@ fn unknown(algo: &str) -> ConfigError {
         algo: algo.to_string(),
         known: ALGORITHMS.join(", "),
     }
+}
+
+fn entry(algo: &str) -> Result<&'static Algorithm> {
+    REGISTRY
+        .iter()
+        .find(|a| a.id == algo)
+        .ok_or_else(|| unknown(algo).into())
 }
 
 /// Builds a fresh agent of `algo` for `env` from its `[agent]` config table (defaults for
@@ -98,103 +294,15 @@ pub fn build(
     env: &dyn Env,
     device: &Device,
 ) -> Result<Box<dyn Agent>> {
-    let source = format!("[agent] config of {algo}");
-    let table = config.clone();
-    // The seed is set on the parsed config, not in the table: TOML integers are i64, seeds
-    // are u64.
-    let seeded = |own: u64| seed.unwrap_or(own);
-    match algo {
-        Bc::ID => {
-            let mut config: BcConfig = parse_table(&table, &source)?;
-            config.seed = seeded(config.seed);
-            Ok(Box::new(Bc::new(config, env, device)?))
-        }
-        Dqn::ID => {
-            let mut config: DqnConfig = parse_table(&table, &source)?;
-            config.seed = seeded(config.seed);
-            Ok(Box::new(Dqn::new(config, env, device)?))
-        }
-        Ddpg::ID | Td3::ID => {
-            let mut config: ActorCriticConfig =
-                merge_onto(&ActorCriticConfig::defaults(algo), &table, &source)?;
-            config.seed = seeded(config.seed);
-            Ok(Box::new(ActorCritic::new(algo, config, env, device)?))
-        }
-        Lqr::ID => {
-            let mut config: LqrConfig = parse_table(&table, &source)?;
-            config.seed = seeded(config.seed);
-            Ok(Box::new(Lqr::new(config, env, device)?))
-        }
-        DiffSr::ID => {
-            let mut config: DiffSrConfig = parse_table(&table, &source)?;
-            config.seed = seeded(config.seed);
-            Ok(Box::new(DiffSr::new(config, env, device)?))
-        }
-        CtrlSr::ID => {
-            let mut config: CtrlSrConfig = parse_table(&table, &source)?;
-            config.seed = seeded(config.seed);
-            Ok(Box::new(CtrlSr::new(config, env, device)?))
-        }
-        Spede::ID => {
-            let mut config: SpedeConfig = parse_table(&table, &source)?;
-            config.seed = seeded(config.seed);
-            Ok(Box::new(Spede::new(config, env, device)?))
-        }
-        Speder::ID => {
-            let mut config: SpederConfig = parse_table(&table, &source)?;
-            config.seed = seeded(config.seed);
-            Ok(Box::new(Speder::new(config, env, device)?))
-        }
-        MuLvRep::ID => {
-            let mut config: MuLvRepConfig = parse_table(&table, &source)?;
-            config.seed = seeded(config.seed);
-            if env.action_space().n().is_some() {
-                return Ok(Box::new(MuLvRepDiscrete::new(config, env, device)?));
-            }
-            Ok(Box::new(MuLvRep::new(config, env, device)?))
-        }
-        Powr::ID => {
-            let mut config: PowrConfig = parse_table(&table, &source)?;
-            config.seed = seeded(config.seed);
-            Ok(Box::new(Powr::new(config, env, device)?))
-        }
-        QLearning::ID => {
-            let mut config: QLearningConfig = parse_table(&table, &source)?;
-            config.seed = seeded(config.seed);
-            Ok(Box::new(QLearning::new(config, env, device)?))
-        }
-        Reinforce::ID => {
-            let mut config: ReinforceConfig = parse_table(&table, &source)?;
-            config.seed = seeded(config.seed);
-            Ok(Box::new(Reinforce::new(config, env, device)?))
-        }
-        Sac::ID => {
-            let mut config: SacConfig = parse_table(&table, &source)?;
-            config.seed = seeded(config.seed);
-            Ok(Box::new(Sac::new(config, env, device)?))
-        }
-        RandomAgent::ID => {
-            let mut config: RandomConfig = parse_table(&table, &source)?;
-            config.seed = seeded(config.seed);
-            Ok(Box::new(RandomAgent::new(config, env)?))
-        }
-        other => Err(unknown(other).into()),
-    }
+    (entry(algo)?.build)(config, algo, seed, env, device)
 }
 
 /// The history-window length an algorithm's config needs its env wrapped in
 /// ([`HistoryWindow`](crate::env::wrappers::HistoryWindow)), if any.
 pub fn required_window(algo: &str, config: &toml::Table) -> Result<Option<usize>> {
-    match algo {
-        MuLvRep::ID => {
-            let config: MuLvRepConfig = parse_table(config, &format!("[agent] config of {algo}"))?;
-            Ok(Some(config.window_len))
-        }
-        Dqn::ID => {
-            let config: DqnConfig = parse_table(config, &format!("[agent] config of {algo}"))?;
-            Ok(config.recurrent.map(|r| r.window_len))
-        }
-        _ => Ok(None),
+    match REGISTRY.iter().find(|a| a.id == algo) {
+        Some(a) => (a.window)(config, algo),
+        None => Ok(None),
     }
 }
 
@@ -202,27 +310,5 @@ pub fn required_window(algo: &str, config: &toml::Table) -> Result<Option<usize>
 pub fn load(path: &Path, device: &Device) -> Result<Box<dyn Agent>> {
     // The header names the algorithm; its loader reads and validates the whole file once.
     let metadata = Checkpoint::read_metadata(path)?;
-    match metadata.algorithm()? {
-        Bc::ID => Ok(Box::new(Bc::load(path, device)?)),
-        Dqn::ID => Ok(Box::new(Dqn::load(path, device)?)),
-        Reinforce::ID => Ok(Box::new(Reinforce::load(path, device)?)),
-        MuLvRep::ID => {
-            let actions: Space = metadata.get_json(crate::checkpoint::keys::ACTION_SPACE)?;
-            if actions.n().is_some() {
-                return Ok(Box::new(MuLvRepDiscrete::load(path, device)?));
-            }
-            Ok(Box::new(MuLvRep::load(path, device)?))
-        }
-        DiffSr::ID => Ok(Box::new(DiffSr::load(path, device)?)),
-        Lqr::ID => Ok(Box::new(Lqr::load(path, device)?)),
-        CtrlSr::ID => Ok(Box::new(CtrlSr::load(path, device)?)),
-        Spede::ID => Ok(Box::new(Spede::load(path, device)?)),
-        Speder::ID => Ok(Box::new(Speder::load(path, device)?)),
-        Powr::ID => Ok(Box::new(Powr::load(path, device)?)),
-        QLearning::ID => Ok(Box::new(QLearning::load(path, device)?)),
-        Sac::ID => Ok(Box::new(Sac::load(path, device)?)),
-        algo @ (Ddpg::ID | Td3::ID) => Ok(Box::new(ActorCritic::load(algo, path, device)?)),
-        RandomAgent::ID => Ok(Box::new(RandomAgent::load(path)?)),
-        other => Err(unknown(other).into()),
-    }
+    (entry(metadata.algorithm()?)?.load)(path, device)
 }

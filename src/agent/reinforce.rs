@@ -46,7 +46,7 @@ use crate::nn::{
     Activation, FusedAdam, Mlp, MlpConfig, Policy, clip_grad_norm, first_non_finite, to_vec,
 };
 pub use crate::nn::{CategoricalPolicy, GaussianPolicy, gaussian_entropy, gaussian_log_prob};
-use crate::train::TrainingState;
+use crate::state::TrainingState;
 
 /// The return each log-probability is weighted by.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]

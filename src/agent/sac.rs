@@ -34,17 +34,17 @@ use super::actor_critic::{
     ActorAndCritics, Critics, Exploration, NoActorTarget, continuous_spaces,
     critic_regression_loss, critic_target, min_q,
 };
-use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
+use super::off_policy::{Cadence, OffPolicy, OffPolicyLearner};
+use super::{ActInfo, AgentInfo, Experience, Loss};
+use crate::agent::noise::NoiseConfig;
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
-use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{
-    ConfigError, Preset, buffer_size, fraction, in_range, network_size, positive, repeats,
+    ConfigError, Preset, buffer_size, count, fraction, in_range, network_size, positive,
 };
 use crate::env::{Action, Env, standard_normal, standard_normals};
 use crate::error::{Result, check_observation};
-use crate::nn::{Activation, FusedAdam, Mlp, MlpConfig, first_non_finite, to_vec};
-use crate::train::TrainingState;
-use crate::train::noise::NoiseConfig;
+use crate::nn::{Activation, FusedAdam, Mlp, MlpConfig, to_vec};
+use crate::state::TrainingState;
 
 /// Lower clamp of `log σ` (SB3's `LOG_STD_MIN`).
 pub const LOG_STD_MIN: f64 = -20.0;
@@ -133,7 +133,7 @@ impl SacConfig {
         positive("buffer_size", self.buffer_size as f64)?;
         positive("batch_size", self.batch_size as f64)?;
         positive("train_freq", self.train_freq as f64)?;
-        repeats("gradient_steps", self.gradient_steps)?;
+        count("gradient_steps", self.gradient_steps)?;
         positive("target_update_interval", self.target_update_interval as f64)?;
         positive("ent_coef_init", self.ent_coef_init)?;
         in_range("n_critics", self.n_critics as f64, 1.0, 8.0)?;
@@ -267,10 +267,12 @@ pub struct SacNetworks {
     pub temperature: Temperature,
 }
 
-/// A SAC agent for a bounded Box action space.
-pub struct Sac {
+/// A SAC agent for a bounded Box action space: the [`SacLearner`] on the off-policy runner.
+pub type Sac = OffPolicy<SacLearner>;
+
+/// SAC's own part of a [`Sac`] agent: the policy, critics, temperature and the update.
+pub struct SacLearner {
     config: SacConfig,
-    info: AgentInfo,
     /// Scaling to the env's bounds and the warm-up's uniform actions (SAC adds no noise of its
     /// own: it samples its policy).
     exploration: Exploration,
@@ -283,7 +285,6 @@ pub struct Sac {
     heads: ActorAndCritics<SquashedGaussianActor, Critics, NoActorTarget>,
     temperature: Temperature,
     temperature_optimizer: ModuleOptimizer,
-    replay: ReplayBuffer,
     rng: Xoshiro256PlusPlus,
     updates: u64,
 }
@@ -291,51 +292,21 @@ pub struct Sac {
 impl Sac {
     /// Algorithm id.
     pub const ID: &'static str = "sac";
-    /// Loss names reported to the metrics (`ent_coef` is α after the step).
-    pub const LOSSES: [&'static str; 4] = ["critic", "actor", "ent_coef_loss", "ent_coef"];
 
     /// A fresh agent for `env`, which must have a bounded Box action space.
     pub fn new(config: SacConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        let info = AgentInfo::new(Self::ID, env, config.seed)?;
-        Self::build(config, info, device, None)
+        Self::create(Self::ID, config, env, device)
     }
 
-    fn build(
-        config: SacConfig,
-        info: AgentInfo,
-        device: &Device,
-        networks: Option<SacNetworks>,
-    ) -> Result<Self> {
-        config.validate()?;
-        let (scaler, obs_dim, act_dim) = continuous_spaces(&info)?;
-        config.check_sizes(obs_dim, act_dim)?;
-        let devices = Devices::new(device);
-        let networks = match networks {
-            Some(n) => n,
-            None => Self::init_networks(&config, obs_dim, act_dim, &devices.autodiff),
-        };
-        Ok(Self {
-            heads: ActorAndCritics::new(networks.actor, networks.critics, config.adam_epsilon),
-            temperature: networks.temperature,
-            temperature_optimizer: FusedAdam::new(config.adam_epsilon as f32).init(),
-            replay: ReplayBuffer::new(
-                config.buffer_size,
-                obs_dim,
-                act_dim,
-                config.seed.wrapping_add(1),
-            )
-            .with_history_window(info.env.history_window),
-            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
-            target_entropy: config.target_entropy_for(act_dim),
-            exploration: Exploration::new(scaler, &NoiseConfig::None, act_dim, config.seed),
-            config,
-            info,
-            obs_dim,
-            act_dim,
-            devices,
-            updates: 0,
-        })
+    /// Rebuilds a saved SAC agent.
+    pub fn load(path: &Path, device: &Device) -> Result<Self> {
+        Self::load_as(Self::ID, path, device)
     }
+}
+
+impl SacLearner {
+    /// Loss names reported to the metrics (`ent_coef` is α after the step).
+    pub const LOSSES: [&'static str; 4] = ["critic", "actor", "ent_coef_loss", "ent_coef"];
 
     fn init_networks(
         config: &SacConfig,
@@ -386,11 +357,6 @@ impl Sac {
     /// The target entropy H̄ the temperature is tuned towards.
     pub fn target_entropy(&self) -> f64 {
         self.target_entropy
-    }
-
-    /// The replay buffer.
-    pub fn replay(&self) -> &ReplayBuffer {
-        &self.replay
     }
 
     /// Maps an env action to `[-1, 1]` (clipping to the bounds first).
@@ -550,6 +516,64 @@ impl Sac {
         losses.push(("ent_coef", self.alpha()));
         losses
     }
+}
+
+impl OffPolicyLearner for SacLearner {
+    type Config = SacConfig;
+    type Networks = SacNetworks;
+    type Buffer = ReplayBuffer;
+
+    fn seed(config: &SacConfig) -> u64 {
+        config.seed
+    }
+
+    fn build(
+        config: SacConfig,
+        info: &AgentInfo,
+        device: &Device,
+        networks: Option<SacNetworks>,
+    ) -> Result<(Self, ReplayBuffer)> {
+        config.validate()?;
+        let (scaler, obs_dim, act_dim) = continuous_spaces(info)?;
+        config.check_sizes(obs_dim, act_dim)?;
+        let devices = Devices::new(device);
+        let networks = match networks {
+            Some(n) => n,
+            None => Self::init_networks(&config, obs_dim, act_dim, &devices.autodiff),
+        };
+        let replay = ReplayBuffer::new(
+            config.buffer_size,
+            obs_dim,
+            act_dim,
+            config.seed.wrapping_add(1),
+        )
+        .with_history_window(info.env.history_window);
+        let learner = Self {
+            heads: ActorAndCritics::new(networks.actor, networks.critics, config.adam_epsilon),
+            temperature: networks.temperature,
+            temperature_optimizer: FusedAdam::new(config.adam_epsilon as f32).init(),
+            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
+            target_entropy: config.target_entropy_for(act_dim),
+            exploration: Exploration::new(scaler, &NoiseConfig::None, act_dim, config.seed),
+            config,
+            obs_dim,
+            act_dim,
+            devices,
+            updates: 0,
+        };
+        Ok((learner, replay))
+    }
+
+    fn skeleton(config: &SacConfig, info: &AgentInfo, autodiff: &Device) -> Result<SacNetworks> {
+        config.validate()?;
+        let (_, obs_dim, act_dim) = continuous_spaces(info)?;
+        config.check_sizes(obs_dim, act_dim)?;
+        Ok(Self::init_networks(config, obs_dim, act_dim, autodiff))
+    }
+
+    fn config(&self) -> &SacConfig {
+        &self.config
+    }
 
     fn networks(&self) -> SacNetworks {
         SacNetworks {
@@ -559,26 +583,15 @@ impl Sac {
         }
     }
 
-    /// Rebuilds a saved SAC agent.
-    pub fn load(path: &Path, device: &Device) -> Result<Self> {
-        let ckpt = Checkpoint::read(path)?;
-        let (info, config): (AgentInfo, SacConfig) = AgentInfo::read(&ckpt, Self::ID)?;
-        config.validate()?;
-        let autodiff = device.clone().inner().autodiff();
-        let (obs_dim, act_dim) = (
-            info.observation_space.flat_dim(),
-            info.action_space.flat_dim(),
-        );
-        config.check_sizes(obs_dim, act_dim)?;
-        let skeleton = Self::init_networks(&config, obs_dim, act_dim, &autodiff);
-        let networks = ckpt.load_into(skeleton)?;
-        Self::build(config, info, device, Some(networks))
+    fn cadence(&self) -> Cadence {
+        Cadence {
+            learning_starts: self.config.learning_starts,
+            train_freq: self.config.train_freq,
+        }
     }
-}
 
-impl Agent for Sac {
-    fn info(&self) -> &AgentInfo {
-        &self.info
+    fn loss_names(&self) -> Vec<&'static str> {
+        Self::LOSSES.to_vec()
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
@@ -592,72 +605,44 @@ impl Agent for Sac {
         Ok(self.exploration.inspect(&scaled))
     }
 
-    fn explore(&mut self, observation: &[f32]) -> Result<Action> {
-        if self.info.steps < self.config.learning_starts {
-            check_observation(observation, self.obs_dim)?;
-            return Ok(self.exploration.uniform(&mut self.rng));
-        }
-        self.act(observation, false)
+    fn warmup_action(&mut self, observation: &[f32]) -> Result<Action> {
+        check_observation(observation, self.obs_dim)?;
+        Ok(self.exploration.uniform(&mut self.rng))
     }
 
-    fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
-        self.exploration
-            .record(&mut self.replay, e, self.obs_dim, Self::ID)?;
-        self.info.steps += 1;
+    fn record(&mut self, replay: &mut ReplayBuffer, e: &Experience<'_>) -> Result<()> {
+        self.exploration.record(replay, e, self.obs_dim, Sac::ID)
+    }
+
+    /// `gradient_steps` gradient steps, each on a fresh minibatch.
+    fn train(&mut self, replay: &mut ReplayBuffer) -> Result<Vec<Loss>> {
         let mut losses = Vec::new();
-        if self.info.steps.is_multiple_of(self.config.train_freq)
-            && self.info.steps > self.config.learning_starts
-        {
-            for _ in 0..self.config.gradient_steps {
-                let batch = self.replay.sample(self.config.batch_size);
-                losses.extend(self.gradient_step(&batch));
-            }
-            self.heads.refresh_acting();
+        for _ in 0..self.config.gradient_steps {
+            let batch = replay.sample(self.config.batch_size);
+            losses.extend(self.gradient_step(&batch));
         }
+        self.heads.refresh_acting();
         Ok(losses)
     }
 
-    fn loss_names(&self) -> Vec<&'static str> {
-        Self::LOSSES.to_vec()
-    }
-
-    fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
-        let metadata = self.info.metadata(&self.config);
-        Ok(checkpoint::write(
-            &self.networks(),
-            &metadata,
-            path,
-            layout,
-        )?)
-    }
-
-    fn non_finite_parameter(&self) -> Option<String> {
-        first_non_finite(&self.networks())
-    }
-
-    fn skip_non_finite_updates(&mut self) -> Result<()> {
+    fn skip_non_finite_updates(&mut self) {
         self.heads.skip_non_finite = true;
-        Ok(())
     }
 
-    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
-        state.put_value("agent.steps", &self.info.steps);
+    fn save_state(&self, state: &mut TrainingState) -> Result<()> {
         state.put_value("agent.updates", &self.updates);
         state.put_value("agent.rng", &self.rng);
         state.put_module("temperature", &self.temperature)?;
         state.put_optimizer("temperature_optimizer", &self.temperature_optimizer)?;
-        self.replay.save_state(state, "replay");
         self.heads.save_state(state)
     }
 
-    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
-        self.info.steps = state.value("agent.steps")?;
+    fn load_state(&mut self, state: &TrainingState, _: &ReplayBuffer) -> Result<()> {
         self.updates = state.value("agent.updates")?;
         self.rng = state.value("agent.rng")?;
         self.temperature = state.module("temperature", self.temperature.clone())?;
         self.temperature_optimizer =
             state.optimizer("temperature_optimizer", self.temperature_optimizer.clone())?;
-        self.replay.load_state(state, "replay")?;
         self.heads.load_state(state)
     }
 }

@@ -39,18 +39,18 @@ use super::actor_critic::features::{
     FeatureTd3, Features, Td3Settings, UcbConfig, td3_settings_of,
 };
 use super::actor_critic::{Actor, FeatureCritics, LinearCritics, continuous_spaces};
-use crate::agent::{ActInfo, Agent, AgentInfo, Experience, Loss};
+use crate::agent::noise::NoiseConfig;
+use crate::agent::off_policy::{Cadence, OffPolicy, OffPolicyLearner};
+use crate::agent::{ActInfo, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
-use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{
     ConfigError, Preset, buffer_size, count, fraction, in_range, positive, repeats, widths,
 };
 use crate::env::{Action, Env, Space, standard_normal};
 use crate::error::{Error, Result, check_observation};
-use crate::nn::{Activation, FusedAdam, MlpConfig, first_non_finite, frozen_autodiff, to_vec};
+use crate::nn::{Activation, FusedAdam, MlpConfig, frozen_autodiff, to_vec};
 use crate::repr::dynamics::{RffDynamics, RffDynamicsConfig, box_standardisation, column_moments};
-use crate::train::TrainingState;
-use crate::train::noise::NoiseConfig;
+use crate::state::TrainingState;
 
 /// Thompson sampling of the linear critic's weights (the `thompson` table).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -221,10 +221,16 @@ pub struct ModelLosses {
 }
 
 /// A SPEDE agent for a Box observation and a bounded Box action space:
-/// `Spede::new(SpedeConfig::from_preset("Pendulum-v1")?, &env, &device)`.
-pub struct Spede {
+/// `Spede::new(SpedeConfig::from_preset("Pendulum-v1")?, &env, &device)`; the
+/// [`SpedeLearner`] on the off-policy runner.
+pub type Spede = OffPolicy<SpedeLearner>;
+
+/// SPEDE's own part of a [`Spede`] agent: the dynamics model, its EMA copy, Thompson
+/// sampling and the TD3 core.
+pub struct SpedeLearner {
     config: SpedeConfig,
-    info: AgentInfo,
+    /// The env's observation space (its bounds standardise the model's input).
+    observation_space: Space,
     model: RffDynamics,
     model_ema: RffDynamics,
     model_optimizer: ModuleOptimizer,
@@ -243,10 +249,16 @@ impl Spede {
 
     /// A fresh agent for `env`.
     pub fn new(config: SpedeConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        let info = AgentInfo::new(Self::ID, env, config.seed)?;
-        Self::build(config, info, device, None)
+        Self::create(Self::ID, config, env, device)
     }
 
+    /// Rebuilds a saved agent (a file of another algorithm is an error).
+    pub fn load(path: &Path, device: &Device) -> Result<Self> {
+        Self::load_as(Self::ID, path, device)
+    }
+}
+
+impl SpedeLearner {
     /// The standardisation of the observation Box: bounded components by their bounds, the
     /// others `(0, 1)` until the replay's warm-up gives their moments.
     fn standardisation(space: &Space) -> (Vec<f32>, Vec<f32>, bool) {
@@ -289,46 +301,6 @@ impl Spede {
         (networks, from_data)
     }
 
-    fn build(
-        config: SpedeConfig,
-        info: AgentInfo,
-        device: &Device,
-        networks: Option<SpedeNetworks>,
-    ) -> Result<Self> {
-        config.validate()?;
-        continuous_spaces(&info)?;
-        let devices = Devices::new(device);
-        let (fresh, from_data) = Self::init_networks(&config, &info, &devices.autodiff);
-        // A model saved after the first update carries its standardisation; one saved during
-        // the warm-up still takes the unbounded components from data.
-        let standardised = networks.is_some() && info.steps > config.learning_starts;
-        let n = networks.unwrap_or(fresh);
-        let feature_dim = 2 * config.num_frequencies + 1;
-        let mut core = FeatureTd3::new(
-            &info,
-            n.actor,
-            n.critics,
-            config.buffer_size,
-            &config.action_noise,
-            config.seed,
-            devices,
-            &config.ucb,
-            feature_dim,
-        )?;
-        core.track_features(feature_dim)?;
-        Ok(Self {
-            model_ema: n.model_ema.valid(),
-            model: n.model,
-            model_optimizer: FusedAdam::new(1e-8).init(),
-            core,
-            draw: None,
-            thompson_rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(4)),
-            standardise_from_data: from_data && !standardised,
-            config,
-            info,
-        })
-    }
-
     /// The config.
     pub fn config(&self) -> &SpedeConfig {
         &self.config
@@ -347,11 +319,6 @@ impl Spede {
     /// The critics.
     pub fn critics(&self) -> &LinearCritics {
         &self.core.heads.critics
-    }
-
-    /// The replay buffer.
-    pub fn replay(&self) -> &ReplayBuffer {
-        &self.core.replay
     }
 
     /// `Λ = λ I + Σ ψ̄ψ̄ᵀ` and its inverse, as of the last update.
@@ -423,20 +390,26 @@ impl Spede {
         values
     }
 
-    /// TD3's step on the EMA features; returns the losses.
-    pub fn actor_critic_step(&mut self, batch: &ReplayBatch) -> Result<Vec<Loss>> {
-        self.core.step(&self.model_ema, batch, &self.config.td3())
+    /// TD3's step on the EMA features (the posterior's `Λ` over `replay`); returns the
+    /// losses.
+    pub fn actor_critic_step(
+        &mut self,
+        replay: &ReplayBuffer,
+        batch: &ReplayBatch,
+    ) -> Result<Vec<Loss>> {
+        self.core
+            .step(replay, &self.model_ema, batch, &self.config.td3())
     }
 
     /// Standardises the unbounded observation components by the replay's moments (once, at
     /// the first update).
-    fn standardise_unbounded(&mut self) {
+    fn standardise_unbounded(&mut self, replay: &ReplayBuffer) {
         let n = self.core.obs_dim;
-        let all: Vec<usize> = (0..self.core.replay.len()).collect();
-        let rows = self.core.replay.gather(&all);
+        let all: Vec<usize> = (0..replay.len()).collect();
+        let rows = replay.gather(&all);
         let (mean, std) = column_moments(&rows.observations, n);
-        let (mut center, mut scale, _) = Self::standardisation(&self.info.observation_space);
-        let bounded = match &self.info.observation_space {
+        let (mut center, mut scale, _) = Self::standardisation(&self.observation_space);
+        let bounded = match &self.observation_space {
             Space::Box { low, high, .. } => box_standardisation(low, high),
             _ => Vec::new(),
         };
@@ -490,6 +463,71 @@ impl Spede {
             .fold(0, |best, (i, v)| if *v > values[best] { i } else { best });
         Ok(actions[best * m..(best + 1) * m].to_vec())
     }
+}
+
+impl OffPolicyLearner for SpedeLearner {
+    type Config = SpedeConfig;
+    type Networks = SpedeNetworks;
+    type Buffer = ReplayBuffer;
+
+    fn seed(config: &SpedeConfig) -> u64 {
+        config.seed
+    }
+
+    fn build(
+        config: SpedeConfig,
+        info: &AgentInfo,
+        device: &Device,
+        networks: Option<SpedeNetworks>,
+    ) -> Result<(Self, ReplayBuffer)> {
+        config.validate()?;
+        continuous_spaces(info)?;
+        let devices = Devices::new(device);
+        let (fresh, from_data) = Self::init_networks(&config, info, &devices.autodiff);
+        // A model saved after the first update carries its standardisation; one saved during
+        // the warm-up still takes the unbounded components from data.
+        let standardised = networks.is_some() && info.steps > config.learning_starts;
+        let n = networks.unwrap_or(fresh);
+        let feature_dim = 2 * config.num_frequencies + 1;
+        let (mut core, replay) = FeatureTd3::new(
+            info,
+            n.actor,
+            n.critics,
+            config.buffer_size,
+            &config.action_noise,
+            config.seed,
+            devices,
+            &config.ucb,
+            feature_dim,
+        )?;
+        core.track_features(feature_dim)?;
+        let learner = Self {
+            observation_space: info.observation_space.clone(),
+            model_ema: n.model_ema.valid(),
+            model: n.model,
+            model_optimizer: FusedAdam::new(1e-8).init(),
+            core,
+            draw: None,
+            thompson_rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(4)),
+            standardise_from_data: from_data && !standardised,
+            config,
+        };
+        Ok((learner, replay))
+    }
+
+    fn skeleton(
+        config: &SpedeConfig,
+        info: &AgentInfo,
+        autodiff: &Device,
+    ) -> Result<SpedeNetworks> {
+        config.validate()?;
+        continuous_spaces(info)?;
+        Ok(Self::init_networks(config, info, autodiff).0)
+    }
+
+    fn config(&self) -> &SpedeConfig {
+        &self.config
+    }
 
     fn networks(&self) -> SpedeNetworks {
         SpedeNetworks {
@@ -500,22 +538,16 @@ impl Spede {
         }
     }
 
-    /// Rebuilds a saved agent (a file of another algorithm is an error).
-    pub fn load(path: &Path, device: &Device) -> Result<Self> {
-        let ckpt = Checkpoint::read(path)?;
-        let (info, config): (AgentInfo, SpedeConfig) = AgentInfo::read(&ckpt, Self::ID)?;
-        config.validate()?;
-        continuous_spaces(&info)?;
-        let autodiff = device.clone().inner().autodiff();
-        let (skeleton, _) = Self::init_networks(&config, &info, &autodiff);
-        let networks = ckpt.load_into(skeleton)?;
-        Self::build(config, info, device, Some(networks))
+    fn cadence(&self) -> Cadence {
+        Cadence {
+            learning_starts: self.config.learning_starts,
+            train_freq: 1,
+        }
     }
-}
 
-impl Agent for Spede {
-    fn info(&self) -> &AgentInfo {
-        &self.info
+    fn loss_names(&self) -> Vec<&'static str> {
+        self.core
+            .loss_names(&["dynamics", "reward", "critic", "actor"])
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
@@ -526,11 +558,15 @@ impl Agent for Spede {
         self.core.inspect(observation)
     }
 
-    fn explore(&mut self, observation: &[f32]) -> Result<Action> {
-        if self.info.steps < self.config.learning_starts || self.config.thompson.scale == 0.0 {
-            return self
-                .core
-                .explore(observation, self.info.steps, self.config.learning_starts);
+    fn warmup_action(&mut self, observation: &[f32]) -> Result<Action> {
+        self.core.warmup_action(observation)
+    }
+
+    /// Thompson sampling: the action with the largest `Q` under this episode's posterior
+    /// draw (or the noisy actor when `thompson.scale = 0`).
+    fn explore_action(&mut self, observation: &[f32]) -> Result<Action> {
+        if self.config.thompson.scale == 0.0 {
+            return self.core.act(observation, false);
         }
         check_observation(observation, self.core.obs_dim)?;
         let xi = match self.draw.take() {
@@ -542,58 +578,41 @@ impl Agent for Spede {
         Ok(self.core.exploration.action(scaled, false))
     }
 
-    fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
-        self.core.record(e, Self::ID)?;
-        self.info.steps += 1;
+    fn record(&mut self, replay: &mut ReplayBuffer, e: &Experience<'_>) -> Result<()> {
+        self.core.record(replay, e, Spede::ID)
+    }
+
+    fn after_step(&mut self, _: u64, e: &Experience<'_>) {
         if e.terminated || e.truncated {
             // Thompson sampling: one posterior draw per episode.
             self.draw = None;
         }
-        if self.info.steps <= self.config.learning_starts {
-            return Ok(Vec::new());
-        }
+    }
+
+    /// `model_updates_per_step` model steps, each on a fresh batch, then TD3's step on the
+    /// last of them (the first round standardises the unbounded inputs by the replay).
+    fn train(&mut self, replay: &mut ReplayBuffer) -> Result<Vec<Loss>> {
         if self.standardise_from_data {
-            self.standardise_unbounded();
+            self.standardise_unbounded(replay);
         }
         let mut losses = Vec::new();
         let mut batch = None;
         for _ in 0..self.config.model_updates_per_step {
-            let b = self.core.replay.sample(self.config.batch_size);
+            let b = replay.sample(self.config.batch_size);
             let values = self.model_step(&b);
             losses.extend([("dynamics", values.dynamics), ("reward", values.reward)]);
             batch = Some(b);
         }
-        let batch = batch.unwrap_or_else(|| self.core.replay.sample(self.config.batch_size));
-        losses.extend(self.actor_critic_step(&batch)?);
+        let batch = batch.unwrap_or_else(|| replay.sample(self.config.batch_size));
+        losses.extend(self.actor_critic_step(replay, &batch)?);
         Ok(losses)
     }
 
-    fn loss_names(&self) -> Vec<&'static str> {
-        self.core
-            .loss_names(&["dynamics", "reward", "critic", "actor"])
-    }
-
-    fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
-        let metadata = self.info.metadata(&self.config);
-        Ok(checkpoint::write(
-            &self.networks(),
-            &metadata,
-            path,
-            layout,
-        )?)
-    }
-
-    fn non_finite_parameter(&self) -> Option<String> {
-        first_non_finite(&self.networks())
-    }
-
-    fn skip_non_finite_updates(&mut self) -> Result<()> {
+    fn skip_non_finite_updates(&mut self) {
         self.core.heads.skip_non_finite = true;
-        Ok(())
     }
 
-    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
-        state.put_value("agent.steps", &self.info.steps);
+    fn save_state(&self, state: &mut TrainingState) -> Result<()> {
         state.put_value("agent.thompson_draw", &self.draw);
         state.put_value("agent.thompson_rng", &self.thompson_rng);
         state.put_value("agent.standardise_from_data", &self.standardise_from_data);
@@ -603,8 +622,7 @@ impl Agent for Spede {
         self.core.save_state(state)
     }
 
-    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
-        self.info.steps = state.value("agent.steps")?;
+    fn load_state(&mut self, state: &TrainingState, _: &ReplayBuffer) -> Result<()> {
         let draw: Option<Vec<f32>> = state.value("agent.thompson_draw")?;
         if let Some(xi) = &draw
             && xi.len() != 2 * self.config.num_frequencies + 1

@@ -11,7 +11,7 @@
 //!
 //! The second expectation is over **independent** pairs: the off-diagonal entries of the batch,
 //! divided by `B(B−1)` — not `mean((Φ̃ Mᵀ)(Φ̃ Mᵀ)ᵀ)` as in the authors' older code (the square of a
-//! mean, see [`repr::spectral`](crate::repr::spectral)); `tests/speder.rs` checks both terms on a
+//! mean, see [`repr::spectral`](crate::repr::spectral)); `tests/suite/speder.rs` checks both terms on a
 //! hand-made batch. The critics read an EMA copy `φ̄` of the features and TD3 runs on top, as
 //! [`actor_critic::bilinear`](super::actor_critic::bilinear) describes; no critic gradient
 //! reaches `φ`.

@@ -17,14 +17,14 @@ use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
+use crate::agent::LinearSchedule;
 use crate::checkpoint::{self, Checkpoint, CheckpointError, Layout};
 use crate::config::{ConfigError, MAX_PARAMETERS, Preset, in_range, positive};
 use crate::env::toy::TabularEnv;
 use crate::env::{Action, Env};
 use crate::error::{Error, Result};
 use crate::nn::{first_non_finite, to_vec};
-use crate::train::LinearSchedule;
-use crate::train::TrainingState;
+use crate::state::TrainingState;
 
 /// A table `Q[state][action]`.
 pub type QTable = Vec<Vec<f64>>;

@@ -46,6 +46,6 @@ impl Td3 {
 
     /// Loads a TD3 checkpoint.
     pub fn load(path: &Path, device: &Device) -> Result<ActorCritic> {
-        ActorCritic::load_checkpoint(ID, path, device)
+        ActorCritic::load_as(ID, path, device)
     }
 }

@@ -4,8 +4,8 @@ use rand::{RngExt, SeedableRng};
 use super::window_store::{WindowRef, WindowStore};
 use crate::env::Space;
 use crate::error::{Error, Result};
-use crate::train::TrainingState;
-use crate::train::resume::REPLAY_PREFIX;
+use crate::state::REPLAY_PREFIX;
+use crate::state::TrainingState;
 
 /// One stored transition `(s, a, r, s', terminated, truncated)`.
 #[derive(Clone, Debug, PartialEq)]

@@ -4,8 +4,8 @@ use rand::{RngExt, SeedableRng};
 use crate::env::wrappers::{HistoryLayout, encode_action};
 use crate::env::{Action, Space};
 use crate::error::{Error, Result};
-use crate::train::TrainingState;
-use crate::train::resume::REPLAY_PREFIX;
+use crate::state::REPLAY_PREFIX;
+use crate::state::TrainingState;
 
 /// A sampled batch of windows, row-major on the host.
 #[derive(Clone, Debug, PartialEq)]

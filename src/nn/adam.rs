@@ -6,7 +6,7 @@
 //! bookkeeping, not arithmetic, is what an update costs; this optimiser reads the parameter, its
 //! gradient and both moments once and writes them back once. It computes what PyTorch's Adam
 //! computes, with PyTorch's roundings (so that DQN's update follows Stable-Baselines3's to float
-//! rounding; `tests/dqn_parity.rs`):
+//! rounding; `tests/suite/dqn_parity.rs`):
 //!
 //! ```text
 //!   m ← β₁ m + (1 − β₁) g          v ← β₂ v + (1 − β₂) g²

@@ -9,7 +9,7 @@
 //! `f(x̄) + (x − x̄)·f′(x̄)` has the value `f(x)` and the gradient `g·f′(x)`.
 //!
 //! The kernels are Cephes' single-precision `expf` and `sinf`/`cosf` (S. L. Moshier): `exp`
-//! within 2 units in the last place, `sin` and `cos` within 1e-7 absolute (tests/nn.rs checks
+//! within 2 units in the last place, `sin` and `cos` within 1e-7 absolute (tests/suite/nn.rs checks
 //! both against f64). Every dispatch path performs the same IEEE operations (fused
 //! multiply-adds throughout), so a seed gives the same numbers whichever vector width the CPU
 //! has.
@@ -97,7 +97,7 @@ fn on_host<const D: usize, const N: usize>(
 /// The vectorised kernels, public so tests can check them against libm element by element.
 pub mod kernels {
     /// The instruction sets the kernels are compiled for. Every path performs the same IEEE
-    /// operations, so they agree bit for bit (tests/nn.rs checks it on the paths the CPU has).
+    /// operations, so they agree bit for bit (tests/suite/nn.rs checks it on the paths the CPU has).
     #[derive(Clone, Copy, Debug, PartialEq, Eq)]
     pub enum VectorPath {
         /// AVX-512 (F, DQ, VL) with FMA.

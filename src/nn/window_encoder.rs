@@ -200,7 +200,7 @@ fn per_token(linear: &Linear, x: Tensor<3>) -> Tensor<3> {
 /// evaluated at the newest position alone, `[batch, 1, d]`: `h(x)` reads nothing else of the
 /// last layer, and attention, the residuals, LayerNorm and the feed-forward act per query
 /// token, so only the keys and values need every position. Both are checked against Burn's
-/// layer in values and gradients (tests/mulvrep.rs); the newest-only form saves the query,
+/// layer in values and gradients (tests/suite/mulvrep.rs); the newest-only form saves the query,
 /// output and feed-forward products of the other `L − 1` positions (a quarter of the
 /// encoder's work at L = 4, two layers; half at L = 128).
 fn pre_norm_layer(

@@ -6,7 +6,9 @@
 //! ```
 //!
 //! (the linear / low-rank MDP the lecture starts from). Under it every Q-function is linear in
-//! `φ`: `Q(s, a) = r(s, a) + γ φ(s, a)ᵀ ∫ μ(s') V(s') ds'`. The two agents differ only in the
+//! `φ`: `Q(s, a) = r(s, a) + γ φ(s, a)ᵀ ∫ μ(s') V(s') ds'`. SPEDER's loss fits `T / ρ' ≈ φᵀμ`,
+//! which keeps that linearity; CTRL-SR's InfoNCE fits `log(T / ρ') ≈ φᵀμ + c(s, a)`, a
+//! log-linear model for which it does not hold. The two agents differ only in the
 //! loss that fits `φ, μ`: [`contrastive`](super::contrastive) (InfoNCE, CTRL-SR) and
 //! [`spectral`](super::spectral) (SPEDER). Both take the features of one batch,
 //! `Φ = [φ(s_i, a_i)]_i` and `M = [μ(s'_i)]_i`, and use the other rows as samples independent

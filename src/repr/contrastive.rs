@@ -1,7 +1,7 @@
 //! CTRL-SR's contrastive objective (Zhang et al. 2022, "Making Linear MDPs Practical via
 //! Contrastive Representation Learning").
 //!
-//! With `T(s' | s, a) = φ(s, a)ᵀ μ(s')` (see [`bilinear`](super::bilinear)), a batch of `B`
+//! With the features `φ(s, a)`, `μ(s')` of [`bilinear`](super::bilinear), a batch of `B`
 //! transitions gives the logits matrix `L_ij = φ(s_i, a_i)ᵀ μ(s'_j)`: the diagonal pairs are
 //! drawn from the transition, the off-diagonal ones `s'_j` (another row's next state) from the
 //! marginal of next states, independently of `(s_i, a_i)`. InfoNCE with in-batch negatives is
@@ -12,8 +12,9 @@
 //!               =  (1/B) Σ_i [ logsumexp_j L_ij − L_ii ]
 //! ```
 //!
-//! Its minimiser satisfies `exp(φ(s, a)ᵀ μ(s')) ∝ T(s' | s, a) / ρ'(s')`, the density ratio
-//! (the lecture's "NCE approaches MLE"). The log-sum-exp is computed after subtracting each
+//! Its minimiser satisfies `φ(s, a)ᵀμ(s') = log(T(s' | s, a) / ρ'(s')) + c(s, a)`, i.e.
+//! `exp(φᵀμ) ∝ T/ρ'` for each `(s, a)` — a log-linear model, not the linear `T = φᵀμ` of
+//! [`bilinear`](super::bilinear) (the lecture's "NCE approaches MLE"). The log-sum-exp is computed after subtracting each
 //! row's maximum.
 
 use burn::tensor::Tensor;

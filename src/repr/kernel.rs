@@ -22,7 +22,8 @@
 //! With the Dirac kernel and distinct landmarks the same formulas are evaluated in closed form:
 //! `K_fs` picks one landmark per row, `K_fsᵀWK_fs = diag(N_j)` (the counts), `K_ss = I`, so `B`
 //! has one entry per row, `w_u / (N_j + nλ + ε)` — no Gram matrix, no Cholesky, and no
-//! projection (every eigenvalue of `I` is 1, so a top-k choice would be arbitrary). The test
+//! projection (every eigenvalue of `I` is 1, so a top-k choice would be arbitrary; the authors'
+//! code, whose landmarks repeat, projects onto the top 1,000 even under the Dirac kernel). The test
 //! `dirac_closed_form_equals_the_dense_fit` checks it against the dense path.
 //!
 //! All of it runs in `f64` with [`faer`]: the ridge system with `λ = ε = 1e-6` is far too
@@ -246,9 +247,9 @@ pub struct TransitionSet {
     rewards: Vec<f64>,
     weights: Vec<f64>,
     total: f64,
-    #[serde(with = "crate::train::resume::map_as_pairs")]
+    #[serde(with = "crate::checkpoint::map_as_pairs")]
     rows: HashMap<Vec<u64>, usize>,
-    #[serde(with = "crate::train::resume::map_as_pairs")]
+    #[serde(with = "crate::checkpoint::map_as_pairs")]
     pairs: HashMap<Vec<u64>, usize>,
     pair_rows: Vec<usize>,
 }

@@ -11,9 +11,7 @@
 
 pub mod actor_learner;
 mod metrics;
-pub mod noise;
 pub mod resume;
-mod schedule;
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -24,81 +22,26 @@ use std::time::Instant;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
+pub use crate::agent::noise;
+pub use crate::agent::schedule::LinearSchedule;
 use crate::agent::{Agent, Experience};
-use crate::config::{ConfigError, MAX_EVAL_EPISODES};
+pub use crate::config::{OnNan, TrainConfig};
 use crate::env::{Action, Env, make_from_spec};
 use crate::error::{Error, Result};
 pub use metrics::{COLUMNS, MetricsRow, MetricsTable, MetricsWriter};
 pub use resume::{LatestCheckpoint, TrainingState};
-pub use schedule::LinearSchedule;
 
-/// Training-loop settings (the `[train]` table of a preset).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct TrainConfig {
-    /// Env steps to train for.
-    pub total_steps: u64,
-    /// Run a deterministic evaluation every this many steps (0: only at the end).
-    pub eval_freq: u64,
-    /// Episodes per evaluation.
-    pub eval_episodes: usize,
-    /// Draw a progress bar on stderr (hidden when stderr is not a terminal).
-    pub progress: bool,
-    /// Write a resumable checkpoint every this many env steps (0: only when stopped by a
-    /// signal). Needs a run directory.
-    pub checkpoint_freq: u64,
-    /// Include the replay buffer in checkpoints (`replay.safetensors`), which makes a resumed
-    /// run bit-identical to an uninterrupted one; without it the buffer refills after a resume.
-    pub save_replay: bool,
-    /// What a NaN or infinite loss does: stop the run (default) or skip that update.
-    pub on_nan: OnNan,
+/// `agent.learn(&mut env, steps)` for every agent: the training loop with its default
+/// settings (bring it into scope with `use cinder::train::Learn`, or `cinder::prelude::*`).
+pub trait Learn {
+    /// Trains for `steps` env steps with the default loop settings (no files written); use
+    /// [`Trainer`] for evaluation, metrics and checkpoints.
+    fn learn(&mut self, env: &mut dyn Env, steps: u64) -> Result<TrainReport>;
 }
 
-/// What a non-finite loss does to a run.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum OnNan {
-    /// Stop with [`Error::NonFiniteLoss`] after writing `diverged.safetensors`.
-    #[default]
-    Stop,
-    /// Leave the networks as they were for that update and go on; the skips are counted
-    /// ([`TrainReport::skipped_updates`]).
-    Continue,
-}
-
-impl Default for TrainConfig {
-    fn default() -> Self {
-        Self {
-            total_steps: 10_000,
-            eval_freq: 0,
-            eval_episodes: 10,
-            progress: false,
-            checkpoint_freq: 0,
-            save_replay: false,
-            on_nan: OnNan::Stop,
-        }
-    }
-}
-
-impl TrainConfig {
-    /// Defaults with the given budget.
-    pub fn steps(total_steps: u64) -> Self {
-        Self {
-            total_steps,
-            ..Self::default()
-        }
-    }
-
-    /// Checks value ranges: at most [`MAX_EVAL_EPISODES`] episodes per evaluation (0 turns
-    /// the evaluations off).
-    pub fn validate(&self) -> std::result::Result<(), ConfigError> {
-        if self.eval_episodes > MAX_EVAL_EPISODES {
-            return Err(ConfigError::Invalid {
-                field: "eval_episodes".into(),
-                message: format!("{} is more than {MAX_EVAL_EPISODES}", self.eval_episodes),
-            });
-        }
-        Ok(())
+impl<A: Agent + ?Sized> Learn for A {
+    fn learn(&mut self, env: &mut dyn Env, steps: u64) -> Result<TrainReport> {
+        Trainer::new(TrainConfig::steps(steps)).run(self, env)
     }
 }
 
@@ -530,15 +473,14 @@ impl<'a> Trainer<'a> {
             Some(e) => Some(e),
             None => own_eval_env.as_deref_mut().map(|e| e as &mut dyn Env),
         };
-        let loss_names = agent.loss_names();
-        let is_resumed = resumed.is_some();
         if agent.learns_offline() {
-            if is_resumed {
+            if resumed.is_some() {
                 return Err(Error::Resume(format!(
                     "`{}` learns offline in one go; train it again instead of resuming",
                     agent.algorithm()
                 )));
             }
+            let loss_names = agent.loss_names();
             return run_offline(
                 agent,
                 env,
@@ -548,7 +490,109 @@ impl<'a> Trainer<'a> {
                 &loss_names,
             );
         }
-        let (mut st, mut actions) = match resumed {
+        let mut run = OnlineRun::start(agent, env, &config, run_dir.as_deref(), resumed)?;
+        let mut obs = std::mem::take(&mut run.st.observation);
+        for step in run.st.step + 1..=config.total_steps {
+            let action = agent.explore(&obs)?;
+            let outcome = env.step(&action)?;
+            if !outcome.reward.is_finite() {
+                // A user's env can return one; stored, it would poison the replay and resumes.
+                return Err(Error::NonFiniteReward {
+                    value: outcome.reward,
+                    step,
+                });
+            }
+            run.actions.extend(action.to_vec());
+            let losses = agent.observe(&Experience {
+                observation: &obs,
+                action: &action,
+                reward: outcome.reward,
+                next_observation: &outcome.observation,
+                terminated: outcome.terminated,
+                truncated: outcome.truncated,
+            })?;
+            run.absorb_losses(agent, losses, step)?;
+            run.st.episode_return += outcome.reward;
+            run.st.episode_len += 1;
+            obs = if outcome.done() {
+                run.end_episode(step)?;
+                env.reset(None)
+            } else {
+                outcome.observation
+            };
+            let eval_due = (config.eval_freq > 0 && step.is_multiple_of(config.eval_freq))
+                || step == config.total_steps;
+            let stop_now = stop
+                .as_ref()
+                .is_some_and(|flag| flag.load(Ordering::SeqCst));
+            let checkpoint_due = config.checkpoint_freq > 0
+                && step.is_multiple_of(config.checkpoint_freq)
+                && step < config.total_steps;
+            // Never evaluate, checkpoint or finish with broken weights: the last good
+            // checkpoint must stay the last one.
+            if eval_due
+                || checkpoint_due
+                || stop_now
+                || step.is_multiple_of(PARAMETER_CHECK_INTERVAL)
+            {
+                check_parameters(agent, step, run.run_dir)?;
+            }
+            if eval_due
+                && config.eval_episodes > 0
+                && let Some(eval_env) = eval_env.as_deref_mut()
+            {
+                run.evaluate(agent, eval_env, step)?;
+            }
+            if let Some(bar) = &run.progress
+                && (step.is_multiple_of(256) || step == config.total_steps)
+            {
+                bar.set_position(step);
+            }
+            if checkpoint_due || stop_now {
+                run.checkpoint(agent, step, &obs)?;
+            }
+            if stop_now {
+                if let Some(bar) = &run.progress {
+                    bar.abandon();
+                }
+                return Err(Error::Interrupted {
+                    step,
+                    run_dir: run_dir.clone(),
+                });
+            }
+        }
+        run.finish(agent)
+    }
+}
+
+/// An online run in progress: the loop's state and what it writes.
+struct OnlineRun<'r> {
+    config: &'r TrainConfig,
+    run_dir: Option<&'r Path>,
+    loss_names: Vec<&'static str>,
+    st: LoopState,
+    /// Every env action so far, flat (the resume replays them).
+    actions: Vec<f32>,
+    metrics: Option<MetricsWriter>,
+    progress: Option<ProgressBar>,
+    start: Instant,
+    /// Whether the agent can write resumable checkpoints (cleared at the first that says no).
+    resumable: bool,
+}
+
+impl<'r> OnlineRun<'r> {
+    /// A new run from `reset(Some(seed))`, or a resumed one from its saved state; the metrics
+    /// file and the progress bar opened, the agent told the budget.
+    fn start<A: Agent + ?Sized>(
+        agent: &mut A,
+        env: &mut dyn Env,
+        config: &'r TrainConfig,
+        run_dir: Option<&'r Path>,
+        resumed: Option<(LoopState, Vec<f32>)>,
+    ) -> Result<Self> {
+        let loss_names = agent.loss_names();
+        let is_resumed = resumed.is_some();
+        let (st, actions) = match resumed {
             Some(r) => r,
             None => {
                 let seed = agent.seed();
@@ -565,7 +609,7 @@ impl<'a> Trainer<'a> {
                 (state, Vec::new())
             }
         };
-        let mut metrics = match &run_dir {
+        let metrics = match run_dir {
             Some(dir) if is_resumed => Some(MetricsWriter::append(
                 &dir.join(METRICS_FILE),
                 st.metrics_bytes,
@@ -573,7 +617,7 @@ impl<'a> Trainer<'a> {
             Some(dir) => Some(MetricsWriter::create(&dir.join(METRICS_FILE), &loss_names)?),
             None => None,
         };
-        let progress = if config.progress {
+        let progress = config.progress.then(|| {
             let bar = ProgressBar::new(config.total_steps);
             bar.set_style(
                 ProgressStyle::with_template(
@@ -582,205 +626,193 @@ impl<'a> Trainer<'a> {
                 .expect("valid template"),
             );
             bar.set_position(st.step);
-            Some(bar)
-        } else {
-            None
-        };
-
-        let seed = st.seed;
+            bar
+        });
         agent.begin_training(config.total_steps - st.step.min(config.total_steps));
-        let start = Instant::now();
-        let elapsed_before = st.elapsed_s;
-        let elapsed = |start: &Instant| elapsed_before + start.elapsed().as_secs_f64();
-        let mut obs = std::mem::take(&mut st.observation);
-        let mut resumable = true;
         if config.on_nan == OnNan::Continue {
             agent.skip_non_finite_updates()?;
         }
+        Ok(Self {
+            config,
+            run_dir,
+            loss_names,
+            st,
+            actions,
+            metrics,
+            progress,
+            start: Instant::now(),
+            resumable: true,
+        })
+    }
 
-        for step in st.step + 1..=config.total_steps {
-            let action = agent.explore(&obs)?;
-            let outcome = env.step(&action)?;
-            if !outcome.reward.is_finite() {
-                // A user's env can return one; stored, it would poison the replay and resumes.
-                return Err(Error::NonFiniteReward {
-                    value: outcome.reward,
+    /// Seconds of the whole run, earlier sessions of a resumed one included.
+    fn elapsed(&self) -> f64 {
+        self.st.elapsed_s + self.start.elapsed().as_secs_f64()
+    }
+
+    /// Adds an update's losses to the episode's sums; a non-finite one is counted and skipped
+    /// (`on_nan = continue`) or stops the run after writing the diverged agent.
+    fn absorb_losses<A: Agent + ?Sized>(
+        &mut self,
+        agent: &A,
+        losses: Vec<crate::agent::Loss>,
+        step: u64,
+    ) -> Result<()> {
+        for (name, value) in losses {
+            if !value.is_finite() && self.config.on_nan == OnNan::Continue {
+                self.st.skipped_updates += 1;
+                continue;
+            }
+            if !value.is_finite() {
+                if let Some(dir) = self.run_dir {
+                    agent.save(&dir.join(DIVERGED_CHECKPOINT))?;
+                }
+                return Err(Error::NonFiniteLoss {
+                    name: name.to_string(),
+                    value,
                     step,
                 });
             }
-            actions.extend(action.to_vec());
-            let losses = agent.observe(&Experience {
-                observation: &obs,
-                action: &action,
-                reward: outcome.reward,
-                next_observation: &outcome.observation,
-                terminated: outcome.terminated,
-                truncated: outcome.truncated,
-            })?;
-            for (name, value) in losses {
-                if !value.is_finite() && config.on_nan == OnNan::Continue {
-                    st.skipped_updates += 1;
-                    continue;
-                }
-                if !value.is_finite() {
-                    if let Some(dir) = &run_dir {
-                        agent.save(&dir.join(DIVERGED_CHECKPOINT))?;
-                    }
-                    return Err(Error::NonFiniteLoss {
-                        name: name.to_string(),
-                        value,
-                        step,
-                    });
-                }
-                if let Some(i) = loss_names.iter().position(|n| *n == name) {
-                    st.loss_sums[i] += value;
-                    st.loss_counts[i] += 1;
-                }
-            }
-            st.episode_return += outcome.reward;
-            st.episode_len += 1;
-            if outcome.done() {
-                st.episodes += 1;
-                st.recent.push_back(st.episode_return);
-                if st.recent.len() > 100 {
-                    st.recent.pop_front();
-                }
-                let elapsed = elapsed(&start);
-                if let Some(m) = metrics.as_mut() {
-                    m.write(&MetricsRow {
-                        kind: "train",
-                        step,
-                        episode: st.episodes,
-                        episode_return: st.episode_return,
-                        length: st.episode_len as f64,
-                        eval_std: None,
-                        time_s: elapsed,
-                        steps_per_s: step as f64 / elapsed.max(1e-9),
-                        losses: st
-                            .loss_sums
-                            .iter()
-                            .zip(&st.loss_counts)
-                            .map(|(s, &c)| (c > 0).then(|| s / c as f64))
-                            .collect(),
-                    })?;
-                }
-                st.loss_sums.iter_mut().for_each(|s| *s = 0.0);
-                st.loss_counts.iter_mut().for_each(|c| *c = 0);
-                if let Some(bar) = &progress {
-                    let mean = st.recent.iter().sum::<f64>() / st.recent.len() as f64;
-                    bar.set_message(format!("ep_ret_mean {mean:.1}{}", st.eval_message));
-                }
-                obs = env.reset(None);
-                st.episode_return = 0.0;
-                st.episode_len = 0;
-            } else {
-                obs = outcome.observation;
-            }
-
-            let eval_due = (config.eval_freq > 0 && step.is_multiple_of(config.eval_freq))
-                || step == config.total_steps;
-            let stop_now = stop
-                .as_ref()
-                .is_some_and(|flag| flag.load(Ordering::SeqCst));
-            let checkpoint_due = config.checkpoint_freq > 0
-                && step.is_multiple_of(config.checkpoint_freq)
-                && step < config.total_steps;
-            // Never evaluate, checkpoint or finish with broken weights: the last good
-            // checkpoint must stay the last one.
-            if eval_due
-                || checkpoint_due
-                || stop_now
-                || step.is_multiple_of(PARAMETER_CHECK_INTERVAL)
-            {
-                check_parameters(agent, step, run_dir.as_deref())?;
-            }
-            if eval_due
-                && config.eval_episodes > 0
-                && let Some(eval_env) = eval_env.as_deref_mut()
-            {
-                let result = evaluate(
-                    agent,
-                    eval_env,
-                    config.eval_episodes,
-                    seed.wrapping_add(EVAL_SEED_OFFSET),
-                    true,
-                )?;
-                let elapsed = elapsed(&start);
-                if let Some(m) = metrics.as_mut() {
-                    m.write(&MetricsRow {
-                        kind: "eval",
-                        step,
-                        episode: st.episodes,
-                        episode_return: result.mean,
-                        length: result.mean_length(),
-                        eval_std: Some(result.std),
-                        time_s: elapsed,
-                        steps_per_s: step as f64 / elapsed.max(1e-9),
-                        losses: vec![None; loss_names.len()],
-                    })?;
-                }
-                st.eval_message = format!(", eval {:.1} ± {:.1}", result.mean, result.std);
-                // Keep the best evaluated policy, as SB3's EvalCallback does (ties go to the
-                // later, more trained one).
-                if st
-                    .best_eval
-                    .as_ref()
-                    .is_none_or(|b: &EvalResult| result.mean >= b.mean)
-                {
-                    if let Some(dir) = &run_dir {
-                        agent.save(&dir.join(BEST_CHECKPOINT))?;
-                    }
-                    st.best_eval = Some(result.clone());
-                }
-                st.last_eval = Some(result);
-            }
-            if let Some(bar) = &progress
-                && (step.is_multiple_of(256) || step == config.total_steps)
-            {
-                bar.set_position(step);
-            }
-            if let Some(dir) = &run_dir
-                && (checkpoint_due || stop_now)
-                && resumable
-            {
-                st.step = step;
-                st.elapsed_s = elapsed(&start);
-                st.metrics_bytes = metrics.as_ref().map_or(0, MetricsWriter::bytes_written);
-                st.observation = obs.clone();
-                match write_run_checkpoint(dir, agent, &st, &actions, config.save_replay) {
-                    Ok(_) => {}
-                    Err(e @ Error::ResumeUnsupported { .. }) => {
-                        // Train on without checkpoints rather than lose the run.
-                        eprintln!("warning: {e}; the run goes on without them");
-                        resumable = false;
-                    }
-                    Err(e) => return Err(e),
-                }
-                st.observation = Vec::new();
-            }
-            if stop_now {
-                if let Some(bar) = &progress {
-                    bar.abandon();
-                }
-                return Err(Error::Interrupted {
-                    step,
-                    run_dir: run_dir.clone(),
-                });
+            if let Some(i) = self.loss_names.iter().position(|n| *n == name) {
+                self.st.loss_sums[i] += value;
+                self.st.loss_counts[i] += 1;
             }
         }
-        if let Some(bar) = &progress {
+        Ok(())
+    }
+
+    /// Logs the finished episode (return, length, the mean of each loss) and starts the next.
+    fn end_episode(&mut self, step: u64) -> Result<()> {
+        let st = &mut self.st;
+        st.episodes += 1;
+        st.recent.push_back(st.episode_return);
+        if st.recent.len() > 100 {
+            st.recent.pop_front();
+        }
+        let elapsed = st.elapsed_s + self.start.elapsed().as_secs_f64();
+        if let Some(m) = self.metrics.as_mut() {
+            m.write(&MetricsRow {
+                kind: "train",
+                step,
+                episode: st.episodes,
+                episode_return: st.episode_return,
+                length: st.episode_len as f64,
+                eval_std: None,
+                time_s: elapsed,
+                steps_per_s: step as f64 / elapsed.max(1e-9),
+                losses: st
+                    .loss_sums
+                    .iter()
+                    .zip(&st.loss_counts)
+                    .map(|(s, &c)| (c > 0).then(|| s / c as f64))
+                    .collect(),
+            })?;
+        }
+        st.loss_sums.iter_mut().for_each(|s| *s = 0.0);
+        st.loss_counts.iter_mut().for_each(|c| *c = 0);
+        if let Some(bar) = &self.progress {
+            let mean = st.recent.iter().sum::<f64>() / st.recent.len() as f64;
+            bar.set_message(format!("ep_ret_mean {mean:.1}{}", st.eval_message));
+        }
+        st.episode_return = 0.0;
+        st.episode_len = 0;
+        Ok(())
+    }
+
+    /// A deterministic evaluation: its metrics row, and `best.safetensors` when it is the best
+    /// so far (ties go to the later, more trained policy, as SB3's `EvalCallback`).
+    fn evaluate<A: Agent + ?Sized>(
+        &mut self,
+        agent: &mut A,
+        eval_env: &mut dyn Env,
+        step: u64,
+    ) -> Result<()> {
+        let result = evaluate(
+            agent,
+            eval_env,
+            self.config.eval_episodes,
+            self.st.seed.wrapping_add(EVAL_SEED_OFFSET),
+            true,
+        )?;
+        let elapsed = self.elapsed();
+        if let Some(m) = self.metrics.as_mut() {
+            m.write(&MetricsRow {
+                kind: "eval",
+                step,
+                episode: self.st.episodes,
+                episode_return: result.mean,
+                length: result.mean_length(),
+                eval_std: Some(result.std),
+                time_s: elapsed,
+                steps_per_s: step as f64 / elapsed.max(1e-9),
+                losses: vec![None; self.loss_names.len()],
+            })?;
+        }
+        self.st.eval_message = format!(", eval {:.1} ± {:.1}", result.mean, result.std);
+        if self
+            .st
+            .best_eval
+            .as_ref()
+            .is_none_or(|b: &EvalResult| result.mean >= b.mean)
+        {
+            if let Some(dir) = self.run_dir {
+                agent.save(&dir.join(BEST_CHECKPOINT))?;
+            }
+            self.st.best_eval = Some(result.clone());
+        }
+        self.st.last_eval = Some(result);
+        Ok(())
+    }
+
+    /// A resumable checkpoint at `step` with `obs` the current observation (nothing without a
+    /// run directory; a warning and no more checkpoints for an agent that cannot resume).
+    fn checkpoint<A: Agent + ?Sized>(&mut self, agent: &A, step: u64, obs: &[f32]) -> Result<()> {
+        let Some(dir) = self.run_dir.filter(|_| self.resumable) else {
+            return Ok(());
+        };
+        let elapsed = self.elapsed();
+        let before = self.st.elapsed_s;
+        self.st.step = step;
+        self.st.elapsed_s = elapsed;
+        self.st.metrics_bytes = self
+            .metrics
+            .as_ref()
+            .map_or(0, MetricsWriter::bytes_written);
+        self.st.observation = obs.to_vec();
+        let written =
+            write_run_checkpoint(dir, agent, &self.st, &self.actions, self.config.save_replay);
+        // The saved state holds the whole elapsed time; the running one keeps counting from
+        // its own start.
+        self.st.elapsed_s = before;
+        self.st.observation = Vec::new();
+        match written {
+            Ok(_) => Ok(()),
+            Err(e @ Error::ResumeUnsupported { .. }) => {
+                // Train on without checkpoints rather than lose the run.
+                eprintln!("warning: {e}; the run goes on without them");
+                self.resumable = false;
+                Ok(())
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Ends the run: the final checkpoint, `resume.json` marked finished, the report.
+    fn finish<A: Agent + ?Sized>(self, agent: &A) -> Result<TrainReport> {
+        if let Some(bar) = &self.progress {
             bar.finish();
         }
-        let wall = elapsed(&start);
-        if let Some(dir) = &run_dir {
+        let wall = self.elapsed();
+        if let Some(dir) = self.run_dir {
             agent.save(&dir.join(FINAL_CHECKPOINT))?;
             resume::mark_finished(dir)?;
         }
+        let st = self.st;
         Ok(TrainReport {
-            steps: config.total_steps,
+            steps: self.config.total_steps,
             episodes: st.episodes,
             wall_time_s: wall,
-            steps_per_s: config.total_steps as f64 / wall.max(1e-9),
+            steps_per_s: self.config.total_steps as f64 / wall.max(1e-9),
             final_eval: st.last_eval,
             best_eval: st.best_eval,
             last_returns_mean: (!st.recent.is_empty())

@@ -1,9 +1,10 @@
-//! Checks shared by tests/ctrlsr.rs and tests/speder.rs: the agent around each objective.
+//! Checks shared by tests/suite/ctrlsr.rs and tests/suite/speder.rs: the agent around each objective.
 
 use burn::tensor::Device;
 use cinder::agent::Agent;
 use cinder::agent::actor_critic::bilinear::{BilinearConfig, BilinearObjective, BilinearTd3};
 use cinder::env::make;
+use cinder::train::Learn;
 
 use super::values;
 
@@ -87,7 +88,7 @@ pub fn steps_are_isolated<O: BilinearObjective>(device: &Device) {
     let (model, ema) = (values(agent.model()), values(agent.model_ema()));
     for _ in 0..2 {
         // Two steps: the second one also steps the actor (policy delay 2).
-        let losses = agent.actor_critic_step(&batch).unwrap();
+        let losses = agent.actor_critic_step(&replay, &batch).unwrap();
         assert!(losses.iter().all(|(_, v)| v.is_finite()));
     }
     assert_eq!(values(agent.model()), model, "a critic step moved φ or μ");
@@ -228,7 +229,8 @@ pub fn ucb_bonus_is_the_closed_form<O: BilinearObjective>(device: &Device) {
             BilinearTd3::<O>::new(with_bonus(rebuild_every), env.as_ref(), device).unwrap();
         agent.learn(env.as_mut(), 200).unwrap();
         let mut replay = agent.replay().clone();
-        let losses = agent.actor_critic_step(&replay.sample(32)).unwrap();
+        let batch = replay.sample(32);
+        let losses = agent.actor_critic_step(&replay, &batch).unwrap();
         let mean_bonus = losses.iter().find(|(n, _)| *n == "ucb_bonus").unwrap().1;
         assert!(mean_bonus > 0.0 && mean_bonus.is_finite());
         let got = agent.exploration_bonus(&obs, &act).unwrap().unwrap();

@@ -19,7 +19,7 @@ the fixed sequence; nothing else is touched). Between training rounds of `gradie
 (train_freq 256), so the target network is copied exactly when a run copies it. It records,
 per gradient step, the loss, the gradient norm before and after `clip_grad_norm_`, and at
 steps 1, 10, 128 and 1000 the batch's Q(x, u) and TD targets (before the update) and the
-weights and Adam moments (after it). tests/dqn_parity.rs compares cinder against the dump.
+weights and Adam moments (after it). tests/suite/dqn_parity.rs compares cinder against the dump.
 """
 
 import argparse
@@ -296,7 +296,7 @@ def fixture(dump_dir, path, start, steps):
 
 def compare(a_dir, b_dir, tol):
     """The largest relative difference of every recorded quantity between two dumps (e.g.
-    float32 against float64, or rows permuted), as tests/dqn_parity.rs prints it for cinder."""
+    float32 against float64, or rows permuted), as tests/suite/dqn_parity.rs prints it for cinder."""
     from safetensors.numpy import load_file
 
     a = load_file(os.path.join(a_dir, "trace.safetensors"))

@@ -14,7 +14,8 @@
 //! ```
 //!
 //! As for Diff-SR (the TD3 part is [`FeatureTd3`], which both run): the critics read the **EMA**
-//! features `φ̄`, which follow the online `φ` (never a frozen copy), and **no critic or actor
+//! features `φ̄`, which follow the online `φ` by EMA (the authors' CTRL code reads a copy of the
+//! current `φ` instead), and **no critic or actor
 //! gradient reaches `φ`** — it learns from its own objective and the reward head only. The actor
 //! reaches the action through frozen copies of `φ̄` and the first critic.
 
@@ -30,18 +31,18 @@ use serde::{Deserialize, Serialize};
 
 use super::features::{FeatureTd3, Features, HeadSizes, Td3Settings, UcbConfig, td3_settings_of};
 use super::{Actor, FourierCritics, continuous_spaces};
-use crate::agent::{ActInfo, Agent, AgentInfo, Experience, Loss};
+use crate::agent::noise::NoiseConfig;
+use crate::agent::off_policy::{Cadence, OffPolicy, OffPolicyLearner};
+use crate::agent::{ActInfo, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
-use crate::checkpoint::{self, Checkpoint, Layout};
 use crate::config::{
     ConfigError, Preset, buffer_size, fraction, in_range, positive, repeats, widths,
 };
 use crate::env::{Action, Env};
 use crate::error::Result;
-use crate::nn::{Activation, FusedAdam, first_non_finite, frozen_autodiff, to_vec};
+use crate::nn::{Activation, FusedAdam, frozen_autodiff, to_vec};
 use crate::repr::bilinear::{BilinearModel, BilinearModelConfig};
-use crate::train::TrainingState;
-use crate::train::noise::NoiseConfig;
+use crate::state::TrainingState;
 
 /// The loss that fits `φ` and `μ` on a batch: what distinguishes CTRL-SR from SPEDER.
 pub trait BilinearObjective: Send + Sync + 'static {
@@ -220,10 +221,13 @@ pub struct ReprLosses {
 }
 
 /// TD3 on the features of a [`BilinearModel`] fitted by the objective `O`, for a Box
-/// observation and a bounded Box action space.
-pub struct BilinearTd3<O: BilinearObjective> {
+/// observation and a bounded Box action space: the [`BilinearLearner`] on the off-policy
+/// runner.
+pub type BilinearTd3<O> = OffPolicy<BilinearLearner<O>>;
+
+/// The learner of a [`BilinearTd3`] agent: the representation, its EMA copy and the TD3 core.
+pub struct BilinearLearner<O: BilinearObjective> {
     config: BilinearConfig,
-    info: AgentInfo,
     model: BilinearModel,
     model_ema: BilinearModel,
     repr_optimizer: ModuleOptimizer,
@@ -242,10 +246,16 @@ impl<O: BilinearObjective> BilinearTd3<O> {
 
     /// A fresh agent for `env`.
     pub fn new(config: BilinearConfig, env: &dyn Env, device: &Device) -> Result<Self> {
-        let info = AgentInfo::new(O::ID, env, config.seed)?;
-        Self::build(config, info, device, None)
+        Self::create(O::ID, config, env, device)
     }
 
+    /// Rebuilds a saved agent (a file of another algorithm is an error).
+    pub fn load(path: &Path, device: &Device) -> Result<Self> {
+        Self::load_as(O::ID, path, device)
+    }
+}
+
+impl<O: BilinearObjective> BilinearLearner<O> {
     fn init_networks(
         config: &BilinearConfig,
         obs_dim: usize,
@@ -271,46 +281,6 @@ impl<O: BilinearObjective> BilinearTd3<O> {
         }
     }
 
-    fn build(
-        config: BilinearConfig,
-        info: AgentInfo,
-        device: &Device,
-        networks: Option<BilinearNetworks>,
-    ) -> Result<Self> {
-        config.validate()?;
-        continuous_spaces(&info)?;
-        let devices = Devices::new(device);
-        let n = match networks {
-            Some(n) => n,
-            None => Self::init_networks(
-                &config,
-                info.observation_space.flat_dim(),
-                info.action_space.flat_dim(),
-                &devices.autodiff,
-            ),
-        };
-        let core = FeatureTd3::new(
-            &info,
-            n.actor,
-            n.critics,
-            config.buffer_size,
-            &config.action_noise,
-            config.seed,
-            devices,
-            &config.ucb,
-            config.feature_dim,
-        )?;
-        Ok(Self {
-            model_ema: n.model_ema.valid(),
-            model: n.model,
-            repr_optimizer: FusedAdam::new(1e-8).init(),
-            core,
-            config,
-            info,
-            objective: PhantomData,
-        })
-    }
-
     /// The config.
     pub fn config(&self) -> &BilinearConfig {
         &self.config
@@ -329,11 +299,6 @@ impl<O: BilinearObjective> BilinearTd3<O> {
     /// The critics.
     pub fn critics(&self) -> &FourierCritics {
         &self.core.heads.critics
-    }
-
-    /// The replay buffer.
-    pub fn replay(&self) -> &ReplayBuffer {
-        &self.core.replay
     }
 
     /// The actor's scaled action for one observation.
@@ -399,9 +364,72 @@ impl<O: BilinearObjective> BilinearTd3<O> {
         values
     }
 
-    /// TD3's step on the EMA features; returns the losses.
-    pub fn actor_critic_step(&mut self, batch: &ReplayBatch) -> Result<Vec<Loss>> {
-        self.core.step(&self.model_ema, batch, &self.config.td3())
+    /// TD3's step on the EMA features (the bonus's `Σ` over `replay`); returns the losses.
+    pub fn actor_critic_step(
+        &mut self,
+        replay: &ReplayBuffer,
+        batch: &ReplayBatch,
+    ) -> Result<Vec<Loss>> {
+        self.core
+            .step(replay, &self.model_ema, batch, &self.config.td3())
+    }
+}
+
+impl<O: BilinearObjective> OffPolicyLearner for BilinearLearner<O> {
+    type Config = BilinearConfig;
+    type Networks = BilinearNetworks;
+    type Buffer = ReplayBuffer;
+
+    fn seed(config: &BilinearConfig) -> u64 {
+        config.seed
+    }
+
+    fn build(
+        config: BilinearConfig,
+        info: &AgentInfo,
+        device: &Device,
+        networks: Option<BilinearNetworks>,
+    ) -> Result<(Self, ReplayBuffer)> {
+        config.validate()?;
+        let devices = Devices::new(device);
+        let n = match networks {
+            Some(n) => n,
+            None => Self::skeleton(&config, info, &devices.autodiff)?,
+        };
+        let (core, replay) = FeatureTd3::new(
+            info,
+            n.actor,
+            n.critics,
+            config.buffer_size,
+            &config.action_noise,
+            config.seed,
+            devices,
+            &config.ucb,
+            config.feature_dim,
+        )?;
+        let learner = Self {
+            model_ema: n.model_ema.valid(),
+            model: n.model,
+            repr_optimizer: FusedAdam::new(1e-8).init(),
+            core,
+            config,
+            objective: PhantomData,
+        };
+        Ok((learner, replay))
+    }
+
+    fn skeleton(
+        config: &BilinearConfig,
+        info: &AgentInfo,
+        autodiff: &Device,
+    ) -> Result<BilinearNetworks> {
+        config.validate()?;
+        let (_, obs_dim, act_dim) = continuous_spaces(info)?;
+        Ok(Self::init_networks(config, obs_dim, act_dim, autodiff))
+    }
+
+    fn config(&self) -> &BilinearConfig {
+        &self.config
     }
 
     fn networks(&self) -> BilinearNetworks {
@@ -413,26 +441,16 @@ impl<O: BilinearObjective> BilinearTd3<O> {
         }
     }
 
-    /// Rebuilds a saved agent (a file of another algorithm is an error).
-    pub fn load(path: &Path, device: &Device) -> Result<Self> {
-        let ckpt = Checkpoint::read(path)?;
-        let (info, config): (AgentInfo, BilinearConfig) = AgentInfo::read(&ckpt, O::ID)?;
-        config.validate()?;
-        let autodiff = device.clone().inner().autodiff();
-        let skeleton = Self::init_networks(
-            &config,
-            info.observation_space.flat_dim(),
-            info.action_space.flat_dim(),
-            &autodiff,
-        );
-        let networks = ckpt.load_into(skeleton)?;
-        Self::build(config, info, device, Some(networks))
+    fn cadence(&self) -> Cadence {
+        Cadence {
+            learning_starts: self.config.learning_starts,
+            train_freq: 1,
+        }
     }
-}
 
-impl<O: BilinearObjective> Agent for BilinearTd3<O> {
-    fn info(&self) -> &AgentInfo {
-        &self.info
+    fn loss_names(&self) -> Vec<&'static str> {
+        self.core
+            .loss_names(&[O::LOSS, "reward", "critic", "actor"])
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
@@ -443,64 +461,42 @@ impl<O: BilinearObjective> Agent for BilinearTd3<O> {
         self.core.inspect(observation)
     }
 
-    fn explore(&mut self, observation: &[f32]) -> Result<Action> {
-        self.core
-            .explore(observation, self.info.steps, self.config.learning_starts)
+    fn warmup_action(&mut self, observation: &[f32]) -> Result<Action> {
+        self.core.warmup_action(observation)
     }
 
-    fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
-        self.core.record(e, O::ID)?;
-        self.info.steps += 1;
-        if self.info.steps <= self.config.learning_starts {
-            return Ok(Vec::new());
-        }
+    fn record(&mut self, replay: &mut ReplayBuffer, e: &Experience<'_>) -> Result<()> {
+        self.core.record(replay, e, O::ID)
+    }
+
+    /// `repr_updates_per_step` representation steps, each on a fresh batch, then TD3's step
+    /// on the last of them.
+    fn train(&mut self, replay: &mut ReplayBuffer) -> Result<Vec<Loss>> {
         let mut losses = Vec::new();
         let mut batch = None;
         for _ in 0..self.config.repr_updates_per_step {
-            let b = self.core.replay.sample(self.config.batch_size);
+            let b = replay.sample(self.config.batch_size);
             let values = self.representation_step(&b);
             losses.extend([(O::LOSS, values.objective), ("reward", values.reward)]);
             batch = Some(b);
         }
-        let batch = batch.unwrap_or_else(|| self.core.replay.sample(self.config.batch_size));
-        losses.extend(self.actor_critic_step(&batch)?);
+        let batch = batch.unwrap_or_else(|| replay.sample(self.config.batch_size));
+        losses.extend(self.actor_critic_step(replay, &batch)?);
         Ok(losses)
     }
 
-    fn loss_names(&self) -> Vec<&'static str> {
-        self.core
-            .loss_names(&[O::LOSS, "reward", "critic", "actor"])
-    }
-
-    fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
-        let metadata = self.info.metadata(&self.config);
-        Ok(checkpoint::write(
-            &self.networks(),
-            &metadata,
-            path,
-            layout,
-        )?)
-    }
-
-    fn non_finite_parameter(&self) -> Option<String> {
-        first_non_finite(&self.networks())
-    }
-
-    fn skip_non_finite_updates(&mut self) -> Result<()> {
+    fn skip_non_finite_updates(&mut self) {
         self.core.heads.skip_non_finite = true;
-        Ok(())
     }
 
-    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
-        state.put_value("agent.steps", &self.info.steps);
+    fn save_state(&self, state: &mut TrainingState) -> Result<()> {
         state.put_module("model", &self.model)?;
         state.put_module("model_ema", &self.model_ema)?;
         state.put_optimizer("repr_optimizer", &self.repr_optimizer)?;
         self.core.save_state(state)
     }
 
-    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
-        self.info.steps = state.value("agent.steps")?;
+    fn load_state(&mut self, state: &TrainingState, _: &ReplayBuffer) -> Result<()> {
         self.model = state.module("model", self.model.clone())?;
         self.model_ema = state.module("model_ema", self.model_ema.clone())?;
         self.repr_optimizer = state.optimizer("repr_optimizer", self.repr_optimizer.clone())?;

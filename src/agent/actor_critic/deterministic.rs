@@ -6,8 +6,6 @@
 //! `−mean Q_θ1(x, μ_ω(x))` and the Polyak updates of both targets. With one critic, no smoothing
 //! (`ε = 0`) and delay 1 this is DDPG; TD3's defaults turn the three options on.
 
-use std::path::Path;
-
 use burn::module::Module;
 use burn::tensor::Device;
 use rand::SeedableRng;
@@ -19,15 +17,15 @@ use super::{
     Actor, ActorAndCritics, Critics, Exploration, continuous_spaces, critic_regression_loss,
     critic_target, smoothed_target_action,
 };
-use crate::agent::{ActInfo, Agent, AgentInfo, Experience, Loss};
+use crate::agent::noise::NoiseConfig;
+use crate::agent::off_policy::{Cadence, OffPolicy, OffPolicyLearner};
+use crate::agent::{ActInfo, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
-use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, buffer_size, in_range, network_size, positive, repeats};
-use crate::env::{Action, Env, standard_normal};
+use crate::config::{ConfigError, buffer_size, count, in_range, network_size, positive};
+use crate::env::{Action, standard_normal};
 use crate::error::{Result, check_observation};
-use crate::nn::{Activation, MlpConfig, first_non_finite, to_vec};
-use crate::train::TrainingState;
-use crate::train::noise::NoiseConfig;
+use crate::nn::{Activation, MlpConfig, to_vec};
+use crate::state::TrainingState;
 
 /// Hyperparameters of DDPG and TD3 (one struct: TD3 is DDPG plus three options).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -105,7 +103,7 @@ impl ActorCriticConfig {
         positive("buffer_size", self.buffer_size as f64)?;
         positive("batch_size", self.batch_size as f64)?;
         positive("train_freq", self.train_freq as f64)?;
-        repeats("gradient_steps", self.gradient_steps)?;
+        count("gradient_steps", self.gradient_steps)?;
         in_range("n_critics", self.n_critics as f64, 1.0, 8.0)?;
         td3_settings_of!(self).validate()?;
         self.action_noise.validate()?;
@@ -137,76 +135,28 @@ pub struct ActorCriticNetworks {
 }
 
 /// A DDPG or TD3 agent for a Box action space, built by [`Ddpg`](crate::agent::Ddpg),
-/// [`Td3`](crate::agent::Td3) or [`ActorCritic::new`] with the algorithm's id.
-pub struct ActorCritic {
+/// [`Td3`](crate::agent::Td3) or [`ActorCritic::new`] with the algorithm's id: the
+/// [`ActorCriticLearner`] on the off-policy runner.
+pub type ActorCritic = OffPolicy<ActorCriticLearner>;
+
+/// The DDPG/TD3 part of an [`ActorCritic`] agent: actor, critics, their targets, the
+/// exploration noise and the update.
+pub struct ActorCriticLearner {
+    /// `ddpg` or `td3`, for messages.
+    algorithm: &'static str,
     config: ActorCriticConfig,
-    info: AgentInfo,
     exploration: Exploration,
     obs_dim: usize,
     act_dim: usize,
     devices: Devices,
     heads: ActorAndCritics<Actor, Critics, Actor>,
-    replay: ReplayBuffer,
     rng: Xoshiro256PlusPlus,
     updates: u64,
 }
 
-impl ActorCritic {
+impl ActorCriticLearner {
     /// Loss names reported to the metrics.
     pub const LOSSES: [&'static str; 2] = ["critic", "actor"];
-
-    /// A fresh agent of the algorithm `algorithm` (`ddpg` or `td3`, whose configs this one
-    /// runs) for `env`, which must have a bounded Box action space.
-    pub(crate) fn create(
-        algorithm: &'static str,
-        config: ActorCriticConfig,
-        env: &dyn Env,
-        device: &Device,
-    ) -> Result<Self> {
-        let info = AgentInfo::new(algorithm, env, config.seed)?;
-        Self::build(config, info, device, None)
-    }
-
-    fn build(
-        config: ActorCriticConfig,
-        info: AgentInfo,
-        device: &Device,
-        networks: Option<ActorCriticNetworks>,
-    ) -> Result<Self> {
-        config.validate()?;
-        let (scaler, obs_dim, act_dim) = continuous_spaces(&info)?;
-        config.check_sizes(obs_dim, act_dim)?;
-        let devices = Devices::new(device);
-        let networks = match networks {
-            Some(n) => n,
-            None => Self::init_networks(&config, obs_dim, act_dim, &devices.autodiff),
-        };
-        let replay = ReplayBuffer::new(
-            config.buffer_size,
-            obs_dim,
-            act_dim,
-            config.seed.wrapping_add(1),
-        )
-        .with_history_window(info.env.history_window);
-        let exploration = Exploration::new(
-            scaler,
-            &config.action_noise,
-            act_dim,
-            config.seed.wrapping_add(2),
-        );
-        Ok(Self {
-            heads: ActorAndCritics::new(networks.actor, networks.critics, config.adam_epsilon),
-            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
-            config,
-            info,
-            exploration,
-            obs_dim,
-            act_dim,
-            devices,
-            replay,
-            updates: 0,
-        })
-    }
 
     fn init_networks(
         config: &ActorCriticConfig,
@@ -243,11 +193,6 @@ impl ActorCritic {
     /// The critics.
     pub fn critics(&self) -> &Critics {
         &self.heads.critics
-    }
-
-    /// The replay buffer.
-    pub fn replay(&self) -> &ReplayBuffer {
-        &self.replay
     }
 
     /// Maps a scaled action in `[-1, 1]` to the env's bounds.
@@ -341,6 +286,72 @@ impl ActorCritic {
         }
         losses
     }
+}
+
+impl OffPolicyLearner for ActorCriticLearner {
+    type Config = ActorCriticConfig;
+    type Networks = ActorCriticNetworks;
+    type Buffer = ReplayBuffer;
+
+    fn seed(config: &ActorCriticConfig) -> u64 {
+        config.seed
+    }
+
+    fn build(
+        config: ActorCriticConfig,
+        info: &AgentInfo,
+        device: &Device,
+        networks: Option<ActorCriticNetworks>,
+    ) -> Result<(Self, ReplayBuffer)> {
+        config.validate()?;
+        let (scaler, obs_dim, act_dim) = continuous_spaces(info)?;
+        config.check_sizes(obs_dim, act_dim)?;
+        let devices = Devices::new(device);
+        let networks = match networks {
+            Some(n) => n,
+            None => Self::init_networks(&config, obs_dim, act_dim, &devices.autodiff),
+        };
+        let replay = ReplayBuffer::new(
+            config.buffer_size,
+            obs_dim,
+            act_dim,
+            config.seed.wrapping_add(1),
+        )
+        .with_history_window(info.env.history_window);
+        let exploration = Exploration::new(
+            scaler,
+            &config.action_noise,
+            act_dim,
+            config.seed.wrapping_add(2),
+        );
+        let learner = Self {
+            heads: ActorAndCritics::new(networks.actor, networks.critics, config.adam_epsilon),
+            rng: Xoshiro256PlusPlus::seed_from_u64(config.seed.wrapping_add(3)),
+            algorithm: info.algorithm,
+            config,
+            exploration,
+            obs_dim,
+            act_dim,
+            devices,
+            updates: 0,
+        };
+        Ok((learner, replay))
+    }
+
+    fn skeleton(
+        config: &ActorCriticConfig,
+        info: &AgentInfo,
+        autodiff: &Device,
+    ) -> Result<ActorCriticNetworks> {
+        config.validate()?;
+        let (_, obs_dim, act_dim) = continuous_spaces(info)?;
+        config.check_sizes(obs_dim, act_dim)?;
+        Ok(Self::init_networks(config, obs_dim, act_dim, autodiff))
+    }
+
+    fn config(&self) -> &ActorCriticConfig {
+        &self.config
+    }
 
     fn networks(&self) -> ActorCriticNetworks {
         ActorCriticNetworks {
@@ -349,30 +360,15 @@ impl ActorCritic {
         }
     }
 
-    /// Rebuilds a saved agent of `algorithm` (which must match the file).
-    pub(crate) fn load_checkpoint(
-        algorithm: &'static str,
-        path: &Path,
-        device: &Device,
-    ) -> Result<Self> {
-        let ckpt = Checkpoint::read(path)?;
-        let (info, config): (AgentInfo, ActorCriticConfig) = AgentInfo::read(&ckpt, algorithm)?;
-        config.validate()?;
-        let autodiff = device.clone().inner().autodiff();
-        let (obs_dim, act_dim) = (
-            info.observation_space.flat_dim(),
-            info.action_space.flat_dim(),
-        );
-        config.check_sizes(obs_dim, act_dim)?;
-        let skeleton = Self::init_networks(&config, obs_dim, act_dim, &autodiff);
-        let networks = ckpt.load_into(skeleton)?;
-        Self::build(config, info, device, Some(networks))
+    fn cadence(&self) -> Cadence {
+        Cadence {
+            learning_starts: self.config.learning_starts,
+            train_freq: self.config.train_freq,
+        }
     }
-}
 
-impl Agent for ActorCritic {
-    fn info(&self) -> &AgentInfo {
-        &self.info
+    fn loss_names(&self) -> Vec<&'static str> {
+        Self::LOSSES.to_vec()
     }
 
     fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
@@ -384,69 +380,42 @@ impl Agent for ActorCritic {
         Ok(self.exploration.inspect(&self.policy(observation)?))
     }
 
-    fn explore(&mut self, observation: &[f32]) -> Result<Action> {
-        if self.info.steps < self.config.learning_starts {
-            check_observation(observation, self.obs_dim)?;
-            return Ok(self.exploration.uniform(&mut self.rng));
-        }
-        self.act(observation, false)
+    fn warmup_action(&mut self, observation: &[f32]) -> Result<Action> {
+        check_observation(observation, self.obs_dim)?;
+        Ok(self.exploration.uniform(&mut self.rng))
     }
 
-    fn observe(&mut self, e: &Experience<'_>) -> Result<Vec<Loss>> {
+    fn record(&mut self, replay: &mut ReplayBuffer, e: &Experience<'_>) -> Result<()> {
         self.exploration
-            .record(&mut self.replay, e, self.obs_dim, self.info.algorithm)?;
-        self.info.steps += 1;
+            .record(replay, e, self.obs_dim, self.algorithm)
+    }
+
+    /// `gradient_steps` gradient steps, each on a fresh minibatch.
+    fn train(&mut self, replay: &mut ReplayBuffer) -> Result<Vec<Loss>> {
         let mut losses = Vec::new();
-        if self.info.steps.is_multiple_of(self.config.train_freq)
-            && self.info.steps > self.config.learning_starts
-        {
-            for _ in 0..self.config.gradient_steps {
-                let batch = self.replay.sample(self.config.batch_size);
-                losses.extend(self.gradient_step(&batch));
-            }
-            self.heads.refresh_acting();
+        for _ in 0..self.config.gradient_steps {
+            let batch = replay.sample(self.config.batch_size);
+            losses.extend(self.gradient_step(&batch));
         }
+        self.heads.refresh_acting();
         Ok(losses)
     }
 
-    fn loss_names(&self) -> Vec<&'static str> {
-        Self::LOSSES.to_vec()
-    }
-
-    fn write_checkpoint(&self, path: &Path, layout: Layout) -> Result<()> {
-        let metadata = self.info.metadata(&self.config);
-        Ok(checkpoint::write(
-            &self.networks(),
-            &metadata,
-            path,
-            layout,
-        )?)
-    }
-
-    fn non_finite_parameter(&self) -> Option<String> {
-        first_non_finite(&self.networks())
-    }
-
-    fn skip_non_finite_updates(&mut self) -> Result<()> {
+    fn skip_non_finite_updates(&mut self) {
         self.heads.skip_non_finite = true;
-        Ok(())
     }
 
-    fn save_training_state(&self, state: &mut TrainingState) -> Result<()> {
-        state.put_value("agent.steps", &self.info.steps);
+    fn save_state(&self, state: &mut TrainingState) -> Result<()> {
         state.put_value("agent.updates", &self.updates);
         state.put_value("agent.rng", &self.rng);
         self.exploration.save_state(state);
-        self.replay.save_state(state, "replay");
         self.heads.save_state(state)
     }
 
-    fn load_training_state(&mut self, state: &TrainingState) -> Result<()> {
-        self.info.steps = state.value("agent.steps")?;
+    fn load_state(&mut self, state: &TrainingState, _: &ReplayBuffer) -> Result<()> {
         self.updates = state.value("agent.updates")?;
         self.rng = state.value("agent.rng")?;
         self.exploration.load_state(state)?;
-        self.replay.load_state(state, "replay")?;
         self.heads.load_state(state)
     }
 }

@@ -2,12 +2,12 @@
 
 use rand::{Rng, RngExt};
 
+use crate::agent::noise::{ActionNoise, NoiseConfig};
 use crate::agent::{ActInfo, AgentInfo, Experience};
 use crate::buffer::{ReplayBuffer, Transition};
 use crate::env::{Action, Space};
 use crate::error::{Error, Result, check_action, check_observation};
-use crate::train::TrainingState;
-use crate::train::noise::{ActionNoise, NoiseConfig};
+use crate::state::TrainingState;
 
 /// Maps between an env's bounded Box actions and the agent's `[-1, 1]` (SB3's scaling).
 #[derive(Clone, Debug, PartialEq)]

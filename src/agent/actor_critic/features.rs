@@ -37,6 +37,7 @@ use super::{
     Actor, ActorAndCritics, Exploration, FeatureCritics, FourierCritics, continuous_spaces,
     critic_regression_loss, critic_target, smoothed_target_action,
 };
+use crate::agent::noise::NoiseConfig;
 use crate::agent::{ActInfo, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
 use crate::config::{ConfigError, fraction, in_range, non_negative, positive};
@@ -45,8 +46,7 @@ use crate::error::{Error, Result, check_action, check_observation};
 use crate::nn::{Activation, InitRng, MlpConfig, frozen_autodiff, polyak_update, to_vec};
 use crate::repr::kernel::KernelError;
 use crate::repr::ucb::UcbBonus;
-use crate::train::TrainingState;
-use crate::train::noise::NoiseConfig;
+use crate::state::TrainingState;
 
 /// A representation whose features of `(s, a)` the critics read.
 pub trait Features: Module {
@@ -356,8 +356,8 @@ impl HeadSizes<'_> {
     }
 }
 
-/// Actor, critics on features (random-Fourier heads unless `C` says otherwise), replay,
-/// exploration and the agent's random stream.
+/// Actor, critics on features (random-Fourier heads unless `C` says otherwise), exploration
+/// and the agent's random stream; the replay buffer is the runner's, passed in where read.
 pub struct FeatureTd3<C: FeatureCritics = FourierCritics> {
     /// Env bounds ↔ `[-1, 1]` and exploration noise.
     pub exploration: Exploration,
@@ -369,8 +369,6 @@ pub struct FeatureTd3<C: FeatureCritics = FourierCritics> {
     pub devices: Devices,
     /// Actor, critics, their targets and optimisers.
     pub heads: ActorAndCritics<Actor, C, Actor>,
-    /// The replay buffer.
-    pub replay: ReplayBuffer,
     /// Warm-up actions, smoothing noise (and whatever else the agent draws).
     pub rng: Xoshiro256PlusPlus,
     /// TD3 updates so far.
@@ -382,8 +380,8 @@ pub struct FeatureTd3<C: FeatureCritics = FourierCritics> {
 
 impl<C: FeatureCritics> FeatureTd3<C> {
     /// For `info`'s spaces (a Box observation, a bounded Box action; an `UnsupportedSpace`
-    /// error otherwise): replay seeded `seed + 1`, noise `seed + 2`, the stream `seed + 3`; the
-    /// bonus on `feature_dim`-dimensional features when `ucb.alpha > 0`.
+    /// error otherwise), with its replay buffer: replay seeded `seed + 1`, noise `seed + 2`, the
+    /// stream `seed + 3`; the bonus on `feature_dim`-dimensional features when `ucb.alpha > 0`.
     #[allow(clippy::too_many_arguments)]
     pub fn new(
         info: &AgentInfo,
@@ -395,20 +393,21 @@ impl<C: FeatureCritics> FeatureTd3<C> {
         devices: Devices,
         ucb: &UcbConfig,
         feature_dim: usize,
-    ) -> Result<Self> {
+    ) -> Result<(Self, ReplayBuffer)> {
         let (scaler, obs_dim, act_dim) = continuous_spaces(info)?;
-        Ok(Self {
+        let replay = ReplayBuffer::new(buffer_size, obs_dim, act_dim, seed.wrapping_add(1))
+            .with_history_window(info.env.history_window);
+        let core = Self {
             optimism: ReplayBonus::new(ucb, feature_dim)?,
             exploration: Exploration::new(scaler, noise, act_dim, seed.wrapping_add(2)),
             heads: ActorAndCritics::new(actor, critics, 1e-8),
-            replay: ReplayBuffer::new(buffer_size, obs_dim, act_dim, seed.wrapping_add(1))
-                .with_history_window(info.env.history_window),
             rng: Xoshiro256PlusPlus::seed_from_u64(seed.wrapping_add(3)),
             obs_dim,
             act_dim,
             devices,
             updates: 0,
-        })
+        };
+        Ok((core, replay))
     }
 
     /// Keeps `Σ = λ I + Σ ψ̄ψ̄ᵀ` over the replay up to date at every update even when the UCB
@@ -436,18 +435,10 @@ impl<C: FeatureCritics> FeatureTd3<C> {
         Ok(self.exploration.inspect(&self.policy(observation)?))
     }
 
-    /// Uniform actions before `learning_starts` env steps, then the noisy policy.
-    pub fn explore(
-        &mut self,
-        observation: &[f32],
-        steps: u64,
-        learning_starts: u64,
-    ) -> Result<Action> {
-        if steps < learning_starts {
-            check_observation(observation, self.obs_dim)?;
-            return Ok(self.exploration.uniform(&mut self.rng));
-        }
-        self.act(observation, false)
+    /// A uniformly random action (the warm-up); the observation is only checked.
+    pub fn warmup_action(&mut self, observation: &[f32]) -> Result<Action> {
+        check_observation(observation, self.obs_dim)?;
+        Ok(self.exploration.uniform(&mut self.rng))
     }
 
     /// The metrics columns of an agent whose own losses are `agent_losses`: those, and the
@@ -460,17 +451,27 @@ impl<C: FeatureCritics> FeatureTd3<C> {
         names
     }
 
-    /// Checks and stores a transition of `algorithm`'s agent.
-    pub fn record(&mut self, e: &Experience<'_>, algorithm: &str) -> Result<()> {
+    /// Checks and stores a transition of `algorithm`'s agent in `replay`.
+    pub fn record(
+        &mut self,
+        replay: &mut ReplayBuffer,
+        e: &Experience<'_>,
+        algorithm: &str,
+    ) -> Result<()> {
         self.exploration
-            .record(&mut self.replay, e, self.obs_dim, algorithm)?;
+            .record(replay, e, self.obs_dim, algorithm)?;
         self.optimism.record();
         Ok(())
     }
 
     /// `ψ̄(s, a)` of replay rows `indices`, row-major on the host.
-    fn replay_features<M: Features>(&self, model_ema: &M, indices: &[usize]) -> Vec<f32> {
-        let rows = self.replay.gather(indices);
+    fn replay_features<M: Features>(
+        &self,
+        replay: &ReplayBuffer,
+        model_ema: &M,
+        indices: &[usize],
+    ) -> Vec<f32> {
+        let rows = replay.gather(indices);
         to_vec(model_ema.features(
             self.devices.tensor(&rows.observations, self.obs_dim, false),
             self.devices.tensor(&rows.actions, self.act_dim, false),
@@ -478,17 +479,17 @@ impl<C: FeatureCritics> FeatureTd3<C> {
     }
 
     /// Brings the bonus's `Σ` up to date before an update (see [`ReplayBonus`]).
-    fn update_bonus<M: Features>(&mut self, model_ema: &M) -> Result<()> {
-        let Some(rows) = self.optimism.rows_due(self.updates, self.replay.len()) else {
+    fn update_bonus<M: Features>(&mut self, replay: &ReplayBuffer, model_ema: &M) -> Result<()> {
+        let Some(rows) = self.optimism.rows_due(self.updates, replay.len()) else {
             return Ok(());
         };
         let indices = match rows {
-            BonusRows::All => (0..self.replay.len()).collect(),
-            BonusRows::Newest(n) => self.replay.latest(n),
+            BonusRows::All => (0..replay.len()).collect(),
+            BonusRows::Newest(n) => replay.latest(n),
         };
         let features: Vec<f32> = indices
             .chunks(BONUS_CHUNK)
-            .flat_map(|chunk| self.replay_features(model_ema, chunk))
+            .flat_map(|chunk| self.replay_features(replay, model_ema, chunk))
             .collect();
         self.optimism.absorb(rows, &features)
     }
@@ -544,9 +545,11 @@ impl<C: FeatureCritics> FeatureTd3<C> {
     }
 
     /// One TD3 step on the features of `model_ema` (off the autodiff graph), with the UCB
-    /// bonus in the target when it is on; returns the losses (and the batch's mean bonus).
+    /// bonus (its `Σ` over `replay`) in the target when it is on; returns the losses (and the
+    /// batch's mean bonus).
     pub fn step<M: Features>(
         &mut self,
+        replay: &ReplayBuffer,
         model_ema: &M,
         batch: &ReplayBatch,
         s: &Td3Settings,
@@ -574,7 +577,7 @@ impl<C: FeatureCritics> FeatureTd3<C> {
                 .tensor(&batch.observations, self.obs_dim, false),
             self.devices.tensor(&batch.actions, m, false),
         );
-        self.update_bonus(model_ema)?;
+        self.update_bonus(replay, model_ema)?;
         let (rewards, mean_bonus) = self
             .optimism
             .optimistic_rewards(&batch.rewards, || to_vec(psi.clone()))?;
@@ -627,13 +630,12 @@ impl<C: FeatureCritics> FeatureTd3<C> {
         *ema = polyak_update(old, model, tau);
     }
 
-    /// Adds the TD3 counter, the random stream, exploration noise, replay and the heads.
+    /// Adds the TD3 counter, the random stream, exploration noise and the heads.
     pub fn save_state(&self, state: &mut TrainingState) -> Result<()> {
         state.put_value("agent.updates", &self.updates);
         state.put_value("agent.rng", &self.rng);
         self.optimism.save_state(state);
         self.exploration.save_state(state);
-        self.replay.save_state(state, "replay");
         self.heads.save_state(state)
     }
 
@@ -643,7 +645,6 @@ impl<C: FeatureCritics> FeatureTd3<C> {
         self.rng = state.value("agent.rng")?;
         self.optimism.load_state(state)?;
         self.exploration.load_state(state)?;
-        self.replay.load_state(state, "replay")?;
         self.heads.load_state(state)
     }
 }

@@ -34,7 +34,7 @@ pub mod features;
 pub mod networks;
 pub mod td;
 
-pub use deterministic::{ActorCritic, ActorCriticConfig, ActorCriticNetworks};
+pub use deterministic::{ActorCritic, ActorCriticConfig, ActorCriticLearner, ActorCriticNetworks};
 pub use exploration::{ActionScaler, Exploration, continuous_spaces};
 pub use networks::{
     Actor, ActorAndCritics, ActorTarget, Critics, FeatureCritics, FourierCritics, LinearCritics,

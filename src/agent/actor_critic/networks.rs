@@ -8,7 +8,7 @@ use burn::tensor::{Device, Tensor, activation::tanh};
 use crate::error::Result;
 use crate::nn::{Activation, FusedAdam, InitRng, Mlp, MlpConfig, hard_update, polyak_update};
 use crate::repr::score::FourierHead;
-use crate::train::TrainingState;
+use crate::state::TrainingState;
 
 /// The deterministic policy `μ_ω(x) = tanh(MLP(x)) ∈ [-1, 1]^m`.
 #[derive(Module, Debug)]

@@ -2,7 +2,7 @@
 
 use burn::tensor::Tensor;
 
-use crate::agent::dqn::{TdLoss, td_loss};
+use crate::nn::{TdLoss, td_loss};
 
 /// The elementwise minimum `min_i Q_i` of the critics' values (`[batch, 1]` each).
 pub fn min_q(q: Vec<Tensor<2>>) -> Tensor<2> {
