@@ -2,8 +2,7 @@
 //! synthetic linear-Gaussian POMDP, checkpoints, determinism, LV-Rep (L = 1) and the shipped
 //! model.
 
-mod common;
-use common::t2;
+use crate::common::t2;
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::Device;
@@ -553,7 +552,7 @@ fn lv_rep_ucb_bonus_is_the_closed_form_on_the_prior_mean() {
             .map(|i| phi(&rows.windows[i * w..(i + 1) * w], &rows.actions[i..i + 1]))
             .collect();
         let expected =
-            common::closed_form_bonus(&features, &phi(&window, &[0.5]), alpha, lambda);
+            crate::common::closed_form_bonus(&features, &phi(&window, &[0.5]), alpha, lambda);
         let got = agent.exploration_bonus(&window, &[0.5]).unwrap().unwrap();
         assert!(
             (got - expected).abs() <= 1e-4 * expected,
@@ -680,22 +679,22 @@ fn with_critic_trains_representation_the_critic_gradient_reaches_the_encoder_and
     let (elbo_only, joint) = (run(false), run(true));
     let (a, b) = (elbo_only.model(), joint.model());
     assert_eq!(
-        common::values(&a.posterior),
-        common::values(&b.posterior),
+        crate::common::values(&a.posterior),
+        crate::common::values(&b.posterior),
         "the posterior learns from the ELBO alone"
     );
     assert_eq!(
-        common::values(&a.decoder),
-        common::values(&b.decoder)
+        crate::common::values(&a.decoder),
+        crate::common::values(&b.decoder)
     );
     assert_ne!(
-        common::values(&a.encoder),
-        common::values(&b.encoder),
+        crate::common::values(&a.encoder),
+        crate::common::values(&b.encoder),
         "the critic's gradient reaches the transformer"
     );
     assert_ne!(
-        common::values(&a.prior),
-        common::values(&b.prior)
+        crate::common::values(&a.prior),
+        crate::common::values(&b.prior)
     );
 
     let path = std::env::temp_dir().join(format!(

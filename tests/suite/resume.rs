@@ -13,7 +13,6 @@ use cinder::env::{self, Action, Env, EnvError, EnvSpec, Space, Step};
 use cinder::train::{TrainConfig, Trainer};
 use safetensors::SafeTensors;
 
-mod common;
 fn tmp(name: &str) -> PathBuf {
     // A number per call: cases of one algorithm and env run in parallel threads.
     static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);

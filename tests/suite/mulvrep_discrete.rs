@@ -2,7 +2,6 @@
 //! each step moves, checkpoints and bad actions, and a short run on a memory task against the
 //! memoryless DQN.
 
-mod common;
 use burn::tensor::Device;
 use cinder::agent::{Agent, DiscreteHead, MuLvRepConfig, MuLvRepDiscrete};
 use cinder::buffer::SequenceBatch;
@@ -125,29 +124,29 @@ fn the_critic_step_leaves_the_representation_and_the_elbo_step_the_critics() {
     let (mut agent, _) = agent(quick(5), &device);
     let batch = sample_batch(windowed().as_mut(), &agent);
     let (model, critics) = (
-        common::values(agent.model()),
-        common::values(agent.critics()),
+        crate::common::values(agent.model()),
+        crate::common::values(agent.critics()),
     );
     agent.critic_step(&batch);
     assert_eq!(
-        common::values(agent.model()),
+        crate::common::values(agent.model()),
         model,
         "a critic step does not move the representation"
     );
     assert_ne!(
-        common::values(agent.critics()),
+        crate::common::values(agent.critics()),
         critics,
         "it moves the critics"
     );
-    let critics = common::values(agent.critics());
+    let critics = crate::common::values(agent.critics());
     agent.representation_step(&batch);
     assert_ne!(
-        common::values(agent.model()),
+        crate::common::values(agent.model()),
         model,
         "the ELBO step moves it"
     );
     assert_eq!(
-        common::values(agent.critics()),
+        crate::common::values(agent.critics()),
         critics,
         "and leaves the critics alone"
     );
@@ -262,13 +261,13 @@ fn checkpoints_rebuild_the_discrete_agent_and_bad_actions_are_errors() {
 fn update_every_spaces_the_update_rounds() {
     let device = Backend::Flex.device();
     let fresh = MuLvRepDiscrete::new(quick(2), windowed().as_ref(), &device).unwrap();
-    let initial = common::values(fresh.model());
+    let initial = crate::common::values(fresh.model());
     let trained = |every| {
         let config = MuLvRepConfig {
             update_every: every,
             ..quick(2)
         };
-        common::values(agent(config, &device).0.model())
+        crate::common::values(agent(config, &device).0.model())
     };
     // 150 steps, learning from step 101: no multiple of 1,000 in 101..=150, five of 10.
     assert_eq!(trained(1000), initial, "no update round yet");

@@ -1,7 +1,7 @@
 //! DQN: the TD target and loss against hand computation, update isolation, learning,
 //! determinism, both backends, and the shipped model.
 
-mod common;
+use crate::common::t2;
 use burn::tensor::Device;
 use cinder::Error;
 use cinder::agent::dqn::{TdLoss, next_state_value, td_loss, td_target};
@@ -10,7 +10,6 @@ use cinder::config::Backend;
 use cinder::env::make;
 use cinder::nn::to_vec;
 use cinder::train::{Learn, TrainConfig, Trainer, evaluate};
-use common::t2;
 
 #[test]
 fn td_target_bootstraps_through_truncation_not_termination() {

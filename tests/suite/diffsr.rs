@@ -1,7 +1,7 @@
 //! Diff-SR: the score-matching objective against its closed-form minimum on a linear-Gaussian
 //! transition, what ψ learns, update isolation, checkpoints and determinism.
 
-mod common;
+use crate::common::{t2, values};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::Device;
@@ -13,7 +13,6 @@ use cinder::repr::score::{
     NoiseSchedule, ScoreBatch, ScoreModel, ScoreModelConfig, gaussian_minimum, level_features,
 };
 use cinder::train::Learn;
-use common::{t2, values};
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 

@@ -1,7 +1,7 @@
 //! DDPG and TD3: update isolation, the critic target against hand computation, exploration
 //! noise statistics, learning, determinism and the shipped models.
 
-mod common;
+use crate::common::{t2, values};
 use cinder::Error;
 use cinder::agent::actor_critic::{
     critic_regression_loss, critic_target, critic_td_loss, smoothed_target_action,
@@ -13,7 +13,6 @@ use cinder::env::make;
 use cinder::nn::to_vec;
 use cinder::train::noise::{GaussianNoise, NoiseConfig, OrnsteinUhlenbeckNoise};
 use cinder::train::{Learn, evaluate};
-use common::{t2, values};
 
 #[test]
 fn critic_target_takes_the_twin_minimum_and_respects_termination() {

@@ -1,12 +1,11 @@
 //! CTRL-SR: the InfoNCE loss against the cross-entropy over the logits matrix computed by hand,
 //! the EMA features that follow the online ones, update isolation, checkpoints and determinism.
 
-mod common;
+use crate::common::{bilinear, t2};
 use cinder::agent::ctrlsr::InfoNce;
 use cinder::agent::speder::Spectral;
 use cinder::config::Backend;
 use cinder::repr::contrastive::{info_nce, logits};
-use common::{bilinear, t2};
 
 /// φ(s_i, a_i) and μ(s'_j) of a hand-made batch of B = 3, d = 2.
 const PHI: [[f64; 2]; 3] = [[1.0, 0.5], [-0.3, 2.0], [0.8, -1.2]];

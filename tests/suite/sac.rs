@@ -1,8 +1,7 @@
 //! SAC: the squashed-Gaussian density, the temperature's direction, update isolation, learning,
 //! determinism, checkpoints and bad input.
 
-mod common;
-use common::{t2, values};
+use crate::common::{t2, values};
 use cinder::Error;
 use cinder::agent::sac::squashed_log_prob;
 use cinder::agent::{Agent, Sac, SacConfig, Td3};

@@ -3,8 +3,7 @@
 //! against `Λ⁻¹` (and the batched bonus against the per-row one), update isolation, Thompson sampling's per-episode draw, the standardisation of
 //! unbounded observations, checkpoints and determinism.
 
-mod common;
-use common::{t2, values};
+use crate::common::{t2, values};
 use cinder::agent::Agent;
 use cinder::agent::spede::{Spede, SpedeConfig, ThompsonConfig};
 use cinder::config::Backend;

@@ -2,8 +2,7 @@
 //! second over independent off-diagonal pairs, not the authors' mean((ΦMᵀ)(ΦMᵀ)ᵀ)), the EMA
 //! features that follow the online ones, update isolation, checkpoints and determinism.
 
-mod common;
-use common::{bilinear, t2};
+use crate::common::{bilinear, t2};
 use cinder::agent::ctrlsr::InfoNce;
 use cinder::agent::speder::Spectral;
 use cinder::config::Backend;

@@ -115,3 +115,61 @@ fn top_level_modules_import_each_other_in_no_circle() {
     }
 }
 
+/// The longest function a reader should have to hold in mind; longer ones are split into
+/// named steps.
+const MAX_FUNCTION_LINES: usize = 150;
+
+/// No function in `src/` is longer than [`MAX_FUNCTION_LINES`], from its `fn` line to the
+/// closing brace at the same indentation.
+#[test]
+fn no_function_in_src_is_over_150_lines() {
+    let mut files = Vec::new();
+    rust_files(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("src"),
+        &mut files,
+    );
+    let mut long = Vec::new();
+    let mut functions = 0;
+    for file in &files {
+        let text = std::fs::read_to_string(file).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        for (i, line) in lines.iter().enumerate() {
+            let code = line.trim_start();
+            let indent = line.len() - code.len();
+            let is_fn = [
+                "fn ",
+                "pub fn ",
+                "pub(crate) fn ",
+                "const fn ",
+                "pub const fn ",
+            ]
+            .iter()
+            .any(|p| code.starts_with(p));
+            // A declaration without a body (a trait method) ends at its `;`.
+            let Some(open) = lines[i..]
+                .iter()
+                .position(|l| l.trim_end().ends_with('{') || l.trim_end().ends_with(';'))
+            else {
+                continue;
+            };
+            if !is_fn || lines[i + open].trim_end().ends_with(';') {
+                continue;
+            }
+            functions += 1;
+            let close = lines[i + open + 1..].iter().position(|l| {
+                let t = l.trim_start();
+                t.starts_with('}') && l.len() - t.len() == indent
+            });
+            let length = close.map_or(lines.len() - i, |c| open + c + 2);
+            if length > MAX_FUNCTION_LINES {
+                long.push(format!("{}:{}: {length} lines", file.display(), i + 1));
+            }
+        }
+    }
+    assert!(functions > 500, "found only {functions} functions");
+    assert!(
+        long.is_empty(),
+        "functions over {MAX_FUNCTION_LINES} lines:\n{}",
+        long.join("\n")
+    );
+}

@@ -2,7 +2,7 @@
 //! input may panic, and the unmutated seeds must still be accepted.
 
 #[allow(dead_code)]
-#[path = "../examples/fuzz.rs"]
+#[path = "../../examples/fuzz.rs"]
 mod harness;
 
 use std::time::Duration;
