@@ -123,6 +123,30 @@ pub enum Error {
         /// The run directory holding the checkpoint, if the run had one.
         run_dir: Option<std::path::PathBuf>,
     },
+    /// The env does not have the spaces the agent was built for (a checkpoint whose env
+    /// spec names another env, say).
+    #[error("the agent was built for the {what} space {agent}, but the env {env_id} has {env}")]
+    EnvMismatch {
+        /// `observation` or `action`.
+        what: &'static str,
+        /// The agent's space.
+        agent: String,
+        /// The env's space.
+        env: String,
+        /// The env's id.
+        env_id: String,
+    },
+    /// Another process is training in the run directory (it holds the directory's lock).
+    #[error(
+        "another process is training in {} (it holds {}); wait for it to end or choose \
+         another --out",
+        run_dir.display(),
+        run_dir.join(".lock").display()
+    )]
+    RunLocked {
+        /// The run directory.
+        run_dir: std::path::PathBuf,
+    },
 }
 
 impl Error {

@@ -131,6 +131,30 @@ impl AgentInfo {
         })
     }
 
+    /// Checks that `env` (the record's env made again, say) has the spaces the agent was built
+    /// for: a checkpoint whose env spec names another env is an error, not a silent
+    /// evaluation on the wrong task.
+    pub fn check_env(&self, env: &dyn Env) -> Result<()> {
+        for (what, agent, of_env) in [
+            (
+                "observation",
+                &self.observation_space,
+                env.observation_space(),
+            ),
+            ("action", &self.action_space, env.action_space()),
+        ] {
+            if agent != of_env {
+                return Err(Error::EnvMismatch {
+                    what,
+                    agent: agent.to_string(),
+                    env: of_env.to_string(),
+                    env_id: env.spec().id,
+                });
+            }
+        }
+        Ok(())
+    }
+
     /// The checkpoint metadata of an agent with this record and `config`.
     pub fn metadata(&self, config: &impl Serialize) -> Metadata {
         let mut m = Metadata::new(self.algorithm);

@@ -64,11 +64,15 @@ impl ActorCritic {
     }
 }
 
+/// Builds a fresh agent from an `[agent]` table, the source's name (for errors), a seed
+/// override, the env and the device.
+type BuildFn = fn(&toml::Table, &str, Option<u64>, &dyn Env, &Device) -> Result<Box<dyn Agent>>;
+
 /// An algorithm the registry knows: its id, a fresh agent from an `[agent]` table (with the
 /// seed override), a saved agent from a checkpoint, and the history window its config needs.
 struct Algorithm {
     id: &'static str,
-    build: fn(&toml::Table, &str, Option<u64>, &dyn Env, &Device) -> Result<Box<dyn Agent>>,
+    build: BuildFn,
     load: fn(&Path, &Device) -> Result<Box<dyn Agent>>,
     window: fn(&toml::Table, &str) -> Result<Option<usize>>,
 }

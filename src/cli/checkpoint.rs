@@ -88,6 +88,7 @@ pub fn eval(a: EvalArgs) -> Result<ExitCode, Error> {
     // The checkpoint's env spec, as the loaded agent read it.
     let spec = agent.info().env.clone();
     let mut environment = make_from_spec(&spec)?;
+    agent.info().check_env(environment.as_ref())?;
     let result = evaluate(
         agent.as_mut(),
         environment.as_mut(),
@@ -129,6 +130,7 @@ pub fn record(a: RecordArgs) -> Result<ExitCode, Error> {
     let mut agent = agent::load(&a.checkpoint, &device)?;
     let spec = agent.info().env.clone();
     let mut environment = make_from_spec(&spec)?;
+    agent.info().check_env(environment.as_ref())?;
     let demos = cinder::data::Demonstrations::record(
         agent.as_mut(),
         environment.as_mut(),

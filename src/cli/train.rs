@@ -14,7 +14,7 @@ use cinder::Error;
 use cinder::agent;
 use cinder::config::{ConfigError, Preset};
 use cinder::env::make_from_spec;
-use cinder::train::resume::{RunSettings, remove_run_files, run_files};
+use cinder::train::resume::{RunLock, RunSettings, remove_run_files, run_files};
 use cinder::train::{BEST_CHECKPOINT, FINAL_CHECKPOINT, OnNan, TrainConfig, TrainReport, Trainer};
 
 /// What a NaN or infinite loss does.
@@ -120,13 +120,15 @@ pub fn run(args: TrainArgs) -> Result<ExitCode, Error> {
     )?;
     // Before anything is written: a bad `[train]` value leaves no run directory.
     settings.train.validate()?;
+    // Taken before the directory is checked or cleared, and held for the whole run.
+    let lock = RunLock::acquire(&out)?;
     if resume.is_none() {
         claim_run_dir(&out, overwrite)?;
         settings.write(&out)?;
     }
     let mut train = settings.train.clone();
     train.progress = !no_progress;
-    let mut trainer = Trainer::new(train).run_dir(&out);
+    let mut trainer = Trainer::new(train).run_dir(&out).run_lock(lock);
     if let Some(flag) = stop_on_signals() {
         trainer = trainer.stop_flag(flag);
     }
@@ -206,7 +208,8 @@ fn print_report(settings: &RunSettings, report: &TrainReport, out: &Path) {
             "best_eval_mean": report.best_eval.as_ref().map(|e| e.mean),
             "skipped_updates": report.skipped_updates,
             "checkpoint": out.join(FINAL_CHECKPOINT),
-            "best_checkpoint": out.join(BEST_CHECKPOINT),
+            // Only where one was written (no evaluation, no best checkpoint).
+            "best_checkpoint": report.best_eval.as_ref().map(|_| out.join(BEST_CHECKPOINT)),
             "metrics": out.join("metrics.csv"),
         })
     );

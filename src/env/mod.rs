@@ -164,6 +164,7 @@ pub enum EnvError {
 
 /// How an environment was made: enough to make it again with [`make_from_spec`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct EnvSpec {
     /// Registry id, e.g. `"CartPole-v1"`.
     pub id: String,

@@ -174,6 +174,9 @@ pub struct Trainer<'a> {
     /// When set (by a signal handler, say), the loop finishes the current step, writes a
     /// checkpoint and returns [`Error::Interrupted`].
     pub stop: Option<Arc<AtomicBool>>,
+    /// The run directory's lock, if the caller took it already ([`Trainer::run_lock`]);
+    /// otherwise the loop takes it when it starts.
+    pub lock: Option<resume::RunLock>,
 }
 
 /// Everything the loop itself carries from step to step, saved in checkpoints.
@@ -364,7 +367,15 @@ impl<'a> Trainer<'a> {
             run_dir: None,
             eval_env: None,
             stop: None,
+            lock: None,
         }
+    }
+
+    /// The run directory's lock, taken by the caller before it prepared the directory (the
+    /// CLI does, so that checking and replacing an earlier run cannot race another process).
+    pub fn run_lock(mut self, lock: resume::RunLock) -> Self {
+        self.lock = Some(lock);
+        self
     }
 
     /// Writes metrics and the final checkpoint under `dir`.
@@ -463,8 +474,18 @@ impl<'a> Trainer<'a> {
             run_dir,
             eval_env,
             stop,
+            lock,
         } = self;
         config.validate()?;
+        // Held to the end of the run: a second process on this directory is refused.
+        let _lock = match (lock, &run_dir) {
+            (Some(lock), _) => Some(lock),
+            (None, Some(dir)) => Some(resume::RunLock::acquire(dir)?),
+            (None, None) => None,
+        };
+        if let Some(dir) = &run_dir {
+            resume::remove_stale_temporaries(dir)?;
+        }
         let mut own_eval_env = match eval_env {
             None => make_from_spec(&env.spec()).ok(),
             Some(_) => None,

@@ -28,6 +28,60 @@ pub const REPLAY_FILE: &str = "replay.safetensors";
 /// The pointer to the latest complete checkpoint directory, in the run directory.
 pub const LATEST_FILE: &str = "resume.json";
 
+/// File name of a run directory's lock (held for the life of a run).
+pub const LOCK_FILE: &str = ".lock";
+
+/// A run directory's lock: an advisory lock on `RUN_DIR/.lock`, held until dropped, so that a
+/// second process training in the same directory gets [`Error::RunLocked`] instead of
+/// interleaving its metrics and checkpoints with the first one's. The operating system
+/// releases it when the process ends, however it ends, so a killed run leaves nothing stale.
+#[derive(Debug)]
+pub struct RunLock {
+    _file: std::fs::File,
+}
+
+impl RunLock {
+    /// Takes the lock of `run_dir` (creating the directory), or fails at once if another
+    /// process holds it.
+    pub fn acquire(run_dir: &Path) -> Result<Self> {
+        std::fs::create_dir_all(run_dir).map_err(io_error(run_dir))?;
+        let path = run_dir.join(LOCK_FILE);
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(io_error(&path))?;
+        match file.try_lock() {
+            Ok(()) => Ok(Self { _file: file }),
+            Err(std::fs::TryLockError::WouldBlock) => Err(Error::RunLocked {
+                run_dir: run_dir.to_path_buf(),
+            }),
+            Err(std::fs::TryLockError::Error(source)) => Err(io_error(&path)(source)),
+        }
+    }
+}
+
+/// Removes the temporaries an atomic write leaves when its process is killed between writing
+/// and renaming (`.<name>.<pid>.tmp`, in the run directory and its checkpoint directories).
+/// Called with the run's lock held, so no other process is writing them.
+pub fn remove_stale_temporaries(run_dir: &Path) -> Result<()> {
+    let is_temporary = |name: &str| name.starts_with('.') && name.ends_with(".tmp");
+    let mut dirs = vec![run_dir.to_path_buf()];
+    dirs.extend(run_files(run_dir).into_iter().filter(|p| p.is_dir()));
+    for dir in dirs {
+        let Ok(listing) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for entry in listing.flatten() {
+            if is_temporary(&entry.file_name().to_string_lossy()) && entry.path().is_file() {
+                std::fs::remove_file(entry.path()).map_err(io_error(&entry.path()))?;
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Where the latest complete checkpoint of a run is (`RUN_DIR/resume.json`).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct LatestCheckpoint {

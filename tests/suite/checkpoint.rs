@@ -341,3 +341,49 @@ fn every_shipped_model_loads_and_is_named_after_its_algorithm_and_env() {
     }
     assert!(count >= 12, "only {count} shipped models");
 }
+
+/// A checkpoint whose env spec names another env (RepeatPreviousEasy-v0's Discrete(4)
+/// actions, for a CartPole DQN's 2): `eval` refuses it instead of evaluating on the wrong task,
+/// and an env spec with an unknown key is a metadata error.
+#[test]
+fn a_checkpoint_whose_env_has_other_spaces_is_refused() {
+    let d = dir("wrong-env");
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/dqn-CartPole-v1.safetensors");
+    let agent = Dqn::load(&shipped, &Backend::Flex.device()).unwrap();
+    let env = cinder::env::make("RepeatPreviousEasy-v0").unwrap();
+    let err = agent.info().check_env(env.as_ref()).unwrap_err();
+    assert!(matches!(err, cinder::Error::EnvMismatch { .. }), "{err}");
+    let same = cinder::env::make("CartPole-v1").unwrap();
+    agent.info().check_env(same.as_ref()).unwrap();
+    // The same through the CLI, on a file whose `cinder.env` was rewritten.
+    let bytes = std::fs::read(&shipped).unwrap();
+    let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+    let mut meta = header.metadata().clone().unwrap();
+    let rewrite = |meta: &HashMap<String, String>, out: &Path| {
+        let tensors = SafeTensors::deserialize(&bytes).unwrap();
+        let views: Vec<(String, safetensors::tensor::TensorView)> = tensors.tensors();
+        std::fs::write(
+            out,
+            safetensors::serialize(views, Some(meta.clone())).unwrap(),
+        )
+        .unwrap();
+    };
+    meta.insert(keys::ENV.into(), r#"{"id":"RepeatPreviousEasy-v0"}"#.into());
+    let wrong = d.join("wrong.safetensors");
+    rewrite(&meta, &wrong);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_cinder"))
+        .args(["eval", wrong.to_str().unwrap(), "--episodes", "1"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("the agent was built for the"), "{stderr}");
+    meta.insert(
+        keys::ENV.into(),
+        r#"{"id":"CartPole-v1","max_episode_steps":500,"seed_offset":3}"#.into(),
+    );
+    let unknown = d.join("unknown.safetensors");
+    rewrite(&meta, &unknown);
+    let err = ckpt_err(Dqn::load(&unknown, &Backend::Flex.device()).err().unwrap());
+    assert!(err.to_string().contains("seed_offset"), "{err}");
+}

@@ -771,3 +771,62 @@ fn record_refuses_to_overwrite_its_checkpoint() {
         String::from_utf8_lossy(&ok.stderr)
     );
 }
+
+/// A run directory is locked for the life of its run: a second `train` into it (even with
+/// `--overwrite`, which would remove the first run's files under it) fails at once with a
+/// clear error, and the first run's metrics stay whole.
+#[test]
+fn a_second_run_in_a_locked_run_directory_is_refused() {
+    let d = tmp("locked");
+    let run = d.join("run");
+    let metrics = run.join("metrics.csv");
+    let has_rows = || std::fs::read_to_string(&metrics).is_ok_and(|t| t.lines().count() > 5);
+    let first = [
+        "train",
+        "--steps",
+        "200000",
+        "--out",
+        run.to_str().unwrap(),
+        "--no-progress",
+        "--checkpoint-freq",
+        "0",
+    ];
+    let child = start_training(&first, has_rows);
+    let second = cinder(&[
+        "train",
+        "--steps",
+        "1000",
+        "--out",
+        run.to_str().unwrap(),
+        "--no-progress",
+        "--overwrite",
+    ]);
+    let still_running = std::fs::read_to_string(&metrics).unwrap();
+    signal(&child, "INT");
+    let first_out = child.wait_with_output().unwrap();
+    assert_eq!(second.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(err.contains("another process is training in"), "{err}");
+    assert_eq!(first_out.status.code(), Some(130));
+    // The first run's metrics were neither removed nor interleaved: what the second process
+    // saw is a prefix of the final file, every row of it whole.
+    let after = std::fs::read_to_string(&metrics).unwrap();
+    assert!(after.starts_with(&still_running));
+    let columns = after.lines().next().unwrap().split(',').count();
+    assert!(after.lines().all(|l| l.split(',').count() == columns));
+    // Once the first run has ended, the directory is free again.
+    let third = cinder(&[
+        "train",
+        "--steps",
+        "300",
+        "--out",
+        run.to_str().unwrap(),
+        "--no-progress",
+        "--overwrite",
+    ]);
+    assert!(
+        third.status.success(),
+        "{}",
+        String::from_utf8_lossy(&third.stderr)
+    );
+}

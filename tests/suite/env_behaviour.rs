@@ -279,6 +279,11 @@ fn masked_pendulum_sees_cos_and_sin_only() {
         ObservationMask::new(cinder::env::classic::Pendulum::new(), vec![3]),
         Err(EnvError::InvalidArgument { .. })
     ));
+    // A repeated index is not a subset, as the message says.
+    assert!(matches!(
+        ObservationMask::new(cinder::env::classic::Pendulum::new(), vec![0, 0]),
+        Err(EnvError::InvalidArgument { .. })
+    ));
 }
 
 #[test]

@@ -13,6 +13,7 @@ mod bc;
 mod buffers;
 mod checkpoint;
 mod cli;
+mod config_defaults;
 mod ctrlsr;
 mod diffsr;
 mod dqn;

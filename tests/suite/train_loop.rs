@@ -255,3 +255,45 @@ fn a_non_finite_parameter_stops_before_the_next_checkpoint_and_keeps_the_last_go
     );
     assert!(!dir.join("model.safetensors").exists());
 }
+
+/// A process killed between an atomic write and its rename leaves `.<name>.<pid>.tmp`; the
+/// next run in the directory (which holds its lock, so no one else writes there) removes them,
+/// in the run directory and in its checkpoint directories. A second trainer on a directory
+/// whose lock is held is refused.
+#[test]
+fn stale_temporaries_are_removed_and_a_locked_directory_is_refused() {
+    let dir = std::env::temp_dir().join(format!("cinder-stale-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(dir.join("resume-5")).unwrap();
+    let stale = [
+        dir.join(".model.safetensors.999999.tmp"),
+        dir.join("resume-5/.state.safetensors.999999.tmp"),
+    ];
+    for path in &stale {
+        std::fs::write(path, b"half a file").unwrap();
+    }
+    let keep = dir.join("notes.tmp");
+    std::fs::write(&keep, b"the user's").unwrap();
+    let mut env = make("CartPole-v1").unwrap();
+    let mut agent = RandomAgent::new(RandomConfig { seed: 0 }, env.as_ref()).unwrap();
+    let run = |agent: &mut RandomAgent, env: &mut dyn Env| {
+        Trainer::new(TrainConfig::steps(50))
+            .run_dir(&dir)
+            .run(agent, env)
+    };
+    {
+        let _held = cinder::train::resume::RunLock::acquire(&dir).unwrap();
+        assert!(matches!(
+            run(&mut agent, env.as_mut()),
+            Err(Error::RunLocked { .. })
+        ));
+    }
+    run(&mut agent, env.as_mut()).unwrap();
+    for path in &stale {
+        assert!(!path.exists(), "{} is still there", path.display());
+    }
+    assert!(
+        keep.exists(),
+        "a file that is not an atomic write's temporary was removed"
+    );
+}

@@ -21,7 +21,8 @@ impl<E: Env> ObservationMask<E> {
                     env: inner.spec().id,
                     what: "observation masks on a Discrete observation space",
                 })?;
-        if keep.is_empty() || keep.iter().any(|&i| i >= low.len()) {
+        let repeated = keep.iter().enumerate().any(|(j, i)| keep[..j].contains(i));
+        if keep.is_empty() || repeated || keep.iter().any(|&i| i >= low.len()) {
             return Err(EnvError::InvalidArgument {
                 env: inner.spec().id,
                 message: format!(
