@@ -516,3 +516,103 @@ impl TrainConfig {
         Ok(())
     }
 }
+
+/// Declares a hyperparameter struct with each field written once: its doc line, name, type,
+/// default and range checks, as `name: Type = default => [check, check(args)]`. It expands to
+/// the struct (the attributes given, then `pub` fields), its `Default`, and a `check_fields`
+/// that runs each field's checks from [`checks`] in declaration order; cross-field rules stay
+/// in the struct's own `validate`.
+macro_rules! hyperparameters {
+    (
+        $(#[$meta:meta])*
+        pub struct $name:ident {
+            $(
+                $(#[$field_meta:meta])*
+                $field:ident : $ty:ty = $default:expr
+                $( => [ $( $check:ident $( ( $($arg:expr),* ) )? ),* ] )?
+            ),* $(,)?
+        }
+    ) => {
+        $(#[$meta])*
+        pub struct $name {
+            $( $(#[$field_meta])* pub $field: $ty, )*
+        }
+
+        impl Default for $name {
+            fn default() -> Self {
+                Self { $( $field: $default, )* }
+            }
+        }
+
+        impl $name {
+            /// Checks each field against the ranges declared with it.
+            pub fn check_fields(&self) -> Result<(), $crate::config::ConfigError> {
+                $($($(
+                    $crate::config::checks::$check(
+                        stringify!($field), &self.$field $( $(, $arg)* )?
+                    )?;
+                )*)?)*
+                Ok(())
+            }
+        }
+    };
+}
+pub(crate) use hyperparameters;
+
+/// The range checks a [`hyperparameters!`] field may declare: each takes the field's name and a
+/// reference to its value (any number type where the check is numeric), then its arguments.
+pub mod checks {
+    use super::ConfigError;
+
+    /// A numeric field, read as `f64` for a range check.
+    pub trait Number: Copy {
+        /// The value as `f64` (exact for every count a config may hold).
+        fn as_f64(self) -> f64;
+    }
+    macro_rules! number {
+        ($($t:ty),*) => { $(impl Number for $t { fn as_f64(self) -> f64 { self as f64 } })* };
+    }
+    number!(f64, f32, usize, u64, u32);
+
+    /// `value > 0` and finite.
+    pub fn positive<T: Number>(field: &str, value: &T) -> Result<(), ConfigError> {
+        super::positive(field, value.as_f64())
+    }
+    /// `value ≥ 0` and finite.
+    pub fn non_negative<T: Number>(field: &str, value: &T) -> Result<(), ConfigError> {
+        super::non_negative(field, value.as_f64())
+    }
+    /// `0 < value ≤ 1`.
+    pub fn fraction(field: &str, value: &f64) -> Result<(), ConfigError> {
+        super::fraction(field, *value)
+    }
+    /// `low ≤ value ≤ high`.
+    pub fn in_range<T: Number>(
+        field: &str,
+        value: &T,
+        low: f64,
+        high: f64,
+    ) -> Result<(), ConfigError> {
+        super::in_range(field, value.as_f64(), low, high)
+    }
+    /// A per-round count in `1..=MAX_REPEATS`.
+    pub fn count(field: &str, value: &usize) -> Result<(), ConfigError> {
+        super::count(field, *value)
+    }
+    /// A per-round count of at most `MAX_REPEATS` (0 allowed).
+    pub fn repeats(field: &str, value: &usize) -> Result<(), ConfigError> {
+        super::repeats(field, *value)
+    }
+    /// A count of at least 1.
+    pub fn at_least_one(field: &str, value: &usize) -> Result<(), ConfigError> {
+        super::at_least_one(field, *value)
+    }
+    /// One width, latent or window dimension in `1..=MAX_WIDTH`.
+    pub fn width(field: &str, value: &usize) -> Result<(), ConfigError> {
+        super::widths(field, &[*value])
+    }
+    /// Hidden widths, each in `1..=MAX_WIDTH`, within `MAX_PARAMETERS` together.
+    pub fn widths(field: &str, value: &[usize]) -> Result<(), ConfigError> {
+        super::widths(field, value)
+    }
+}

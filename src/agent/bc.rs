@@ -31,7 +31,8 @@ use serde::{Deserialize, Serialize};
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss, ObservationEncoder};
 use crate::buffer::Devices;
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, MAX_WIDTH, Preset, in_range, positive, widths};
+use crate::config::hyperparameters;
+use crate::config::{ConfigError, MAX_WIDTH, Preset, in_range, positive};
 use crate::data::Demonstrations;
 use crate::env::{Action, Env, Space};
 use crate::error::{Error, Result};
@@ -48,53 +49,36 @@ pub enum ContinuousLoss {
     Gaussian,
 }
 
-/// Behaviour-cloning hyperparameters.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct BcConfig {
-    /// Seed of initialisation, minibatch order and action sampling.
-    pub seed: u64,
-    /// The demonstrations file (`cinder record`); read when the agent is built to train, not
-    /// when a saved agent is loaded.
-    pub demos: PathBuf,
-    /// Use only the first this many demonstrated episodes (all if unset).
-    pub demo_episodes: Option<usize>,
-    /// Passes over the demonstrations.
-    pub epochs: usize,
-    /// Minibatch size.
-    pub batch_size: usize,
-    /// Adam step size.
-    pub learning_rate: f64,
-    /// Hidden widths of the policy.
-    pub policy_arch: Vec<usize>,
-    /// Hidden nonlinearity.
-    pub activation: Activation,
-    /// The loss for Box actions (Discrete ones use the cross-entropy).
-    pub continuous_loss: ContinuousLoss,
-    /// Initial log σ of the Gaussian policy.
-    pub log_std_init: f64,
-    /// Lower clamp of log σ.
-    pub log_std_min: f64,
-    /// Upper clamp of log σ.
-    pub log_std_max: f64,
-}
-
-impl Default for BcConfig {
-    fn default() -> Self {
-        Self {
-            seed: 0,
-            demos: PathBuf::from("demos.safetensors"),
-            demo_episodes: None,
-            epochs: 50,
-            batch_size: 64,
-            learning_rate: 1e-3,
-            policy_arch: vec![64, 64],
-            activation: Activation::Relu,
-            continuous_loss: ContinuousLoss::Mse,
-            log_std_init: -1.0,
-            log_std_min: -5.0,
-            log_std_max: 2.0,
-        }
+hyperparameters! {
+    /// Behaviour-cloning hyperparameters.
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    pub struct BcConfig {
+        /// Seed of initialisation, minibatch order and action sampling.
+        seed: u64 = 0,
+        /// The demonstrations file (`cinder record`); read when the agent is built to train, not
+        /// when a saved agent is loaded.
+        demos: PathBuf = PathBuf::from("demos.safetensors"),
+        /// Use only the first this many demonstrated episodes (all if unset).
+        demo_episodes: Option<usize> = None,
+        /// Passes over the demonstrations.
+        epochs: usize = 50 => [positive, in_range(1.0, 1e6)],
+        /// Minibatch size.
+        batch_size: usize = 64 => [in_range(1.0, MAX_WIDTH as f64)],
+        /// Adam step size.
+        learning_rate: f64 = 1e-3 => [positive],
+        /// Hidden widths of the policy.
+        policy_arch: Vec<usize> = vec![64, 64] => [widths],
+        /// Hidden nonlinearity.
+        activation: Activation = Activation::Relu,
+        /// The loss for Box actions (Discrete ones use the cross-entropy).
+        continuous_loss: ContinuousLoss = ContinuousLoss::Mse,
+        /// Initial log σ of the Gaussian policy.
+        log_std_init: f64 = -1.0,
+        /// Lower clamp of log σ.
+        log_std_min: f64 = -5.0,
+        /// Upper clamp of log σ.
+        log_std_max: f64 = 2.0,
     }
 }
 
@@ -106,14 +90,10 @@ impl BcConfig {
 
     /// Checks value ranges.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        positive("learning_rate", self.learning_rate)?;
-        positive("epochs", self.epochs as f64)?;
-        in_range("epochs", self.epochs as f64, 1.0, 1e6)?;
-        in_range("batch_size", self.batch_size as f64, 1.0, MAX_WIDTH as f64)?;
+        self.check_fields()?;
         if let Some(k) = self.demo_episodes {
             positive("demo_episodes", k as f64)?;
         }
-        widths("policy_arch", &self.policy_arch)?;
         if self.log_std_min >= self.log_std_max {
             return Err(ConfigError::Invalid {
                 field: "log_std_min".into(),

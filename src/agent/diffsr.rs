@@ -40,103 +40,72 @@ use super::off_policy::{Cadence, OffPolicy, OffPolicyLearner};
 use super::{ActInfo, AgentInfo, Experience, Loss};
 use crate::agent::noise::NoiseConfig;
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
-use crate::config::{
-    ConfigError, Preset, buffer_size, fraction, in_range, positive, repeats, widths,
-};
+use crate::config::hyperparameters;
+use crate::config::{ConfigError, Preset, buffer_size};
 use crate::env::{Action, Env, standard_normals};
 use crate::error::Result;
 use crate::nn::{Activation, FusedAdam, frozen_autodiff, to_vec};
 use crate::repr::score::{NoiseSchedule, ScoreBatch, ScoreModel, ScoreModelConfig, level_features};
 use crate::state::TrainingState;
 
-/// Diff-SR hyperparameters. The defaults are the values settled on for Pendulum-v1 (see
-/// docs/diffsr.md).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct DiffSrConfig {
-    /// Seed of every random stream.
-    pub seed: u64,
-    /// Representation dimension d of `ψ`.
-    pub feature_dim: usize,
-    /// Hidden widths of the `ψ` network.
-    pub psi_hidden: Vec<usize>,
-    /// Hidden widths of the score network `G(s̃', β)`.
-    pub score_hidden: Vec<usize>,
-    /// Width of the noise-level features.
-    pub level_dim: usize,
-    /// Number of noise levels T of the VP schedule.
-    pub noise_levels: usize,
-    /// Fourier width of the reward head.
-    pub reward_hidden: usize,
-    /// Weight of the reward error in the representation loss.
-    pub reward_coef: f64,
-    /// Adam step size of the representation.
-    pub score_learning_rate: f64,
-    /// Score-matching steps per env step.
-    pub repr_updates_per_step: usize,
-    /// EMA coefficient of the representation copy the critics read.
-    pub feature_tau: f64,
-    /// Fourier width of each critic (`W ∈ R^{fourier × d}`).
-    pub critic_fourier: usize,
-    /// Hidden widths of each critic's head `w` after the Fourier features (`[]`: linear).
-    pub critic_hidden: Vec<usize>,
-    /// Adam step size of actor and critics.
-    pub learning_rate: f64,
-    /// Hidden widths of the actor.
-    pub actor_arch: Vec<usize>,
-    /// Replay capacity.
-    pub buffer_size: usize,
-    /// Uniform-random steps before learning.
-    pub learning_starts: u64,
-    /// Minibatch size.
-    pub batch_size: usize,
-    /// Discount γ.
-    pub gamma: f64,
-    /// Polyak τ of actor and critic targets.
-    pub tau: f64,
-    /// Actor and target updates every this many critic updates.
-    pub policy_delay: u64,
-    /// Target-policy smoothing noise σ.
-    pub target_policy_noise: f64,
-    /// Its clip.
-    pub target_noise_clip: f64,
-    /// Exploration noise.
-    pub action_noise: NoiseConfig,
-    /// The UCB exploration bonus in the TD target (`ucb = { alpha = … }`; off by default, and
-    /// then not written, so configs and checkpoints without it read as before).
-    #[serde(skip_serializing_if = "UcbConfig::is_default")]
-    pub ucb: UcbConfig,
-}
-
-impl Default for DiffSrConfig {
-    fn default() -> Self {
-        Self {
-            seed: 0,
-            feature_dim: 64,
-            psi_hidden: vec![128, 128],
-            score_hidden: vec![256],
-            level_dim: 16,
-            noise_levels: 50,
-            reward_hidden: 64,
-            reward_coef: 0.1,
-            score_learning_rate: 3e-4,
-            repr_updates_per_step: 1,
-            feature_tau: 0.005,
-            critic_fourier: 128,
-            critic_hidden: vec![128],
-            learning_rate: 1e-3,
-            actor_arch: vec![256, 256],
-            buffer_size: 1_000_000,
-            learning_starts: 5_000,
-            batch_size: 256,
-            gamma: 0.98,
-            tau: 0.005,
-            policy_delay: 2,
-            target_policy_noise: 0.2,
-            target_noise_clip: 0.5,
-            action_noise: NoiseConfig::Gaussian { sigma: 0.1 },
-            ucb: UcbConfig::default(),
-        }
+hyperparameters! {
+    /// Diff-SR hyperparameters. The defaults are the values settled on for Pendulum-v1 (see
+    /// docs/diffsr.md).
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    pub struct DiffSrConfig {
+        /// Seed of every random stream.
+        seed: u64 = 0,
+        /// Representation dimension d of `ψ`.
+        feature_dim: usize = 64 => [positive, width],
+        /// Hidden widths of the `ψ` network.
+        psi_hidden: Vec<usize> = vec![128, 128] => [widths],
+        /// Hidden widths of the score network `G(s̃', β)`.
+        score_hidden: Vec<usize> = vec![256] => [widths],
+        /// Width of the noise-level features.
+        level_dim: usize = 16 => [positive, width],
+        /// Number of noise levels T of the VP schedule.
+        noise_levels: usize = 50 => [positive, width],
+        /// Fourier width of the reward head.
+        reward_hidden: usize = 64 => [positive, width],
+        /// Weight of the reward error in the representation loss.
+        reward_coef: f64 = 0.1 => [in_range(0.0, f64::INFINITY)],
+        /// Adam step size of the representation.
+        score_learning_rate: f64 = 3e-4 => [positive],
+        /// Score-matching steps per env step.
+        repr_updates_per_step: usize = 1 => [repeats],
+        /// EMA coefficient of the representation copy the critics read.
+        feature_tau: f64 = 0.005 => [fraction],
+        /// Fourier width of each critic (`W ∈ R^{fourier × d}`).
+        critic_fourier: usize = 128 => [positive, width],
+        /// Hidden widths of each critic's head `w` after the Fourier features (`[]`: linear).
+        critic_hidden: Vec<usize> = vec![128] => [widths],
+        /// Adam step size of actor and critics.
+        learning_rate: f64 = 1e-3,
+        /// Hidden widths of the actor.
+        actor_arch: Vec<usize> = vec![256, 256] => [widths],
+        /// Replay capacity.
+        buffer_size: usize = 1_000_000 => [positive],
+        /// Uniform-random steps before learning.
+        learning_starts: u64 = 5_000,
+        /// Minibatch size.
+        batch_size: usize = 256 => [positive],
+        /// Discount γ.
+        gamma: f64 = 0.98,
+        /// Polyak τ of actor and critic targets.
+        tau: f64 = 0.005,
+        /// Actor and target updates every this many critic updates.
+        policy_delay: u64 = 2,
+        /// Target-policy smoothing noise σ.
+        target_policy_noise: f64 = 0.2,
+        /// Its clip.
+        target_noise_clip: f64 = 0.5,
+        /// Exploration noise.
+        action_noise: NoiseConfig = NoiseConfig::Gaussian { sigma: 0.1 },
+        /// The UCB exploration bonus in the TD target (`ucb = { alpha = … }`; off by default, and
+        /// then not written, so configs and checkpoints without it read as before).
+        #[serde(skip_serializing_if = "UcbConfig::is_default")]
+        ucb: UcbConfig = UcbConfig::default(),
     }
 }
 
@@ -148,47 +117,9 @@ impl DiffSrConfig {
 
     /// Checks value ranges.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.check_fields()?;
         self.ucb.validate()?;
         self.action_noise.validate()?;
-        repeats("repr_updates_per_step", self.repr_updates_per_step)?;
-        for (field, v) in [
-            ("feature_dim", self.feature_dim),
-            ("level_dim", self.level_dim),
-            ("noise_levels", self.noise_levels),
-            ("reward_hidden", self.reward_hidden),
-            ("critic_fourier", self.critic_fourier),
-            ("batch_size", self.batch_size),
-            ("buffer_size", self.buffer_size),
-        ] {
-            positive(field, v as f64)?;
-        }
-        if [
-            &self.psi_hidden,
-            &self.score_hidden,
-            &self.critic_hidden,
-            &self.actor_arch,
-        ]
-        .iter()
-        .any(|widths| widths.contains(&0))
-        {
-            return Err(ConfigError::Invalid {
-                field: "psi_hidden/score_hidden/critic_hidden/actor_arch".into(),
-                message: "layer widths must be positive".into(),
-            });
-        }
-        for (field, v) in [
-            ("feature_dim", self.feature_dim),
-            ("level_dim", self.level_dim),
-            ("noise_levels", self.noise_levels),
-            ("reward_hidden", self.reward_hidden),
-            ("critic_fourier", self.critic_fourier),
-        ] {
-            widths(field, &[v])?;
-        }
-        widths("psi_hidden", &self.psi_hidden)?;
-        widths("score_hidden", &self.score_hidden)?;
-        widths("critic_hidden", &self.critic_hidden)?;
-        widths("actor_arch", &self.actor_arch)?;
         buffer_size(self.buffer_size, 1, self.batch_size)?;
         if !self.level_dim.is_multiple_of(2) {
             return Err(ConfigError::Invalid {
@@ -196,9 +127,6 @@ impl DiffSrConfig {
                 message: "must be even (cosine and sine features)".into(),
             });
         }
-        positive("score_learning_rate", self.score_learning_rate)?;
-        fraction("feature_tau", self.feature_tau)?;
-        in_range("reward_coef", self.reward_coef, 0.0, f64::INFINITY)?;
         self.td3().validate()
     }
 

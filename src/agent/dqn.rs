@@ -34,9 +34,8 @@ use super::off_policy::{Cadence, OffPolicy, OffPolicyLearner};
 use super::{ActInfo, AgentInfo, Experience, Loss, ObservationEncoder};
 use crate::agent::LinearSchedule;
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer, Transition, int_column};
-use crate::config::{
-    ConfigError, Preset, buffer_size, count, fraction, in_range, network_size, positive,
-};
+use crate::config::hyperparameters;
+use crate::config::{ConfigError, Preset, buffer_size, network_size, positive};
 use crate::env::{Action, Env, Space};
 use crate::error::{Error, Result};
 use crate::nn::{
@@ -46,52 +45,54 @@ use crate::nn::{
 pub use crate::nn::{TdLoss, td_loss};
 use crate::state::TrainingState;
 
-/// DQN hyperparameters. Defaults are Stable-Baselines3's.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct DqnConfig {
-    /// Seed of the network initialisation, exploration and replay sampling.
-    pub seed: u64,
-    /// Adam step size.
-    pub learning_rate: f64,
-    /// Adam's ε (PyTorch's default 1e-8; Burn's own default is 1e-5).
-    pub adam_epsilon: f64,
-    /// Replay capacity in transitions.
-    pub buffer_size: usize,
-    /// Env steps of uniform-random acting before learning starts.
-    pub learning_starts: u64,
-    /// Minibatch size.
-    pub batch_size: usize,
-    /// Target update coefficient: 1 for a hard copy, < 1 for Polyak averaging.
-    pub tau: f64,
-    /// Discount γ.
-    pub gamma: f64,
-    /// Train every this many env steps.
-    pub train_freq: u64,
-    /// Gradient steps per training round.
-    pub gradient_steps: usize,
-    /// Update the target network every this many env steps.
-    pub target_update_interval: u64,
-    /// Fraction of training over which ε decays.
-    pub exploration_fraction: f64,
-    /// ε at the start.
-    pub exploration_initial_eps: f64,
-    /// ε after the decay.
-    pub exploration_final_eps: f64,
-    /// Global gradient-norm clip (0 disables it).
-    pub max_grad_norm: f64,
-    /// Double DQN targets.
-    pub double_dqn: bool,
-    /// TD loss.
-    pub loss: TdLoss,
-    /// Hidden layer widths of the Q-network.
-    pub net_arch: Vec<usize>,
-    /// Hidden nonlinearity.
-    pub activation: Activation,
-    /// A GRU over history windows in front of the MLP (the memory tasks' recurrent
-    /// baseline); the env is wrapped in a `HistoryWindow` of `window_len` steps.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub recurrent: Option<RecurrentConfig>,
+hyperparameters! {
+    /// DQN hyperparameters. Defaults are Stable-Baselines3's.
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    pub struct DqnConfig {
+        /// Seed of the network initialisation, exploration and replay sampling.
+        seed: u64 = 0,
+        /// Adam step size.
+        learning_rate: f64 = 1e-4 => [positive],
+        /// Adam's ε (PyTorch's default 1e-8; Burn's own default is 1e-5).
+        adam_epsilon: f64 = 1e-8 => [positive],
+        /// Replay capacity in transitions.
+        buffer_size: usize = 1_000_000 => [positive],
+        /// Env steps of uniform-random acting before learning starts.
+        learning_starts: u64 = 100,
+        /// Minibatch size.
+        batch_size: usize = 32 => [positive],
+        /// Target update coefficient: 1 for a hard copy, < 1 for Polyak averaging.
+        tau: f64 = 1.0 => [fraction],
+        /// Discount γ.
+        gamma: f64 = 0.99 => [in_range(0.0, 1.0)],
+        /// Train every this many env steps.
+        train_freq: u64 = 4 => [positive],
+        /// Gradient steps per training round.
+        gradient_steps: usize = 1 => [count],
+        /// Update the target network every this many env steps.
+        target_update_interval: u64 = 10_000 => [positive],
+        /// Fraction of training over which ε decays.
+        exploration_fraction: f64 = 0.1 => [in_range(0.0, 1.0)],
+        /// ε at the start.
+        exploration_initial_eps: f64 = 1.0 => [in_range(0.0, 1.0)],
+        /// ε after the decay.
+        exploration_final_eps: f64 = 0.05 => [in_range(0.0, 1.0)],
+        /// Global gradient-norm clip (0 disables it).
+        max_grad_norm: f64 = 10.0 => [in_range(0.0, f64::INFINITY)],
+        /// Double DQN targets.
+        double_dqn: bool = false,
+        /// TD loss.
+        loss: TdLoss = TdLoss::Huber,
+        /// Hidden layer widths of the Q-network.
+        net_arch: Vec<usize> = vec![64, 64] => [widths],
+        /// Hidden nonlinearity.
+        activation: Activation = Activation::Relu,
+        /// A GRU over history windows in front of the MLP (the memory tasks' recurrent
+        /// baseline); the env is wrapped in a `HistoryWindow` of `window_len` steps.
+        #[serde(skip_serializing_if = "Option::is_none")]
+        recurrent: Option<RecurrentConfig> = None,
+    }
 }
 
 /// The GRU front of a recurrent DQN ([`WindowGru`]).
@@ -104,33 +105,6 @@ pub struct RecurrentConfig {
     pub hidden: usize,
 }
 
-impl Default for DqnConfig {
-    fn default() -> Self {
-        Self {
-            seed: 0,
-            learning_rate: 1e-4,
-            adam_epsilon: 1e-8,
-            buffer_size: 1_000_000,
-            learning_starts: 100,
-            batch_size: 32,
-            tau: 1.0,
-            gamma: 0.99,
-            train_freq: 4,
-            gradient_steps: 1,
-            target_update_interval: 10_000,
-            exploration_fraction: 0.1,
-            exploration_initial_eps: 1.0,
-            exploration_final_eps: 0.05,
-            max_grad_norm: 10.0,
-            double_dqn: false,
-            loss: TdLoss::Huber,
-            net_arch: vec![64, 64],
-            activation: Activation::Relu,
-            recurrent: None,
-        }
-    }
-}
-
 impl DqnConfig {
     /// The `[agent]` table of the embedded preset `dqn-<env>`.
     pub fn from_preset(env: &str) -> Result<Self> {
@@ -139,35 +113,7 @@ impl DqnConfig {
 
     /// Checks value ranges.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        positive("learning_rate", self.learning_rate)?;
-        positive("adam_epsilon", self.adam_epsilon)?;
-        positive("buffer_size", self.buffer_size as f64)?;
-        positive("batch_size", self.batch_size as f64)?;
-        positive("train_freq", self.train_freq as f64)?;
-        count("gradient_steps", self.gradient_steps)?;
-        positive("target_update_interval", self.target_update_interval as f64)?;
-        fraction("tau", self.tau)?;
-        in_range("gamma", self.gamma, 0.0, 1.0)?;
-        in_range("exploration_fraction", self.exploration_fraction, 0.0, 1.0)?;
-        in_range(
-            "exploration_initial_eps",
-            self.exploration_initial_eps,
-            0.0,
-            1.0,
-        )?;
-        in_range(
-            "exploration_final_eps",
-            self.exploration_final_eps,
-            0.0,
-            1.0,
-        )?;
-        in_range("max_grad_norm", self.max_grad_norm, 0.0, f64::INFINITY)?;
-        if self.net_arch.contains(&0) {
-            return Err(ConfigError::Invalid {
-                field: "net_arch".into(),
-                message: "layer widths must be positive".into(),
-            });
-        }
+        self.check_fields()?;
         if let Some(r) = &self.recurrent {
             positive("recurrent.window_len", r.window_len as f64)?;
             positive("recurrent.hidden", r.hidden as f64)?;

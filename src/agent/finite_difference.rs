@@ -16,7 +16,8 @@ use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{ConfigError, count, positive};
+use crate::config::hyperparameters;
+use crate::config::{ConfigError, positive};
 use crate::env::{Action, Env, Space, standard_normal};
 use crate::error::{Error, Result};
 
@@ -166,43 +167,30 @@ impl LinearPolicy {
     }
 }
 
-/// Finite-difference training settings.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct FiniteDifferenceConfig {
-    /// Seed of the perturbations and episode starts.
-    pub seed: u64,
-    /// Gradient steps.
-    pub iterations: usize,
-    /// Perturbations per gradient estimate (≥ the number of parameters).
-    pub perturbations: usize,
-    /// Standard deviation of each perturbation component.
-    pub perturbation_scale: f64,
-    /// Length of each (normalised) parameter step.
-    pub step_size: f64,
-    /// Episodes per evaluation of J.
-    pub episodes: usize,
-}
-
-impl Default for FiniteDifferenceConfig {
-    fn default() -> Self {
-        Self {
-            seed: 0,
-            iterations: 50,
-            perturbations: 10,
-            perturbation_scale: 0.05,
-            step_size: 0.1,
-            episodes: 3,
-        }
+hyperparameters! {
+    /// Finite-difference training settings.
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    pub struct FiniteDifferenceConfig {
+        /// Seed of the perturbations and episode starts.
+        seed: u64 = 0,
+        /// Gradient steps.
+        iterations: usize = 50,
+        /// Perturbations per gradient estimate (≥ the number of parameters).
+        perturbations: usize = 10 => [count],
+        /// Standard deviation of each perturbation component.
+        perturbation_scale: f64 = 0.05 => [positive],
+        /// Length of each (normalised) parameter step.
+        step_size: f64 = 0.1,
+        /// Episodes per evaluation of J.
+        episodes: usize = 3 => [count],
     }
 }
 
 impl FiniteDifferenceConfig {
     /// Checks value ranges (the error names the config field).
     pub fn validate(&self) -> std::result::Result<(), ConfigError> {
-        count("perturbations", self.perturbations)?;
-        count("episodes", self.episodes)?;
-        positive("perturbation_scale", self.perturbation_scale)?;
+        self.check_fields()?;
         positive("step_size", self.step_size)
     }
 }

@@ -36,7 +36,8 @@ use faer::prelude::*;
 
 use super::QLearning;
 use super::tabular::{QLearningConfig, greedy, value_iteration};
-use crate::config::{ConfigError, at_least_one, in_range, positive};
+use crate::config::ConfigError;
+use crate::config::hyperparameters;
 use crate::data::Demonstrations;
 use crate::env::Space;
 use crate::env::toy::TabularEnv;
@@ -538,46 +539,33 @@ pub enum Method {
     MaxMargin,
 }
 
-/// Apprenticeship-learning settings.
-#[derive(Clone, Debug, PartialEq)]
-pub struct IrlConfig {
-    /// The iteration.
-    pub method: Method,
-    /// Discount γ of the feature expectations and the inner RL step.
-    pub gamma: f64,
-    /// Stop once the margin `t ≤ ε`.
-    pub margin_tolerance: f64,
-    /// The most iterations (inner RL solves).
-    pub max_iterations: usize,
-    /// Tolerance of the inner value iteration.
-    pub value_iteration_tolerance: f64,
-}
-
-impl Default for IrlConfig {
-    fn default() -> Self {
-        Self {
-            method: Method::Projection,
-            gamma: 0.9,
-            margin_tolerance: 1e-3,
-            max_iterations: 100,
-            value_iteration_tolerance: 1e-12,
-        }
+hyperparameters! {
+    /// Apprenticeship-learning settings.
+    #[derive(Clone, Debug, PartialEq)]
+    pub struct IrlConfig {
+        /// The iteration.
+        method: Method = Method::Projection,
+        /// Discount γ of the feature expectations and the inner RL step.
+        gamma: f64 = 0.9 => [in_range(0.0, 1.0)],
+        /// Stop once the margin `t ≤ ε`.
+        margin_tolerance: f64 = 1e-3 => [positive],
+        /// The most iterations (inner RL solves).
+        max_iterations: usize = 100 => [at_least_one],
+        /// Tolerance of the inner value iteration.
+        value_iteration_tolerance: f64 = 1e-12 => [positive],
     }
 }
 
 impl IrlConfig {
     /// Checks value ranges.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        in_range("gamma", self.gamma, 0.0, 1.0)?;
+        self.check_fields()?;
         if self.gamma >= 1.0 {
             return Err(ConfigError::Invalid {
                 field: "gamma".into(),
                 message: "must be below 1 (the feature expectations are discounted sums)".into(),
             });
         }
-        positive("margin_tolerance", self.margin_tolerance)?;
-        positive("value_iteration_tolerance", self.value_iteration_tolerance)?;
-        at_least_one("max_iterations", self.max_iterations)?;
         Ok(())
     }
 }

@@ -39,6 +39,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::checkpoint::{self, Checkpoint, Layout};
+use crate::config::hyperparameters;
 use crate::config::{ConfigError, Preset, at_least_one, positive};
 use crate::env::classic::{CartPole, Pendulum};
 use crate::env::{Action, Env, EnvSpec, Space};
@@ -502,37 +503,25 @@ pub enum Linearisation {
     Analytic,
 }
 
-/// LQR settings.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct LqrConfig {
-    /// The agent's seed (LQR is deterministic; the seed picks the evaluation episodes).
-    pub seed: u64,
-    /// The diagonal of the state cost `Q` (empty: the identity).
-    pub state_cost: Vec<f64>,
-    /// The diagonal of the action cost `R` (empty: the identity).
-    pub action_cost: Vec<f64>,
-    /// Where `A` and `B` come from.
-    pub linearisation: Linearisation,
-    /// The finite-difference step `h`.
-    pub finite_difference_step: f64,
-    /// The Riccati iteration stops when `P` changes by at most this, relative to its size.
-    pub tolerance: f64,
-    /// The most Riccati steps.
-    pub max_iterations: usize,
-}
-
-impl Default for LqrConfig {
-    fn default() -> Self {
-        Self {
-            seed: 0,
-            state_cost: Vec::new(),
-            action_cost: Vec::new(),
-            linearisation: Linearisation::FiniteDifference,
-            finite_difference_step: 1e-4,
-            tolerance: 1e-13,
-            max_iterations: 1_000_000,
-        }
+hyperparameters! {
+    /// LQR settings.
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    pub struct LqrConfig {
+        /// The agent's seed (LQR is deterministic; the seed picks the evaluation episodes).
+        seed: u64 = 0,
+        /// The diagonal of the state cost `Q` (empty: the identity).
+        state_cost: Vec<f64> = Vec::new(),
+        /// The diagonal of the action cost `R` (empty: the identity).
+        action_cost: Vec<f64> = Vec::new(),
+        /// Where `A` and `B` come from.
+        linearisation: Linearisation = Linearisation::FiniteDifference,
+        /// The finite-difference step `h`.
+        finite_difference_step: f64 = 1e-4,
+        /// The Riccati iteration stops when `P` changes by at most this, relative to its size.
+        tolerance: f64 = 1e-13,
+        /// The most Riccati steps.
+        max_iterations: usize = 1_000_000,
     }
 }
 

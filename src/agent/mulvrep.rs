@@ -63,9 +63,8 @@ use super::off_policy::{Cadence, OffPolicy, OffPolicyLearner};
 use super::{ActInfo, AgentInfo, Experience, Loss};
 use crate::agent::noise::NoiseConfig;
 use crate::buffer::{Devices, SequenceBatch, SequenceBuffer};
-use crate::config::{
-    ConfigError, Preset, buffer_size, fraction, in_range, positive, repeats, widths,
-};
+use crate::config::hyperparameters;
+use crate::config::{ConfigError, Preset, buffer_size, in_range, positive};
 use crate::env::wrappers::{HistoryLayout, encoded_action_dim};
 use crate::env::{Action, Env, Space, standard_normals};
 use crate::error::{Error, Result, check_action, check_observation};
@@ -76,177 +75,124 @@ use crate::nn::{
 use crate::repr::elbo::{DiagGaussian, LatentModel, LatentModelConfig, SequenceTensors};
 use crate::state::TrainingState;
 
-/// μLV-Rep hyperparameters. The defaults are the values tuned on PendulumNoVel-v1 (see
-/// docs/mulvrep.md); the starting point was K = 20, β = 1, lr 3e-4, batch 256.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct MuLvRepConfig {
-    /// Seed of every random stream.
-    pub seed: u64,
-    /// Window length L (1: LV-Rep on an MDP).
-    pub window_len: usize,
-    /// Future observations the model predicts (l).
-    pub future_len: usize,
-    /// Transformer width.
-    pub d_model: usize,
-    /// Transformer feed-forward width.
-    pub d_ff: usize,
-    /// Attention heads.
-    pub n_heads: usize,
-    /// Transformer layers.
-    pub n_layers: usize,
-    /// Transformer dropout.
-    pub dropout: f64,
-    /// Latent dimension.
-    pub latent_dim: usize,
-    /// Hidden widths of prior, posterior and decoder.
-    pub repr_hidden: Vec<usize>,
-    /// Monte-Carlo draws K of the critic.
-    pub num_noise: usize,
-    /// Scale c of the critic's draws, `μ + c σ ⊙ ε_k` (the authors' μLV-Rep uses 0.1).
-    #[serde(skip_serializing_if = "is_one")]
-    pub critic_noise_scale: f64,
-    /// Whether the critic loss trains the representation too: one backward pass of
-    /// `ELBO + critic loss` through the online encoder and prior, targets from the EMA copy
-    /// (the authors' μLV-Rep, `back_q2feat`). Off: the representation learns from the ELBO only
-    /// and the critics read its EMA copy (their LV-Rep).
-    #[serde(skip_serializing_if = "is_false")]
-    pub critic_trains_representation: bool,
-    /// β.
-    pub kl_coef: f64,
-    /// KL balancing weight (None: plain KL).
-    pub kl_balance: Option<f64>,
-    /// Weight of the reward reconstruction.
-    pub reward_coef: f64,
-    /// Adam step size of the representation.
-    pub repr_learning_rate: f64,
-    /// ELBO steps per env step.
-    pub repr_updates_per_step: usize,
-    /// Env steps per update round (`repr_updates_per_step` ELBO steps and one critic step):
-    /// 1 updates on every step; more trades sample efficiency for wall-clock on long windows.
-    #[serde(skip_serializing_if = "is_one_step")]
-    pub update_every: u64,
-    /// EMA coefficient of the representation copy the critics read.
-    pub feature_tau: f64,
-    /// Adam step size of the critics (and of the actor unless `actor_learning_rate` is set).
-    pub learning_rate: f64,
-    /// Adam step size of the actor, if not `learning_rate` (DDPG's paper used 1e-4 against
-    /// the critic's 1e-3).
-    pub actor_learning_rate: Option<f64>,
-    /// Hidden widths of the actor.
-    pub actor_arch: Vec<usize>,
-    /// A `LayerNorm` in each of the actor's hidden layers (the authors' actor has one).
-    pub actor_layer_norm: bool,
-    /// What the actor reads: the window's embedding `h(x)` or the window itself.
-    #[serde(skip_serializing_if = "ActorInput::is_embedding")]
-    pub actor_input: ActorInput,
-    /// Hidden widths of each critic's `w`.
-    pub critic_arch: Vec<usize>,
-    /// The critics' regression loss: the square (default) or Huber's (the authors' μLV-Rep).
-    #[serde(skip_serializing_if = "is_mse")]
-    pub critic_loss: TdLoss,
-    /// `LayerNorm`s on the prior's and the posterior's outputs, `tanh` on their means (the
-    /// authors' μLV-Rep heads; [`crate::repr::elbo`]).
-    #[serde(skip_serializing_if = "is_false")]
-    pub bounded_heads: bool,
-    /// Replay capacity.
-    pub buffer_size: usize,
-    /// Uniform-random steps before learning.
-    pub learning_starts: u64,
-    /// Minibatch size.
-    pub batch_size: usize,
-    /// Discount γ.
-    pub gamma: f64,
-    /// Polyak τ of actor and critic targets.
-    pub tau: f64,
-    /// Actor and target updates every this many critic updates.
-    pub policy_delay: u64,
-    /// Target-policy smoothing noise σ.
-    pub target_policy_noise: f64,
-    /// Its clip.
-    pub target_noise_clip: f64,
-    /// Exploration noise.
-    pub action_noise: NoiseConfig,
-    /// The UCB exploration bonus on `μ_p(x, a)` in the TD target (`ucb = { alpha = … }`; off by
-    /// default; Box actions only).
-    #[serde(skip_serializing_if = "UcbConfig::is_default")]
-    pub ucb: UcbConfig,
-    /// ε-greedy exploration and the target of the discrete-action head (see
-    /// [`MuLvRepDiscrete`](super::MuLvRepDiscrete); ignored for Box actions, defaults when
-    /// absent).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub discrete: Option<DiscreteHead>,
-}
-
-/// The discrete-action head's exploration and target, as DQN's.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct DiscreteHead {
-    /// Fraction of training over which ε falls from `exploration_initial_eps` to
-    /// `exploration_final_eps`.
-    pub exploration_fraction: f64,
-    /// ε at the start.
-    pub exploration_initial_eps: f64,
-    /// ε from `exploration_fraction` on.
-    pub exploration_final_eps: f64,
-    /// Double DQN: the online critic picks the next action, the target critics value it.
-    pub double_q: bool,
-}
-
-impl Default for DiscreteHead {
-    fn default() -> Self {
-        Self {
-            exploration_fraction: 0.1,
-            exploration_initial_eps: 1.0,
-            exploration_final_eps: 0.05,
-            double_q: true,
-        }
+hyperparameters! {
+    /// μLV-Rep hyperparameters. The defaults are the values tuned on PendulumNoVel-v1 (see
+    /// docs/mulvrep.md); the starting point was K = 20, β = 1, lr 3e-4, batch 256.
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    pub struct MuLvRepConfig {
+        /// Seed of every random stream.
+        seed: u64 = 0,
+        /// Window length L (1: LV-Rep on an MDP).
+        window_len: usize = 4 => [positive, width],
+        /// Future observations the model predicts (l).
+        future_len: usize = 3 => [positive, width],
+        /// Transformer width.
+        d_model: usize = 64 => [positive, width],
+        /// Transformer feed-forward width.
+        d_ff: usize = 128 => [positive, width],
+        /// Attention heads.
+        n_heads: usize = 4 => [positive, width],
+        /// Transformer layers.
+        n_layers: usize = 2 => [positive, width],
+        /// Transformer dropout.
+        dropout: f64 = 0.0 => [in_range(0.0, 1.0)],
+        /// Latent dimension.
+        latent_dim: usize = 64 => [positive, width],
+        /// Hidden widths of prior, posterior and decoder.
+        repr_hidden: Vec<usize> = vec![128, 128] => [widths],
+        /// Monte-Carlo draws K of the critic.
+        num_noise: usize = 10 => [positive, width],
+        /// Scale c of the critic's draws, `μ + c σ ⊙ ε_k` (the authors' μLV-Rep uses 0.1).
+        #[serde(skip_serializing_if = "is_one")]
+        critic_noise_scale: f64 = 1.0 => [positive],
+        /// Whether the critic loss trains the representation too: one backward pass of
+        /// `ELBO + critic loss` through the online encoder and prior, targets from the EMA copy
+        /// (the authors' μLV-Rep, `back_q2feat`). Off: the representation learns from the ELBO only
+        /// and the critics read its EMA copy (their LV-Rep).
+        #[serde(skip_serializing_if = "is_false")]
+        critic_trains_representation: bool = false,
+        /// β.
+        kl_coef: f64 = 0.05 => [in_range(0.0, f64::INFINITY)],
+        /// KL balancing weight (None: plain KL).
+        kl_balance: Option<f64> = None,
+        /// Weight of the reward reconstruction.
+        reward_coef: f64 = 1.0,
+        /// Adam step size of the representation.
+        repr_learning_rate: f64 = 3e-4 => [positive],
+        /// ELBO steps per env step.
+        repr_updates_per_step: usize = 1 => [repeats],
+        /// Env steps per update round (`repr_updates_per_step` ELBO steps and one critic step):
+        /// 1 updates on every step; more trades sample efficiency for wall-clock on long windows.
+        #[serde(skip_serializing_if = "is_one_step")]
+        update_every: u64 = 1 => [positive],
+        /// EMA coefficient of the representation copy the critics read.
+        feature_tau: f64 = 0.005 => [fraction],
+        /// Adam step size of the critics (and of the actor unless `actor_learning_rate` is set).
+        learning_rate: f64 = 1e-3 => [positive],
+        /// Adam step size of the actor, if not `learning_rate` (DDPG's paper used 1e-4 against
+        /// the critic's 1e-3).
+        actor_learning_rate: Option<f64> = None,
+        /// Hidden widths of the actor.
+        actor_arch: Vec<usize> = vec![256, 256] => [widths],
+        /// A `LayerNorm` in each of the actor's hidden layers (the authors' actor has one).
+        actor_layer_norm: bool = false,
+        /// What the actor reads: the window's embedding `h(x)` or the window itself.
+        #[serde(skip_serializing_if = "ActorInput::is_embedding")]
+        actor_input: ActorInput = ActorInput::Embedding,
+        /// Hidden widths of each critic's `w`.
+        critic_arch: Vec<usize> = vec![128] => [widths],
+        /// The critics' regression loss: the square (default) or Huber's (the authors' μLV-Rep).
+        #[serde(skip_serializing_if = "is_mse")]
+        critic_loss: TdLoss = TdLoss::Mse,
+        /// `LayerNorm`s on the prior's and the posterior's outputs, `tanh` on their means (the
+        /// authors' μLV-Rep heads; [`crate::repr::elbo`]).
+        #[serde(skip_serializing_if = "is_false")]
+        bounded_heads: bool = false,
+        /// Replay capacity.
+        buffer_size: usize = 1_000_000 => [positive],
+        /// Uniform-random steps before learning.
+        learning_starts: u64 = 5_000,
+        /// Minibatch size.
+        batch_size: usize = 128 => [positive],
+        /// Discount γ.
+        gamma: f64 = 0.99 => [in_range(0.0, 1.0)],
+        /// Polyak τ of actor and critic targets.
+        tau: f64 = 0.005 => [fraction],
+        /// Actor and target updates every this many critic updates.
+        policy_delay: u64 = 2 => [positive],
+        /// Target-policy smoothing noise σ.
+        target_policy_noise: f64 = 0.2,
+        /// Its clip.
+        target_noise_clip: f64 = 0.5,
+        /// Exploration noise.
+        action_noise: NoiseConfig = NoiseConfig::Gaussian { sigma: 0.1 },
+        /// The UCB exploration bonus on `μ_p(x, a)` in the TD target (`ucb = { alpha = … }`; off by
+        /// default; Box actions only).
+        #[serde(skip_serializing_if = "UcbConfig::is_default")]
+        ucb: UcbConfig = UcbConfig::default(),
+        /// ε-greedy exploration and the target of the discrete-action head (see
+        /// [`MuLvRepDiscrete`](super::MuLvRepDiscrete); ignored for Box actions, defaults when
+        /// absent).
+        #[serde(skip_serializing_if = "Option::is_none")]
+        discrete: Option<DiscreteHead> = None,
     }
 }
 
-impl Default for MuLvRepConfig {
-    fn default() -> Self {
-        Self {
-            seed: 0,
-            window_len: 4,
-            future_len: 3,
-            d_model: 64,
-            d_ff: 128,
-            n_heads: 4,
-            n_layers: 2,
-            dropout: 0.0,
-            latent_dim: 64,
-            repr_hidden: vec![128, 128],
-            num_noise: 10,
-            critic_noise_scale: 1.0,
-            critic_trains_representation: false,
-            kl_coef: 0.05,
-            kl_balance: None,
-            reward_coef: 1.0,
-            repr_learning_rate: 3e-4,
-            repr_updates_per_step: 1,
-            update_every: 1,
-            feature_tau: 0.005,
-            learning_rate: 1e-3,
-            actor_learning_rate: None,
-            actor_arch: vec![256, 256],
-            actor_layer_norm: false,
-            actor_input: ActorInput::Embedding,
-            critic_arch: vec![128],
-            critic_loss: TdLoss::Mse,
-            bounded_heads: false,
-            buffer_size: 1_000_000,
-            learning_starts: 5_000,
-            batch_size: 128,
-            gamma: 0.99,
-            tau: 0.005,
-            policy_delay: 2,
-            target_policy_noise: 0.2,
-            target_noise_clip: 0.5,
-            action_noise: NoiseConfig::Gaussian { sigma: 0.1 },
-            ucb: UcbConfig::default(),
-            discrete: None,
-        }
+hyperparameters! {
+    /// The discrete-action head's exploration and target, as DQN's.
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    pub struct DiscreteHead {
+        /// Fraction of training over which ε falls from `exploration_initial_eps` to
+        /// `exploration_final_eps`.
+        exploration_fraction: f64 = 0.1,
+        /// ε at the start.
+        exploration_initial_eps: f64 = 1.0,
+        /// ε from `exploration_fraction` on.
+        exploration_final_eps: f64 = 0.05,
+        /// Double DQN: the online critic picks the next action, the target critics value it.
+        double_q: bool = true,
     }
 }
 
@@ -258,35 +204,7 @@ impl MuLvRepConfig {
 
     /// Checks value ranges.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        for (field, v) in [
-            ("window_len", self.window_len),
-            ("future_len", self.future_len),
-            ("d_model", self.d_model),
-            ("d_ff", self.d_ff),
-            ("n_heads", self.n_heads),
-            ("n_layers", self.n_layers),
-            ("latent_dim", self.latent_dim),
-            ("num_noise", self.num_noise),
-            ("batch_size", self.batch_size),
-            ("buffer_size", self.buffer_size),
-        ] {
-            positive(field, v as f64)?;
-        }
-        for (field, v) in [
-            ("window_len", self.window_len),
-            ("future_len", self.future_len),
-            ("d_model", self.d_model),
-            ("d_ff", self.d_ff),
-            ("n_heads", self.n_heads),
-            ("n_layers", self.n_layers),
-            ("latent_dim", self.latent_dim),
-            ("num_noise", self.num_noise),
-        ] {
-            widths(field, &[v])?;
-        }
-        widths("repr_hidden", &self.repr_hidden)?;
-        widths("actor_arch", &self.actor_arch)?;
-        widths("critic_arch", &self.critic_arch)?;
+        self.check_fields()?;
         buffer_size(self.buffer_size, 1, self.batch_size)?;
         if !self.d_model.is_multiple_of(self.n_heads) {
             return Err(ConfigError::Invalid {
@@ -294,22 +212,11 @@ impl MuLvRepConfig {
                 message: format!("must divide d_model = {}", self.d_model),
             });
         }
-        positive("policy_delay", self.policy_delay as f64)?;
-        positive("update_every", self.update_every as f64)?;
-        repeats("repr_updates_per_step", self.repr_updates_per_step)?;
         target_smoothing(self.target_policy_noise, self.target_noise_clip)?;
         self.action_noise.validate()?;
-        positive("learning_rate", self.learning_rate)?;
         if let Some(lr) = self.actor_learning_rate {
             positive("actor_learning_rate", lr)?;
         }
-        positive("repr_learning_rate", self.repr_learning_rate)?;
-        in_range("dropout", self.dropout, 0.0, 1.0)?;
-        in_range("gamma", self.gamma, 0.0, 1.0)?;
-        fraction("tau", self.tau)?;
-        fraction("feature_tau", self.feature_tau)?;
-        in_range("kl_coef", self.kl_coef, 0.0, f64::INFINITY)?;
-        positive("critic_noise_scale", self.critic_noise_scale)?;
         if let Some(a) = self.kl_balance {
             in_range("kl_balance", a, 0.0, 1.0)?;
         }

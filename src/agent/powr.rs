@@ -36,7 +36,8 @@ use serde::{Deserialize, Serialize};
 
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss, check_observation_of};
 use crate::checkpoint::{self, Checkpoint, CheckpointError, Layout};
-use crate::config::{ConfigError, Preset, in_range, positive, repeats};
+use crate::config::hyperparameters;
+use crate::config::{ConfigError, Preset};
 use crate::env::toy::TabularEnv;
 use crate::env::{Action, Env};
 use crate::error::{Error, Result, check_observation};
@@ -57,58 +58,39 @@ pub enum KernelKind {
     Gaussian,
 }
 
-/// POWR hyperparameters.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct PowrConfig {
-    /// Seed of action sampling and landmark choice.
-    pub seed: u64,
-    /// The kernel on observations.
-    pub kernel: KernelKind,
-    /// Gaussian bandwidths σ_d, one per observation dimension (ignored for Dirac).
-    pub bandwidths: Vec<f64>,
-    /// Ridge regulariser λ of the reward and CME regressions (≥ 0).
-    pub lambda: f64,
-    /// Jitter ε on the ridge system's diagonal (≥ 0).
-    pub jitter: f64,
-    /// PMD step size η.
-    pub eta: f64,
-    /// Discount γ in [0, 1).
-    pub gamma: f64,
-    /// Nyström landmarks m (at most; fewer if the data have fewer distinct (x, a) pairs).
-    pub landmarks: usize,
-    /// Most eigenvectors of K_ss kept in the projection V.
-    pub eigen_cap: usize,
-    /// Episodes collected with the uniform policy before the first fit.
-    pub warmup_episodes: usize,
-    /// Episodes collected between refits.
-    pub episodes_per_refit: usize,
-    /// PMD iterations on each fitted world model.
-    pub pmd_iterations: usize,
-    /// Keep the η Σ q of only the last this many fits in the policy (0 keeps all: plain PMD).
-    /// The authors' code calls this the number of Q memories; a window forgets the q-estimates
-    /// of early, data-poor world models.
-    pub q_memories: usize,
-}
-
-impl Default for PowrConfig {
-    fn default() -> Self {
-        // The authors' defaults.
-        Self {
-            seed: 0,
-            kernel: KernelKind::Dirac,
-            bandwidths: Vec::new(),
-            lambda: 1e-6,
-            jitter: 1e-6,
-            eta: 0.1,
-            gamma: 0.99,
-            landmarks: 10_000,
-            eigen_cap: 1_000,
-            warmup_episodes: 3,
-            episodes_per_refit: 3,
-            pmd_iterations: 1,
-            q_memories: 0,
-        }
+hyperparameters! {
+    /// POWR hyperparameters; the defaults are the authors'.
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    pub struct PowrConfig {
+        /// Seed of action sampling and landmark choice.
+        seed: u64 = 0,
+        /// The kernel on observations.
+        kernel: KernelKind = KernelKind::Dirac,
+        /// Gaussian bandwidths σ_d, one per observation dimension (ignored for Dirac).
+        bandwidths: Vec<f64> = Vec::new(),
+        /// Ridge regulariser λ of the reward and CME regressions (≥ 0).
+        lambda: f64 = 1e-6,
+        /// Jitter ε on the ridge system's diagonal (≥ 0).
+        jitter: f64 = 1e-6,
+        /// PMD step size η.
+        eta: f64 = 0.1 => [positive],
+        /// Discount γ in [0, 1).
+        gamma: f64 = 0.99 => [in_range(0.0, 1.0)],
+        /// Nyström landmarks m (at most; fewer if the data have fewer distinct (x, a) pairs).
+        landmarks: usize = 10_000,
+        /// Most eigenvectors of K_ss kept in the projection V.
+        eigen_cap: usize = 1_000,
+        /// Episodes collected with the uniform policy before the first fit.
+        warmup_episodes: usize = 3,
+        /// Episodes collected between refits.
+        episodes_per_refit: usize = 3,
+        /// PMD iterations on each fitted world model.
+        pmd_iterations: usize = 1 => [repeats],
+        /// Keep the η Σ q of only the last this many fits in the policy (0 keeps all: plain PMD).
+        /// The authors' code calls this the number of Q memories; a window forgets the q-estimates
+        /// of early, data-poor world models.
+        q_memories: usize = 0,
     }
 }
 
@@ -133,6 +115,7 @@ impl PowrConfig {
 
     /// Checks value ranges: a bandwidth ≤ 0, λ < 0 or no landmarks are errors.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.check_fields()?;
         self.kernel()?;
         for (field, value) in [("lambda", self.lambda), ("jitter", self.jitter)] {
             if !(value.is_finite() && value >= 0.0) {
@@ -142,8 +125,6 @@ impl PowrConfig {
                 });
             }
         }
-        positive("eta", self.eta)?;
-        in_range("gamma", self.gamma, 0.0, 1.0)?;
         if self.gamma >= 1.0 {
             return Err(ConfigError::Invalid {
                 field: "gamma".into(),
@@ -164,7 +145,6 @@ impl PowrConfig {
                 });
             }
         }
-        repeats("pmd_iterations", self.pmd_iterations)?;
         Ok(())
     }
 }

@@ -38,7 +38,8 @@ use serde::{Deserialize, Serialize};
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss, ObservationEncoder};
 use crate::buffer::{Devices, Episode, EpisodeBuffer, EpisodeStep, gae, reward_to_go};
 use crate::checkpoint::{self, Checkpoint, Layout};
-use crate::config::{ConfigError, Preset, count, in_range, positive, widths};
+use crate::config::hyperparameters;
+use crate::config::{ConfigError, Preset, in_range};
 use crate::env::{Action, Env, Space};
 use crate::error::{Error, Result};
 use crate::estimate::{VTrace, vtrace};
@@ -59,55 +60,57 @@ pub enum ReturnKind {
     RewardToGo,
 }
 
-/// REINFORCE hyperparameters.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct ReinforceConfig {
-    /// Seed of initialisation and action sampling.
-    pub seed: u64,
-    /// Adam step size of the policy.
-    pub learning_rate: f64,
-    /// Adam step size of the value net.
-    pub value_learning_rate: f64,
-    /// Gradient steps of the value regression per update (Spinning Up's `train_v_iters`).
-    pub value_steps: usize,
-    /// Discount γ.
-    pub gamma: f64,
-    /// Episodes per update (N).
-    pub episodes_per_update: usize,
-    /// Which return weights the log-probabilities.
-    pub returns: ReturnKind,
-    /// Subtract a learned state-value baseline.
-    pub baseline: bool,
-    /// Use GAE(λ) advantages from the value net (implies a value net).
-    pub gae_lambda: Option<f64>,
-    /// Standardise the weights over each batch.
-    pub normalize_advantages: bool,
-    /// Entropy bonus coefficient β.
-    pub entropy_coef: f64,
-    /// Global gradient-norm clip of the policy update (0 disables it).
-    pub max_grad_norm: f64,
-    /// Hidden widths of the policy.
-    pub policy_arch: Vec<usize>,
-    /// Hidden widths of the value net.
-    pub value_arch: Vec<usize>,
-    /// Hidden nonlinearity.
-    pub activation: Activation,
-    /// Initial log standard deviation of the Gaussian policy.
-    pub log_std_init: f64,
-    /// Lower clamp of log σ.
-    pub log_std_min: f64,
-    /// Upper clamp of log σ.
-    pub log_std_max: f64,
-    /// Actor–learner lag: the policy that acts is the one of this many updates ago, as with
-    /// IMPALA's actors running a stale copy (0: on-policy).
-    pub policy_lag: usize,
-    /// How the learner corrects for a stale actor.
-    pub off_policy_correction: OffPolicyCorrection,
-    /// V-trace's truncation ρ̄ of the importance weights in the advantage and TD error.
-    pub vtrace_rho_bar: f64,
-    /// V-trace's truncation c̄ of the traces.
-    pub vtrace_c_bar: f64,
+hyperparameters! {
+    /// REINFORCE hyperparameters.
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    pub struct ReinforceConfig {
+        /// Seed of initialisation and action sampling.
+        seed: u64 = 0,
+        /// Adam step size of the policy.
+        learning_rate: f64 = 1e-3 => [positive],
+        /// Adam step size of the value net.
+        value_learning_rate: f64 = 1e-3 => [positive],
+        /// Gradient steps of the value regression per update (Spinning Up's `train_v_iters`).
+        value_steps: usize = 1 => [count],
+        /// Discount γ.
+        gamma: f64 = 0.99 => [in_range(0.0, 1.0)],
+        /// Episodes per update (N).
+        episodes_per_update: usize = 8 => [count],
+        /// Which return weights the log-probabilities.
+        returns: ReturnKind = ReturnKind::RewardToGo,
+        /// Subtract a learned state-value baseline.
+        baseline: bool = true,
+        /// Use GAE(λ) advantages from the value net (implies a value net).
+        gae_lambda: Option<f64> = None,
+        /// Standardise the weights over each batch.
+        normalize_advantages: bool = true,
+        /// Entropy bonus coefficient β.
+        entropy_coef: f64 = 0.0 => [in_range(0.0, f64::INFINITY)],
+        /// Global gradient-norm clip of the policy update (0 disables it).
+        max_grad_norm: f64 = 0.0 => [in_range(0.0, f64::INFINITY)],
+        /// Hidden widths of the policy.
+        policy_arch: Vec<usize> = vec![64, 64] => [widths],
+        /// Hidden widths of the value net.
+        value_arch: Vec<usize> = vec![64, 64] => [widths],
+        /// Hidden nonlinearity.
+        activation: Activation = Activation::Tanh,
+        /// Initial log standard deviation of the Gaussian policy.
+        log_std_init: f64 = 0.0,
+        /// Lower clamp of log σ.
+        log_std_min: f64 = -5.0,
+        /// Upper clamp of log σ.
+        log_std_max: f64 = 2.0,
+        /// Actor–learner lag: the policy that acts is the one of this many updates ago, as with
+        /// IMPALA's actors running a stale copy (0: on-policy).
+        policy_lag: usize = 0 => [in_range(0.0, 1024.0)],
+        /// How the learner corrects for a stale actor.
+        off_policy_correction: OffPolicyCorrection = OffPolicyCorrection::None,
+        /// V-trace's truncation ρ̄ of the importance weights in the advantage and TD error.
+        vtrace_rho_bar: f64 = 1.0 => [positive],
+        /// V-trace's truncation c̄ of the traces.
+        vtrace_c_bar: f64 = 1.0 => [positive],
+    }
 }
 
 /// The learner's correction for data from an older policy ([`ReinforceConfig::policy_lag`]).
@@ -122,35 +125,6 @@ pub enum OffPolicyCorrection {
     Vtrace,
 }
 
-impl Default for ReinforceConfig {
-    fn default() -> Self {
-        Self {
-            seed: 0,
-            learning_rate: 1e-3,
-            value_learning_rate: 1e-3,
-            value_steps: 1,
-            gamma: 0.99,
-            episodes_per_update: 8,
-            returns: ReturnKind::RewardToGo,
-            baseline: true,
-            gae_lambda: None,
-            normalize_advantages: true,
-            entropy_coef: 0.0,
-            max_grad_norm: 0.0,
-            policy_arch: vec![64, 64],
-            value_arch: vec![64, 64],
-            activation: Activation::Tanh,
-            log_std_init: 0.0,
-            log_std_min: -5.0,
-            log_std_max: 2.0,
-            policy_lag: 0,
-            off_policy_correction: OffPolicyCorrection::None,
-            vtrace_rho_bar: 1.0,
-            vtrace_c_bar: 1.0,
-        }
-    }
-}
-
 impl ReinforceConfig {
     /// The `[agent]` table of the embedded preset `reinforce-<env>`.
     pub fn from_preset(env: &str) -> Result<Self> {
@@ -159,18 +133,10 @@ impl ReinforceConfig {
 
     /// Checks value ranges.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        positive("learning_rate", self.learning_rate)?;
-        positive("value_learning_rate", self.value_learning_rate)?;
-        count("episodes_per_update", self.episodes_per_update)?;
-        count("value_steps", self.value_steps)?;
-        in_range("gamma", self.gamma, 0.0, 1.0)?;
+        self.check_fields()?;
         if let Some(l) = self.gae_lambda {
             in_range("gae_lambda", l, 0.0, 1.0)?;
         }
-        in_range("entropy_coef", self.entropy_coef, 0.0, f64::INFINITY)?;
-        widths("policy_arch", &self.policy_arch)?;
-        widths("value_arch", &self.value_arch)?;
-        in_range("max_grad_norm", self.max_grad_norm, 0.0, f64::INFINITY)?;
         if self.log_std_min >= self.log_std_max {
             return Err(ConfigError::Invalid {
                 field: "log_std_min".into(),
@@ -183,9 +149,6 @@ impl ReinforceConfig {
             self.log_std_min,
             self.log_std_max,
         )?;
-        in_range("policy_lag", self.policy_lag as f64, 0.0, 1024.0)?;
-        positive("vtrace_rho_bar", self.vtrace_rho_bar)?;
-        positive("vtrace_c_bar", self.vtrace_c_bar)?;
         if self.off_policy_correction == OffPolicyCorrection::Vtrace
             && (!self.baseline || self.gae_lambda.is_some())
         {

@@ -38,9 +38,8 @@ use super::off_policy::{Cadence, OffPolicy, OffPolicyLearner};
 use super::{ActInfo, AgentInfo, Experience, Loss};
 use crate::agent::noise::NoiseConfig;
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
-use crate::config::{
-    ConfigError, Preset, buffer_size, count, fraction, in_range, network_size, positive,
-};
+use crate::config::hyperparameters;
+use crate::config::{ConfigError, Preset, buffer_size, network_size};
 use crate::env::{Action, Env, standard_normal, standard_normals};
 use crate::error::{Result, check_observation};
 use crate::nn::{Activation, FusedAdam, Mlp, MlpConfig, to_vec};
@@ -53,70 +52,47 @@ pub const LOG_STD_MAX: f64 = 2.0;
 /// The ε in the tanh correction `log(1 − a² + ε)`, as SB3 (keeps it finite at `|a| = 1`).
 pub const TANH_EPSILON: f64 = 1e-6;
 
-/// SAC hyperparameters. Defaults are Stable-Baselines3's (`ent_coef = "auto"`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct SacConfig {
-    /// Seed of initialisation, replay sampling and the policy's noise.
-    pub seed: u64,
-    /// Adam step size of actor, critics and temperature.
-    pub learning_rate: f64,
-    /// Adam's ε (PyTorch's 1e-8).
-    pub adam_epsilon: f64,
-    /// Replay capacity.
-    pub buffer_size: usize,
-    /// Uniform-random steps before learning.
-    pub learning_starts: u64,
-    /// Minibatch size.
-    pub batch_size: usize,
-    /// Polyak coefficient τ of the target critics.
-    pub tau: f64,
-    /// Discount γ.
-    pub gamma: f64,
-    /// Train every this many env steps.
-    pub train_freq: u64,
-    /// Gradient steps per training round.
-    pub gradient_steps: usize,
-    /// Polyak-update the target critics every this many gradient steps.
-    pub target_update_interval: u64,
-    /// The temperature α at the start (SB3's `"auto"` starts at 1).
-    pub ent_coef_init: f64,
-    /// Learn α towards the target entropy (`false`: α stays at `ent_coef_init`).
-    pub learn_ent_coef: bool,
-    /// The target entropy H̄; `None` is `−dim A`.
-    pub target_entropy: Option<f64>,
-    /// Number of critics (2: the minimum of a pair).
-    pub n_critics: usize,
-    /// Hidden widths of the actor.
-    pub actor_arch: Vec<usize>,
-    /// Hidden widths of each critic.
-    pub critic_arch: Vec<usize>,
-    /// Hidden nonlinearity.
-    pub activation: Activation,
-}
-
-impl Default for SacConfig {
-    fn default() -> Self {
-        Self {
-            seed: 0,
-            learning_rate: 3e-4,
-            adam_epsilon: 1e-8,
-            buffer_size: 1_000_000,
-            learning_starts: 100,
-            batch_size: 256,
-            tau: 0.005,
-            gamma: 0.99,
-            train_freq: 1,
-            gradient_steps: 1,
-            target_update_interval: 1,
-            ent_coef_init: 1.0,
-            learn_ent_coef: true,
-            target_entropy: None,
-            n_critics: 2,
-            actor_arch: vec![256, 256],
-            critic_arch: vec![256, 256],
-            activation: Activation::Relu,
-        }
+hyperparameters! {
+    /// SAC hyperparameters. Defaults are Stable-Baselines3's (`ent_coef = "auto"`).
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    pub struct SacConfig {
+        /// Seed of initialisation, replay sampling and the policy's noise.
+        seed: u64 = 0,
+        /// Adam step size of actor, critics and temperature.
+        learning_rate: f64 = 3e-4 => [positive],
+        /// Adam's ε (PyTorch's 1e-8).
+        adam_epsilon: f64 = 1e-8 => [positive],
+        /// Replay capacity.
+        buffer_size: usize = 1_000_000 => [positive],
+        /// Uniform-random steps before learning.
+        learning_starts: u64 = 100,
+        /// Minibatch size.
+        batch_size: usize = 256 => [positive],
+        /// Polyak coefficient τ of the target critics.
+        tau: f64 = 0.005 => [fraction],
+        /// Discount γ.
+        gamma: f64 = 0.99 => [in_range(0.0, 1.0)],
+        /// Train every this many env steps.
+        train_freq: u64 = 1 => [positive],
+        /// Gradient steps per training round.
+        gradient_steps: usize = 1 => [count],
+        /// Polyak-update the target critics every this many gradient steps.
+        target_update_interval: u64 = 1 => [positive],
+        /// The temperature α at the start (SB3's `"auto"` starts at 1).
+        ent_coef_init: f64 = 1.0 => [positive],
+        /// Learn α towards the target entropy (`false`: α stays at `ent_coef_init`).
+        learn_ent_coef: bool = true,
+        /// The target entropy H̄; `None` is `−dim A`.
+        target_entropy: Option<f64> = None,
+        /// Number of critics (2: the minimum of a pair).
+        n_critics: usize = 2 => [in_range(1.0, 8.0)],
+        /// Hidden widths of the actor.
+        actor_arch: Vec<usize> = vec![256, 256] => [widths],
+        /// Hidden widths of each critic.
+        critic_arch: Vec<usize> = vec![256, 256] => [widths],
+        /// Hidden nonlinearity.
+        activation: Activation = Activation::Relu,
     }
 }
 
@@ -128,29 +104,13 @@ impl SacConfig {
 
     /// Checks value ranges.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        positive("learning_rate", self.learning_rate)?;
-        positive("adam_epsilon", self.adam_epsilon)?;
-        positive("buffer_size", self.buffer_size as f64)?;
-        positive("batch_size", self.batch_size as f64)?;
-        positive("train_freq", self.train_freq as f64)?;
-        count("gradient_steps", self.gradient_steps)?;
-        positive("target_update_interval", self.target_update_interval as f64)?;
-        positive("ent_coef_init", self.ent_coef_init)?;
-        in_range("n_critics", self.n_critics as f64, 1.0, 8.0)?;
-        fraction("tau", self.tau)?;
-        in_range("gamma", self.gamma, 0.0, 1.0)?;
+        self.check_fields()?;
         if let Some(h) = self.target_entropy
             && !h.is_finite()
         {
             return Err(ConfigError::Invalid {
                 field: "target_entropy".into(),
                 message: format!("must be finite, got {h}"),
-            });
-        }
-        if self.actor_arch.contains(&0) || self.critic_arch.contains(&0) {
-            return Err(ConfigError::Invalid {
-                field: "actor_arch/critic_arch".into(),
-                message: "layer widths must be positive".into(),
             });
         }
         Ok(())

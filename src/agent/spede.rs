@@ -43,108 +43,74 @@ use crate::agent::noise::NoiseConfig;
 use crate::agent::off_policy::{Cadence, OffPolicy, OffPolicyLearner};
 use crate::agent::{ActInfo, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
-use crate::config::{
-    ConfigError, Preset, buffer_size, count, fraction, in_range, positive, repeats, widths,
-};
+use crate::config::hyperparameters;
+use crate::config::{ConfigError, Preset, buffer_size, count, in_range, widths};
 use crate::env::{Action, Env, Space, standard_normal};
 use crate::error::{Error, Result, check_observation};
 use crate::nn::{Activation, FusedAdam, MlpConfig, frozen_autodiff, to_vec};
 use crate::repr::dynamics::{RffDynamics, RffDynamicsConfig, box_standardisation, column_moments};
 use crate::state::TrainingState;
 
-/// Thompson sampling of the linear critic's weights (the `thompson` table).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct ThompsonConfig {
-    /// Posterior scale β of `ξ ~ N(0, β² Λ⁻¹)` (0: off — act by the actor and the noise).
-    pub scale: f64,
-    /// Actions compared under the sampled `Q` each step: the actor's and `candidates − 1`
-    /// uniform ones.
-    pub candidates: usize,
-}
-
-impl Default for ThompsonConfig {
-    fn default() -> Self {
-        Self {
-            scale: 1.0,
-            candidates: 32,
-        }
+hyperparameters! {
+    /// Thompson sampling of the linear critic's weights (the `thompson` table).
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    pub struct ThompsonConfig {
+        /// Posterior scale β of `ξ ~ N(0, β² Λ⁻¹)` (0: off — act by the actor and the noise).
+        scale: f64 = 1.0,
+        /// Actions compared under the sampled `Q` each step: the actor's and `candidates − 1`
+        /// uniform ones.
+        candidates: usize = 32,
     }
 }
 
-/// SPEDE's hyperparameters; the defaults are the Pendulum-v1 preset's.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct SpedeConfig {
-    /// Seed of every random stream.
-    pub seed: u64,
-    /// Random frequencies `m` (features `2m + 1`).
-    pub num_frequencies: usize,
-    /// Kernel bandwidth σ in standardised state units.
-    pub bandwidth: f64,
-    /// Hidden widths of the dynamics network and of the reward head.
-    pub model_hidden: Vec<usize>,
-    /// Weight `c_r` of the reward error in the model loss.
-    pub reward_coef: f64,
-    /// Adam step size of the model.
-    pub model_learning_rate: f64,
-    /// Model steps per env step.
-    pub model_updates_per_step: usize,
-    /// EMA coefficient of the model copy the critics read.
-    pub feature_tau: f64,
-    /// Thompson sampling.
-    pub thompson: ThompsonConfig,
-    /// Adam step size of actor and critics.
-    pub learning_rate: f64,
-    /// Hidden widths of the actor.
-    pub actor_arch: Vec<usize>,
-    /// Replay capacity.
-    pub buffer_size: usize,
-    /// Uniform-random steps before learning.
-    pub learning_starts: u64,
-    /// Minibatch size.
-    pub batch_size: usize,
-    /// Discount γ.
-    pub gamma: f64,
-    /// Polyak τ of actor and critic targets.
-    pub tau: f64,
-    /// Actor and target updates every this many critic updates.
-    pub policy_delay: u64,
-    /// Target-policy smoothing noise σ.
-    pub target_policy_noise: f64,
-    /// Its clip.
-    pub target_noise_clip: f64,
-    /// Exploration noise.
-    pub action_noise: NoiseConfig,
-    /// `Λ`'s ridge λ and refresh schedule, and the optional UCB bonus in the TD target.
-    pub ucb: UcbConfig,
-}
-
-impl Default for SpedeConfig {
-    fn default() -> Self {
-        Self {
-            seed: 0,
-            num_frequencies: 256,
-            bandwidth: 0.5,
-            model_hidden: vec![256, 256],
-            reward_coef: 1.0,
-            model_learning_rate: 1e-3,
-            model_updates_per_step: 1,
-            feature_tau: 0.005,
-            thompson: ThompsonConfig::default(),
-            learning_rate: 1e-3,
-            actor_arch: vec![256, 256],
-            buffer_size: 1_000_000,
-            learning_starts: 5_000,
-            batch_size: 256,
-            gamma: 0.98,
-            tau: 0.005,
-            policy_delay: 2,
-            target_policy_noise: 0.2,
-            target_noise_clip: 0.5,
-            action_noise: NoiseConfig::Gaussian { sigma: 0.1 },
-            ucb: UcbConfig::default(),
-        }
+hyperparameters! {
+    /// SPEDE's hyperparameters; the defaults are the Pendulum-v1 preset's.
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    pub struct SpedeConfig {
+        /// Seed of every random stream.
+        seed: u64 = 0,
+        /// Random frequencies `m` (features `2m + 1`).
+        num_frequencies: usize = 256,
+        /// Kernel bandwidth σ in standardised state units.
+        bandwidth: f64 = 0.5 => [positive],
+        /// Hidden widths of the dynamics network and of the reward head.
+        model_hidden: Vec<usize> = vec![256, 256] => [widths],
+        /// Weight `c_r` of the reward error in the model loss.
+        reward_coef: f64 = 1.0 => [in_range(0.0, f64::INFINITY)],
+        /// Adam step size of the model.
+        model_learning_rate: f64 = 1e-3 => [positive],
+        /// Model steps per env step.
+        model_updates_per_step: usize = 1 => [repeats],
+        /// EMA coefficient of the model copy the critics read.
+        feature_tau: f64 = 0.005 => [fraction],
+        /// Thompson sampling.
+        thompson: ThompsonConfig = ThompsonConfig::default(),
+        /// Adam step size of actor and critics.
+        learning_rate: f64 = 1e-3,
+        /// Hidden widths of the actor.
+        actor_arch: Vec<usize> = vec![256, 256] => [widths],
+        /// Replay capacity.
+        buffer_size: usize = 1_000_000 => [positive],
+        /// Uniform-random steps before learning.
+        learning_starts: u64 = 5_000,
+        /// Minibatch size.
+        batch_size: usize = 256 => [positive],
+        /// Discount γ.
+        gamma: f64 = 0.98,
+        /// Polyak τ of actor and critic targets.
+        tau: f64 = 0.005,
+        /// Actor and target updates every this many critic updates.
+        policy_delay: u64 = 2,
+        /// Target-policy smoothing noise σ.
+        target_policy_noise: f64 = 0.2,
+        /// Its clip.
+        target_noise_clip: f64 = 0.5,
+        /// Exploration noise.
+        action_noise: NoiseConfig = NoiseConfig::Gaussian { sigma: 0.1 },
+        /// `Λ`'s ridge λ and refresh schedule, and the optional UCB bonus in the TD target.
+        ucb: UcbConfig = UcbConfig::default(),
     }
 }
 
@@ -156,21 +122,13 @@ impl SpedeConfig {
 
     /// Checks value ranges.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.check_fields()?;
         self.ucb.validate()?;
         self.action_noise.validate()?;
         widths("num_frequencies", &[self.num_frequencies])?;
-        widths("model_hidden", &self.model_hidden)?;
-        widths("actor_arch", &self.actor_arch)?;
-        positive("bandwidth", self.bandwidth)?;
-        positive("buffer_size", self.buffer_size as f64)?;
         buffer_size(self.buffer_size, 1, self.batch_size)?;
-        positive("batch_size", self.batch_size as f64)?;
-        positive("model_learning_rate", self.model_learning_rate)?;
         count("thompson.candidates", self.thompson.candidates)?;
-        repeats("model_updates_per_step", self.model_updates_per_step)?;
         in_range("thompson.scale", self.thompson.scale, 0.0, 1e9)?;
-        fraction("feature_tau", self.feature_tau)?;
-        in_range("reward_coef", self.reward_coef, 0.0, f64::INFINITY)?;
         self.td3().validate()
     }
 

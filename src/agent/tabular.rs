@@ -19,7 +19,8 @@ use serde::{Deserialize, Serialize};
 use super::{ActInfo, Agent, AgentInfo, Experience, Loss};
 use crate::agent::LinearSchedule;
 use crate::checkpoint::{self, Checkpoint, CheckpointError, Layout};
-use crate::config::{ConfigError, MAX_PARAMETERS, Preset, in_range, positive};
+use crate::config::hyperparameters;
+use crate::config::{ConfigError, MAX_PARAMETERS, Preset};
 use crate::env::toy::TabularEnv;
 use crate::env::{Action, Env};
 use crate::error::{Error, Result};
@@ -131,43 +132,29 @@ pub fn value_iteration(env: &TabularEnv, gamma: f64, tolerance: f64) -> QTable {
     }
 }
 
-/// Q-learning hyperparameters.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct QLearningConfig {
-    /// Seed of exploration.
-    pub seed: u64,
-    /// Step size α at the start.
-    pub learning_rate: f64,
-    /// Step size after the decay.
-    pub learning_rate_final: f64,
-    /// Fraction of training over which α decays linearly.
-    pub learning_rate_fraction: f64,
-    /// Discount γ.
-    pub gamma: f64,
-    /// ε at the start.
-    pub exploration_initial_eps: f64,
-    /// ε after the decay.
-    pub exploration_final_eps: f64,
-    /// Fraction of training over which ε decays linearly.
-    pub exploration_fraction: f64,
-    /// Initial value of every table entry.
-    pub q_init: f64,
-}
-
-impl Default for QLearningConfig {
-    fn default() -> Self {
-        Self {
-            seed: 0,
-            learning_rate: 0.1,
-            learning_rate_final: 0.1,
-            learning_rate_fraction: 1.0,
-            gamma: 0.99,
-            exploration_initial_eps: 1.0,
-            exploration_final_eps: 0.05,
-            exploration_fraction: 0.5,
-            q_init: 0.0,
-        }
+hyperparameters! {
+    /// Q-learning hyperparameters.
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    pub struct QLearningConfig {
+        /// Seed of exploration.
+        seed: u64 = 0,
+        /// Step size α at the start.
+        learning_rate: f64 = 0.1 => [positive, in_range(0.0, 1.0)],
+        /// Step size after the decay.
+        learning_rate_final: f64 = 0.1 => [in_range(0.0, 1.0)],
+        /// Fraction of training over which α decays linearly.
+        learning_rate_fraction: f64 = 1.0 => [in_range(0.0, 1.0)],
+        /// Discount γ.
+        gamma: f64 = 0.99 => [in_range(0.0, 1.0)],
+        /// ε at the start.
+        exploration_initial_eps: f64 = 1.0 => [in_range(0.0, 1.0)],
+        /// ε after the decay.
+        exploration_final_eps: f64 = 0.05 => [in_range(0.0, 1.0)],
+        /// Fraction of training over which ε decays linearly.
+        exploration_fraction: f64 = 0.5 => [in_range(0.0, 1.0)],
+        /// Initial value of every table entry.
+        q_init: f64 = 0.0,
     }
 }
 
@@ -179,29 +166,7 @@ impl QLearningConfig {
 
     /// Checks value ranges.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        positive("learning_rate", self.learning_rate)?;
-        in_range("learning_rate", self.learning_rate, 0.0, 1.0)?;
-        in_range("learning_rate_final", self.learning_rate_final, 0.0, 1.0)?;
-        in_range(
-            "learning_rate_fraction",
-            self.learning_rate_fraction,
-            0.0,
-            1.0,
-        )?;
-        in_range("gamma", self.gamma, 0.0, 1.0)?;
-        in_range(
-            "exploration_initial_eps",
-            self.exploration_initial_eps,
-            0.0,
-            1.0,
-        )?;
-        in_range(
-            "exploration_final_eps",
-            self.exploration_final_eps,
-            0.0,
-            1.0,
-        )?;
-        in_range("exploration_fraction", self.exploration_fraction, 0.0, 1.0)?;
+        self.check_fields()?;
         Ok(())
     }
 }

@@ -35,9 +35,8 @@ use crate::agent::noise::NoiseConfig;
 use crate::agent::off_policy::{Cadence, OffPolicy, OffPolicyLearner};
 use crate::agent::{ActInfo, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
-use crate::config::{
-    ConfigError, Preset, buffer_size, fraction, in_range, positive, repeats, widths,
-};
+use crate::config::hyperparameters;
+use crate::config::{ConfigError, Preset, buffer_size};
 use crate::env::{Action, Env};
 use crate::error::Result;
 use crate::nn::{Activation, FusedAdam, frozen_autodiff, to_vec};
@@ -55,84 +54,57 @@ pub trait BilinearObjective: Send + Sync + 'static {
     fn loss(phi: Tensor<2>, mu: Tensor<2>) -> Tensor<1>;
 }
 
-/// Hyperparameters of CTRL-SR and SPEDER. The defaults are the Pendulum-v1 presets' values.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct BilinearConfig {
-    /// Seed of every random stream.
-    pub seed: u64,
-    /// Feature dimension d of `φ` and `μ`.
-    pub feature_dim: usize,
-    /// Hidden widths of the `φ(s, a)` network.
-    pub phi_hidden: Vec<usize>,
-    /// Hidden widths of the `μ(s')` network.
-    pub mu_hidden: Vec<usize>,
-    /// Weight `c_r` of the reward error in the representation loss.
-    pub reward_coef: f64,
-    /// Adam step size of the representation.
-    pub repr_learning_rate: f64,
-    /// Representation steps per env step.
-    pub repr_updates_per_step: usize,
-    /// EMA coefficient `τ_φ` of the feature copy the critics read.
-    pub feature_tau: f64,
-    /// Fourier width of each critic (`W ∈ R^{fourier × d}`).
-    pub critic_fourier: usize,
-    /// Hidden widths of each critic's head `w` after the Fourier features (`[]`: linear).
-    pub critic_hidden: Vec<usize>,
-    /// Adam step size of actor and critics.
-    pub learning_rate: f64,
-    /// Hidden widths of the actor.
-    pub actor_arch: Vec<usize>,
-    /// Replay capacity.
-    pub buffer_size: usize,
-    /// Uniform-random steps before learning.
-    pub learning_starts: u64,
-    /// Minibatch size (also the number of in-batch samples of the objectives; at least 2).
-    pub batch_size: usize,
-    /// Discount γ.
-    pub gamma: f64,
-    /// Polyak τ of actor and critic targets.
-    pub tau: f64,
-    /// Actor and target updates every this many critic updates.
-    pub policy_delay: u64,
-    /// Target-policy smoothing noise σ.
-    pub target_policy_noise: f64,
-    /// Its clip.
-    pub target_noise_clip: f64,
-    /// Exploration noise.
-    pub action_noise: NoiseConfig,
-    /// The UCB exploration bonus in the TD target (`ucb = { alpha = … }`; off by default, and
-    /// then not written, so configs and checkpoints without it read as before).
-    #[serde(skip_serializing_if = "UcbConfig::is_default")]
-    pub ucb: UcbConfig,
-}
-
-impl Default for BilinearConfig {
-    fn default() -> Self {
-        Self {
-            seed: 0,
-            feature_dim: 64,
-            phi_hidden: vec![128, 128],
-            mu_hidden: vec![128, 128],
-            reward_coef: 0.1,
-            repr_learning_rate: 3e-4,
-            repr_updates_per_step: 1,
-            feature_tau: 0.005,
-            critic_fourier: 128,
-            critic_hidden: vec![128],
-            learning_rate: 1e-3,
-            actor_arch: vec![256, 256],
-            buffer_size: 1_000_000,
-            learning_starts: 5_000,
-            batch_size: 256,
-            gamma: 0.98,
-            tau: 0.005,
-            policy_delay: 2,
-            target_policy_noise: 0.2,
-            target_noise_clip: 0.5,
-            action_noise: NoiseConfig::Gaussian { sigma: 0.1 },
-            ucb: UcbConfig::default(),
-        }
+hyperparameters! {
+    /// Hyperparameters of CTRL-SR and SPEDER. The defaults are the Pendulum-v1 presets' values.
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    pub struct BilinearConfig {
+        /// Seed of every random stream.
+        seed: u64 = 0,
+        /// Feature dimension d of `φ` and `μ`.
+        feature_dim: usize = 64 => [width],
+        /// Hidden widths of the `φ(s, a)` network.
+        phi_hidden: Vec<usize> = vec![128, 128] => [widths],
+        /// Hidden widths of the `μ(s')` network.
+        mu_hidden: Vec<usize> = vec![128, 128] => [widths],
+        /// Weight `c_r` of the reward error in the representation loss.
+        reward_coef: f64 = 0.1 => [in_range(0.0, f64::INFINITY)],
+        /// Adam step size of the representation.
+        repr_learning_rate: f64 = 3e-4 => [positive],
+        /// Representation steps per env step.
+        repr_updates_per_step: usize = 1 => [repeats],
+        /// EMA coefficient `τ_φ` of the feature copy the critics read.
+        feature_tau: f64 = 0.005 => [fraction],
+        /// Fourier width of each critic (`W ∈ R^{fourier × d}`).
+        critic_fourier: usize = 128 => [width],
+        /// Hidden widths of each critic's head `w` after the Fourier features (`[]`: linear).
+        critic_hidden: Vec<usize> = vec![128] => [widths],
+        /// Adam step size of actor and critics.
+        learning_rate: f64 = 1e-3,
+        /// Hidden widths of the actor.
+        actor_arch: Vec<usize> = vec![256, 256] => [widths],
+        /// Replay capacity.
+        buffer_size: usize = 1_000_000 => [positive],
+        /// Uniform-random steps before learning.
+        learning_starts: u64 = 5_000,
+        /// Minibatch size (also the number of in-batch samples of the objectives; at least 2).
+        batch_size: usize = 256,
+        /// Discount γ.
+        gamma: f64 = 0.98,
+        /// Polyak τ of actor and critic targets.
+        tau: f64 = 0.005,
+        /// Actor and target updates every this many critic updates.
+        policy_delay: u64 = 2,
+        /// Target-policy smoothing noise σ.
+        target_policy_noise: f64 = 0.2,
+        /// Its clip.
+        target_noise_clip: f64 = 0.5,
+        /// Exploration noise.
+        action_noise: NoiseConfig = NoiseConfig::Gaussian { sigma: 0.1 },
+        /// The UCB exploration bonus in the TD target (`ucb = { alpha = … }`; off by default, and
+        /// then not written, so configs and checkpoints without it read as before).
+        #[serde(skip_serializing_if = "UcbConfig::is_default")]
+        ucb: UcbConfig = UcbConfig::default(),
     }
 }
 
@@ -144,20 +116,9 @@ impl BilinearConfig {
 
     /// Checks value ranges.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.check_fields()?;
         self.ucb.validate()?;
         self.action_noise.validate()?;
-        repeats("repr_updates_per_step", self.repr_updates_per_step)?;
-        for (field, v) in [
-            ("feature_dim", self.feature_dim),
-            ("critic_fourier", self.critic_fourier),
-        ] {
-            widths(field, &[v])?;
-        }
-        widths("phi_hidden", &self.phi_hidden)?;
-        widths("mu_hidden", &self.mu_hidden)?;
-        widths("critic_hidden", &self.critic_hidden)?;
-        widths("actor_arch", &self.actor_arch)?;
-        positive("buffer_size", self.buffer_size as f64)?;
         buffer_size(self.buffer_size, 1, self.batch_size)?;
         if self.batch_size < 2 {
             return Err(ConfigError::Invalid {
@@ -168,9 +129,6 @@ impl BilinearConfig {
                 ),
             });
         }
-        positive("repr_learning_rate", self.repr_learning_rate)?;
-        fraction("feature_tau", self.feature_tau)?;
-        in_range("reward_coef", self.reward_coef, 0.0, f64::INFINITY)?;
         self.td3().validate()
     }
 

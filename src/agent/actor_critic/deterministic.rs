@@ -21,98 +21,65 @@ use crate::agent::noise::NoiseConfig;
 use crate::agent::off_policy::{Cadence, OffPolicy, OffPolicyLearner};
 use crate::agent::{ActInfo, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
-use crate::config::{ConfigError, buffer_size, count, in_range, network_size, positive};
+use crate::config::hyperparameters;
+use crate::config::{ConfigError, buffer_size, network_size};
 use crate::env::{Action, standard_normal};
 use crate::error::{Result, check_observation};
 use crate::nn::{Activation, MlpConfig, to_vec};
 use crate::state::TrainingState;
 
-/// Hyperparameters of DDPG and TD3 (one struct: TD3 is DDPG plus three options).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ActorCriticConfig {
-    /// Seed of initialisation, exploration noise, replay sampling and smoothing noise.
-    pub seed: u64,
-    /// Adam step size of actor and critics.
-    pub learning_rate: f64,
-    /// Adam's ε (PyTorch's 1e-8).
-    pub adam_epsilon: f64,
-    /// Replay capacity.
-    pub buffer_size: usize,
-    /// Uniform-random steps before learning.
-    pub learning_starts: u64,
-    /// Minibatch size.
-    pub batch_size: usize,
-    /// Polyak coefficient τ of the target networks.
-    pub tau: f64,
-    /// Discount γ.
-    pub gamma: f64,
-    /// Train every this many env steps.
-    pub train_freq: u64,
-    /// Gradient steps per training round.
-    pub gradient_steps: usize,
-    /// Exploration noise added to the actor's action.
-    pub action_noise: NoiseConfig,
-    /// Number of critics (1 for DDPG, 2 for TD3's twin critics).
-    pub n_critics: usize,
-    /// Actor and target updates every this many critic updates (TD3: 2).
-    pub policy_delay: u64,
-    /// Standard deviation of the target-policy smoothing noise (TD3: 0.2; 0 disables it).
-    pub target_policy_noise: f64,
-    /// Clip of the smoothing noise (TD3: 0.5).
-    pub target_noise_clip: f64,
-    /// Hidden widths of the actor.
-    pub actor_arch: Vec<usize>,
-    /// Hidden widths of each critic.
-    pub critic_arch: Vec<usize>,
-    /// Hidden nonlinearity.
-    pub activation: Activation,
-}
-
-impl Default for ActorCriticConfig {
-    /// Stable-Baselines3's DDPG defaults, which TD3 shares but for its three options: one
-    /// critic, no delay, no target smoothing.
-    fn default() -> Self {
-        Self {
-            seed: 0,
-            learning_rate: 1e-3,
-            adam_epsilon: 1e-8,
-            buffer_size: 1_000_000,
-            learning_starts: 100,
-            batch_size: 256,
-            tau: 0.005,
-            gamma: 0.99,
-            train_freq: 1,
-            gradient_steps: 1,
-            action_noise: NoiseConfig::None,
-            n_critics: 1,
-            policy_delay: 1,
-            target_policy_noise: 0.0,
-            target_noise_clip: 0.0,
-            actor_arch: vec![400, 300],
-            critic_arch: vec![400, 300],
-            activation: Activation::Relu,
-        }
+hyperparameters! {
+    /// Hyperparameters of DDPG and TD3 (one struct: TD3 is DDPG plus three options). The defaults
+    /// are Stable-Baselines3's DDPG ones, which TD3 shares but for its three options: one critic,
+    /// no delay, no target smoothing.
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    #[serde(deny_unknown_fields)]
+    pub struct ActorCriticConfig {
+        /// Seed of initialisation, exploration noise, replay sampling and smoothing noise.
+        seed: u64 = 0,
+        /// Adam step size of actor and critics.
+        learning_rate: f64 = 1e-3,
+        /// Adam's ε (PyTorch's 1e-8).
+        adam_epsilon: f64 = 1e-8 => [positive],
+        /// Replay capacity.
+        buffer_size: usize = 1_000_000 => [positive],
+        /// Uniform-random steps before learning.
+        learning_starts: u64 = 100,
+        /// Minibatch size.
+        batch_size: usize = 256 => [positive],
+        /// Polyak coefficient τ of the target networks.
+        tau: f64 = 0.005,
+        /// Discount γ.
+        gamma: f64 = 0.99,
+        /// Train every this many env steps.
+        train_freq: u64 = 1 => [positive],
+        /// Gradient steps per training round.
+        gradient_steps: usize = 1 => [count],
+        /// Exploration noise added to the actor's action.
+        action_noise: NoiseConfig = NoiseConfig::None,
+        /// Number of critics (1 for DDPG, 2 for TD3's twin critics).
+        n_critics: usize = 1 => [in_range(1.0, 8.0)],
+        /// Actor and target updates every this many critic updates (TD3: 2).
+        policy_delay: u64 = 1,
+        /// Standard deviation of the target-policy smoothing noise (TD3: 0.2; 0 disables it).
+        target_policy_noise: f64 = 0.0,
+        /// Clip of the smoothing noise (TD3: 0.5).
+        target_noise_clip: f64 = 0.0,
+        /// Hidden widths of the actor.
+        actor_arch: Vec<usize> = vec![400, 300] => [widths],
+        /// Hidden widths of each critic.
+        critic_arch: Vec<usize> = vec![400, 300] => [widths],
+        /// Hidden nonlinearity.
+        activation: Activation = Activation::Relu,
     }
 }
 
 impl ActorCriticConfig {
     /// Checks value ranges.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        positive("adam_epsilon", self.adam_epsilon)?;
-        positive("buffer_size", self.buffer_size as f64)?;
-        positive("batch_size", self.batch_size as f64)?;
-        positive("train_freq", self.train_freq as f64)?;
-        count("gradient_steps", self.gradient_steps)?;
-        in_range("n_critics", self.n_critics as f64, 1.0, 8.0)?;
+        self.check_fields()?;
         td3_settings_of!(self).validate()?;
         self.action_noise.validate()?;
-        if self.actor_arch.contains(&0) || self.critic_arch.contains(&0) {
-            return Err(ConfigError::Invalid {
-                field: "actor_arch/critic_arch".into(),
-                message: "layer widths must be positive".into(),
-            });
-        }
         Ok(())
     }
 

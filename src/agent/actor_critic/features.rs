@@ -40,6 +40,7 @@ use super::{
 use crate::agent::noise::NoiseConfig;
 use crate::agent::{ActInfo, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
+use crate::config::hyperparameters;
 use crate::config::{ConfigError, fraction, in_range, non_negative, positive};
 use crate::env::{Action, standard_normals};
 use crate::error::{Error, Result, check_action, check_observation};
@@ -105,30 +106,21 @@ pub(crate) fn target_smoothing(noise: f64, clip: f64) -> Result<(), ConfigError>
     non_negative("target_noise_clip", clip)
 }
 
-/// The UCB exploration bonus of a feature agent (the `ucb` table of its config; `alpha = 0`,
-/// the default, turns it off and leaves the agent exactly as without it).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct UcbConfig {
-    /// Bonus scale α.
-    pub alpha: f64,
-    /// Ridge λ of `Σ = λ I + Σ ψ̄ψ̄ᵀ`.
-    pub lambda: f64,
-    /// Exact Cholesky inverse every this many rank-one updates (0: never).
-    pub refresh: u64,
-    /// Rebuild `Σ` from the current features of the whole replay every this many TD3 updates
-    /// (0: never).
-    pub rebuild_every: u64,
-}
-
-impl Default for UcbConfig {
-    fn default() -> Self {
-        Self {
-            alpha: 0.0,
-            lambda: 1.0,
-            refresh: 1000,
-            rebuild_every: 5000,
-        }
+hyperparameters! {
+    /// The UCB exploration bonus of a feature agent (the `ucb` table of its config; `alpha = 0`,
+    /// the default, turns it off and leaves the agent exactly as without it).
+    #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+    #[serde(default, deny_unknown_fields)]
+    pub struct UcbConfig {
+        /// Bonus scale α.
+        alpha: f64 = 0.0,
+        /// Ridge λ of `Σ = λ I + Σ ψ̄ψ̄ᵀ`.
+        lambda: f64 = 1.0,
+        /// Exact Cholesky inverse every this many rank-one updates (0: never).
+        refresh: u64 = 1000,
+        /// Rebuild `Σ` from the current features of the whole replay every this many TD3 updates
+        /// (0: never).
+        rebuild_every: u64 = 5000,
     }
 }
 
@@ -140,6 +132,7 @@ impl UcbConfig {
 
     /// Checks value ranges.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.check_fields()?;
         in_range("ucb.alpha", self.alpha, 0.0, 1e6)?;
         positive("ucb.lambda", self.lambda)
     }
