@@ -95,6 +95,9 @@ pub enum Error {
     /// A plot could not be drawn.
     #[error("plot: {0}")]
     Plot(String),
+    /// A report could not be made (a run without evaluations, a bad option).
+    #[error("report: {0}")]
+    Report(String),
     /// The agent does not implement resumable checkpoints.
     #[error("`{algorithm}` agents cannot be checkpointed for resuming")]
     ResumeUnsupported {

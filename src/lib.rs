@@ -52,6 +52,7 @@ mod error;
 pub mod estimate;
 pub mod nn;
 pub mod plot;
+pub mod report;
 pub mod repr;
 pub mod state;
 pub mod train;

@@ -4,6 +4,7 @@ mod bench;
 mod checkpoint;
 mod envs;
 mod plot;
+mod report;
 mod train;
 
 use std::path::Path;
@@ -51,6 +52,9 @@ pub enum Command {
     CheckEnv(envs::CheckEnvArgs),
     /// Plot learning curves (return vs env steps) of one or more runs' metrics.csv.
     Plot(plot::PlotArgs),
+    /// Aggregate runs over seeds: mean, median, interquartile mean with a stratified-bootstrap
+    /// interval, probability of improvement, IQM learning curves (Agarwal et al. 2021).
+    Report(report::ReportArgs),
     /// Benchmarks that print figures.
     Bench {
         /// Which benchmark.
@@ -71,6 +75,7 @@ pub fn run(command: Command) -> Result<ExitCode, Error> {
         Command::Algos => envs::algos(),
         Command::CheckEnv(args) => envs::check(args),
         Command::Plot(args) => plot::run(args),
+        Command::Report(args) => report::run(args),
         Command::Bench { what } => bench::run(what),
     }
 }

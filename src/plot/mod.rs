@@ -125,6 +125,29 @@ impl Default for PlotOptions {
 
 /// Draws the curves to `out` (`.svg` or `.png`).
 pub fn plot(series: &[Series], out: &Path, options: &PlotOptions) -> Result<()> {
+    plot_with_bands(series, &[], out, options)
+}
+
+/// A shaded band `(step, low, high)` around a curve (a confidence interval, say).
+pub type Band = Vec<(u64, f64, f64)>;
+
+/// Draws the curves to `out` (`.svg` or `.png`), each `series[i]` over a shaded `bands[i]`
+/// where one is given.
+pub fn plot_with_bands(
+    series: &[Series],
+    bands: &[Band],
+    out: &Path,
+    options: &PlotOptions,
+) -> Result<()> {
+    let bands: Vec<Band> = bands
+        .iter()
+        .map(|b| {
+            b.iter()
+                .copied()
+                .filter(|p| p.1.is_finite() && p.2.is_finite())
+                .collect()
+        })
+        .collect();
     if let Some((y, _)) = &options.reference
         && !y.is_finite()
     {
@@ -163,11 +186,13 @@ pub fn plot(series: &[Series], out: &Path, options: &PlotOptions) -> Result<()> 
         Some("svg") => draw(
             SVGBackend::new(out, options.size).into_drawing_area(),
             series,
+            &bands,
             options,
         ),
         Some("png") => draw(
             BitMapBackend::new(out, options.size).into_drawing_area(),
             series,
+            &bands,
             options,
         ),
         _ => Err(Error::Plot(format!(
@@ -180,6 +205,7 @@ pub fn plot(series: &[Series], out: &Path, options: &PlotOptions) -> Result<()> 
 fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, plotters::coord::Shift>,
     series: &[Series],
+    bands: &[Band],
     options: &PlotOptions,
 ) -> Result<()>
 where
@@ -196,6 +222,7 @@ where
     let mut ys: Vec<f64> = series
         .iter()
         .flat_map(|s| s.points.iter().map(|p| p.1))
+        .chain(bands.iter().flatten().flat_map(|p| [p.1, p.2]))
         .collect();
     if let Some((y, _)) = &options.reference {
         ys.push(*y);
@@ -234,6 +261,17 @@ where
         .label_style(("sans-serif", 14))
         .draw()
         .map_err(err)?;
+    for (i, band) in bands.iter().enumerate().filter(|(_, b)| !b.is_empty()) {
+        let color = COLORS[i % COLORS.len()].mix(0.2);
+        let upper = band.iter().map(|&(x, _, high)| (x as f64, high));
+        let lower = band.iter().rev().map(|&(x, low, _)| (x as f64, low));
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                upper.chain(lower).collect::<Vec<_>>(),
+                color.filled(),
+            )))
+            .map_err(err)?;
+    }
     for (i, s) in series.iter().enumerate() {
         let color = COLORS[i % COLORS.len()].to_rgba();
         chart
