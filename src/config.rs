@@ -473,11 +473,11 @@ pub struct TrainConfig {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum OnNan {
-    /// Stop with [`Error::NonFiniteLoss`] after writing `diverged.safetensors`.
+    /// Stop with [`Error::NonFiniteLoss`](crate::Error::NonFiniteLoss) after writing `diverged.safetensors`.
     #[default]
     Stop,
     /// Leave the networks as they were for that update and go on; the skips are counted
-    /// ([`TrainReport::skipped_updates`]).
+    /// ([`TrainReport::skipped_updates`](crate::train::TrainReport::skipped_updates)).
     Continue,
 }
 
@@ -559,7 +559,7 @@ macro_rules! hyperparameters {
 }
 pub(crate) use hyperparameters;
 
-/// The range checks a [`hyperparameters!`] field may declare: each takes the field's name and a
+/// The range checks a `hyperparameters!` field may declare: each takes the field's name and a
 /// reference to its value (any number type where the check is numeric), then its arguments.
 pub mod checks {
     use super::ConfigError;

@@ -340,7 +340,7 @@ impl MuLvRepDiscreteLearner {
 
     /// With `critic_trains_representation`: the ELBO step and the critic step as one backward
     /// pass of `ELBO + L_Q` through the online encoder and prior (as
-    /// [`MuLvRep::joint_step`]); returns the four losses.
+    /// [`MuLvRepLearner::joint_step`](super::MuLvRepLearner::joint_step)); returns the four losses.
     pub fn joint_step(&mut self, batch: &SequenceBatch) -> Vec<Loss> {
         self.progress.updates += 1;
         let tensors = self.batch_tensors(batch, true);
