@@ -467,6 +467,9 @@ pub struct TrainConfig {
     pub save_replay: bool,
     /// What a NaN or infinite loss does: stop the run (default) or skip that update.
     pub on_nan: OnNan,
+    /// Also write the metrics as TensorBoard event files in this directory.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tensorboard: Option<std::path::PathBuf>,
 }
 
 /// What a non-finite loss does to a run.
@@ -491,6 +494,7 @@ impl Default for TrainConfig {
             checkpoint_freq: 0,
             save_replay: false,
             on_nan: OnNan::Stop,
+            tensorboard: None,
         }
     }
 }

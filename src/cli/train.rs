@@ -83,6 +83,10 @@ pub struct TrainArgs {
     /// Replace an earlier run in the run directory.
     #[arg(long)]
     pub overwrite: bool,
+    /// Also write the metrics as TensorBoard event files in this directory (`tensorboard
+    /// --logdir DIR`); a resumed run adds a file there.
+    #[arg(long)]
+    pub tensorboard: Option<PathBuf>,
     /// What a NaN or infinite loss does: stop the run (after writing diverged.safetensors)
     /// or skip that update and count it.
     #[arg(long, value_enum)]
@@ -92,7 +96,7 @@ pub struct TrainArgs {
     #[arg(long, conflicts_with_all = [
         "algo", "env", "env_kwargs", "mask", "preset", "steps", "seed", "out", "backend",
         "eval_freq", "window", "demos", "checkpoint_freq", "save_replay", "overwrite",
-        "on_nan",
+        "on_nan", "tensorboard",
     ])]
     pub resume: Option<PathBuf>,
 }
@@ -294,6 +298,9 @@ fn resolve_run(o: TrainArgs) -> Result<RunSettings, Error> {
         DEFAULT_CHECKPOINT_FREQ
     });
     train.save_replay |= o.save_replay;
+    if let Some(dir) = o.tensorboard {
+        train.tensorboard = Some(dir);
+    }
     if let Some(choice) = o.on_nan {
         train.on_nan = match choice {
             NanChoice::Stop => OnNan::Stop,

@@ -6,6 +6,22 @@
 //! dynamics to float32 precision; [`make`] builds one by id with its time limit, as
 //! `gymnasium.make` does.
 
+/// The `observation_space` and `action_space` methods of an [`Env`] impl whose spaces are its
+/// fields `observation_space` and `action_space`, as in most envs: `spaces_in_fields!();`
+/// among the impl's items.
+macro_rules! spaces_in_fields {
+    () => {
+        fn observation_space(&self) -> &$crate::env::Space {
+            &self.observation_space
+        }
+
+        fn action_space(&self) -> &$crate::env::Space {
+            &self.action_space
+        }
+    };
+}
+pub(crate) use spaces_in_fields;
+
 pub mod burn_adapter;
 pub mod classic;
 pub mod golden;

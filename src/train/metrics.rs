@@ -2,6 +2,7 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
+use super::tensorboard::TensorBoardWriter;
 use crate::error::{Error, Result};
 
 /// The fixed leading columns of `metrics.csv`; loss columns follow, one per loss name.
@@ -45,6 +46,8 @@ pub struct MetricsWriter {
     out: BufWriter<File>,
     path: PathBuf,
     bytes: u64,
+    /// Event files the same rows go to as TensorBoard scalars, with the loss names.
+    tensorboard: Option<(TensorBoardWriter, Vec<String>)>,
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
@@ -71,6 +74,7 @@ impl MetricsWriter {
             out,
             path: path.to_path_buf(),
             bytes: line.len() as u64,
+            tensorboard: None,
         })
     }
 
@@ -97,7 +101,19 @@ impl MetricsWriter {
             out,
             path: path.to_path_buf(),
             bytes,
+            tensorboard: None,
         })
+    }
+
+    /// Also writes every row as TensorBoard scalars to a new event file in `dir`, grouped as
+    /// Stable-Baselines3 groups them: `rollout/episode_return` and `rollout/episode_length`
+    /// per training episode, `eval/mean_reward`, `eval/std_reward` and `eval/mean_ep_length`
+    /// per evaluation, `fit/return` per offline round, `train/<loss>` for each loss a row has
+    /// and `time/fps`; the step is the row's env step (round, for `fit` rows).
+    pub fn with_tensorboard(mut self, dir: &Path, loss_names: &[&str]) -> Result<Self> {
+        let names = loss_names.iter().map(|n| n.to_string()).collect();
+        self.tensorboard = Some((TensorBoardWriter::create(dir)?, names));
+        Ok(self)
     }
 
     /// Bytes written to the file so far, header included.
@@ -124,8 +140,36 @@ impl MetricsWriter {
             .write_all(line.as_bytes())
             .map_err(io(&self.path))?;
         self.bytes += line.len() as u64;
-        self.out.flush().map_err(io(&self.path))
+        self.out.flush().map_err(io(&self.path))?;
+        if let Some((tensorboard, loss_names)) = &mut self.tensorboard {
+            tensorboard.scalars(row.step, &scalars(row, loss_names))?;
+            tensorboard.flush()?;
+        }
+        Ok(())
     }
+}
+
+/// A row's TensorBoard scalars (see [`MetricsWriter::with_tensorboard`]).
+fn scalars(row: &MetricsRow, loss_names: &[String]) -> Vec<(String, f64)> {
+    let mut values: Vec<(String, f64)> = match row.kind {
+        "eval" => vec![
+            ("eval/mean_reward".into(), row.episode_return),
+            ("eval/std_reward".into(), row.eval_std.unwrap_or(0.0)),
+            ("eval/mean_ep_length".into(), row.length),
+        ],
+        "train" => vec![
+            ("rollout/episode_return".into(), row.episode_return),
+            ("rollout/episode_length".into(), row.length),
+        ],
+        kind => vec![(format!("{kind}/return"), row.episode_return)],
+    };
+    for (name, loss) in loss_names.iter().zip(&row.losses) {
+        if let Some(value) = loss {
+            values.push((format!("train/{name}"), *value));
+        }
+    }
+    values.push(("time/fps".into(), row.steps_per_s));
+    values
 }
 
 /// A `metrics.csv` read back: its rows as (kind, step, return) plus the loss columns' names.

@@ -12,6 +12,7 @@
 pub mod actor_learner;
 mod metrics;
 pub mod resume;
+pub mod tensorboard;
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -254,6 +255,18 @@ fn write_run_checkpoint<A: Agent + ?Sized>(
     resume::write_checkpoint(run_dir, loop_state.step, &state)
 }
 
+/// `writer`, also writing TensorBoard event files where the config asks for them.
+fn tensorboard(
+    writer: MetricsWriter,
+    config: &TrainConfig,
+    loss_names: &[&str],
+) -> Result<MetricsWriter> {
+    match &config.tensorboard {
+        Some(dir) => writer.with_tensorboard(dir, loss_names),
+        None => Ok(writer),
+    }
+}
+
 /// The loop of an offline learner ([`Agent::learns_offline`]): fit rounds, each logged as a
 /// `fit` row (`step` = round), with a deterministic evaluation every `eval_freq` rounds and at
 /// the end; no env steps.
@@ -267,7 +280,11 @@ fn run_offline<A: Agent + ?Sized>(
 ) -> Result<TrainReport> {
     let start = Instant::now();
     let mut metrics = match run_dir {
-        Some(dir) => Some(MetricsWriter::create(&dir.join(METRICS_FILE), loss_names)?),
+        Some(dir) => Some(tensorboard(
+            MetricsWriter::create(&dir.join(METRICS_FILE), loss_names)?,
+            config,
+            loss_names,
+        )?),
         None => None,
     };
     let seed = agent.seed().wrapping_add(EVAL_SEED_OFFSET);
@@ -631,11 +648,14 @@ impl<'r> OnlineRun<'r> {
             }
         };
         let metrics = match run_dir {
-            Some(dir) if is_resumed => Some(MetricsWriter::append(
-                &dir.join(METRICS_FILE),
-                st.metrics_bytes,
-            )?),
-            Some(dir) => Some(MetricsWriter::create(&dir.join(METRICS_FILE), &loss_names)?),
+            Some(dir) => {
+                let path = dir.join(METRICS_FILE);
+                let writer = match is_resumed {
+                    true => MetricsWriter::append(&path, st.metrics_bytes)?,
+                    false => MetricsWriter::create(&path, &loss_names)?,
+                };
+                Some(tensorboard(writer, config, &loss_names)?)
+            }
             None => None,
         };
         let progress = config.progress.then(|| {

@@ -137,13 +137,7 @@ impl Env for Acrobot {
         EnvSpec::new("Acrobot-v1")
     }
 
-    fn observation_space(&self) -> &Space {
-        &self.observation_space
-    }
-
-    fn action_space(&self) -> &Space {
-        &self.action_space
-    }
+    crate::env::spaces_in_fields!();
 
     fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
         self.rng.reseed(seed);

@@ -140,13 +140,7 @@ impl Env for MountainCarContinuous {
         spec
     }
 
-    fn observation_space(&self) -> &Space {
-        &self.observation_space
-    }
-
-    fn action_space(&self) -> &Space {
-        &self.action_space
-    }
+    crate::env::spaces_in_fields!();
 
     fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
         let position = reset_position(&mut self.rng, seed);
@@ -283,13 +277,7 @@ impl Env for MountainCar {
         spec
     }
 
-    fn observation_space(&self) -> &Space {
-        &self.observation_space
-    }
-
-    fn action_space(&self) -> &Space {
-        &self.action_space
-    }
+    crate::env::spaces_in_fields!();
 
     fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
         let position = reset_position(&mut self.rng, seed);

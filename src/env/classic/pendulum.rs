@@ -88,13 +88,7 @@ impl Env for Pendulum {
         spec
     }
 
-    fn observation_space(&self) -> &Space {
-        &self.observation_space
-    }
-
-    fn action_space(&self) -> &Space {
-        &self.action_space
-    }
+    crate::env::spaces_in_fields!();
 
     fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
         self.rng.reseed(seed);

@@ -134,13 +134,7 @@ impl Env for RepeatPrevious {
         EnvSpec::new(self.id)
     }
 
-    fn observation_space(&self) -> &Space {
-        &self.observation_space
-    }
-
-    fn action_space(&self) -> &Space {
-        &self.action_space
-    }
+    crate::env::spaces_in_fields!();
 
     fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
         self.rng.reseed(seed);
@@ -237,13 +231,7 @@ impl Env for CountRecall {
         EnvSpec::new("CountRecallEasy-v0")
     }
 
-    fn observation_space(&self) -> &Space {
-        &self.observation_space
-    }
-
-    fn action_space(&self) -> &Space {
-        &self.action_space
-    }
+    crate::env::spaces_in_fields!();
 
     fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
         self.rng.reseed(seed);
