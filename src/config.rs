@@ -470,6 +470,14 @@ pub struct TrainConfig {
     /// Also write the metrics as TensorBoard event files in this directory.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub tensorboard: Option<std::path::PathBuf>,
+    /// End the run once an evaluation's mean return reaches this (SB3's
+    /// `StopTrainingOnRewardThreshold`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stop_at_return: Option<f64>,
+    /// End the run after this many evaluations in a row without a new best (SB3's
+    /// `StopTrainingOnNoModelImprovement`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stop_after_no_improvement: Option<usize>,
 }
 
 /// What a non-finite loss does to a run.
@@ -495,6 +503,8 @@ impl Default for TrainConfig {
             save_replay: false,
             on_nan: OnNan::Stop,
             tensorboard: None,
+            stop_at_return: None,
+            stop_after_no_improvement: None,
         }
     }
 }
@@ -516,6 +526,17 @@ impl TrainConfig {
                 field: "eval_episodes".into(),
                 message: format!("{} is more than {MAX_EVAL_EPISODES}", self.eval_episodes),
             });
+        }
+        if let Some(threshold) = self.stop_at_return
+            && !threshold.is_finite()
+        {
+            return Err(ConfigError::Invalid {
+                field: "stop_at_return".into(),
+                message: format!("must be finite, got {threshold}"),
+            });
+        }
+        if let Some(patience) = self.stop_after_no_improvement {
+            at_least_one("stop_after_no_improvement", patience)?;
         }
         Ok(())
     }

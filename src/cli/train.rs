@@ -14,6 +14,7 @@ use cinder::Error;
 use cinder::agent;
 use cinder::config::{ConfigError, Preset};
 use cinder::env::make_from_spec;
+use cinder::train::callback::{Callback, Control, EvaluationView};
 use cinder::train::resume::{RunLock, RunSettings, remove_run_files, run_files};
 use cinder::train::{BEST_CHECKPOINT, FINAL_CHECKPOINT, OnNan, TrainConfig, TrainReport, Trainer};
 
@@ -24,6 +25,38 @@ pub enum NanChoice {
     Stop,
     /// Skip that update and count it.
     Continue,
+}
+
+/// How the run reports as it goes.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum LogFormat {
+    /// A progress bar on stderr (where it is a terminal), one JSON line at the end.
+    Text,
+    /// Also one JSON object per evaluation on stdout, as it happens (for scripts).
+    Jsonl,
+}
+
+/// Prints each evaluation as one JSON line on stdout (`--log-format jsonl`).
+struct JsonLines;
+
+impl Callback for JsonLines {
+    fn on_evaluation(&mut self, e: &EvaluationView<'_>) -> Control {
+        println!(
+            "{}",
+            json!({
+                "event": "evaluation",
+                "step": e.step,
+                "mean": e.result.mean,
+                "std": e.result.std,
+                "episodes": e.result.returns.len(),
+                "mean_length": e.result.mean_length(),
+                "previous_best": e.previous_best,
+            })
+        );
+        // A script reading the pipe sees each line when it is written.
+        let _ = std::io::Write::flush(&mut std::io::stdout());
+        Control::Continue
+    }
 }
 
 /// `cinder train`.
@@ -87,6 +120,15 @@ pub struct TrainArgs {
     /// --logdir DIR`); a resumed run adds a file there.
     #[arg(long)]
     pub tensorboard: Option<PathBuf>,
+    /// End the run once an evaluation's mean return reaches R (it ends as a finished run).
+    #[arg(long, allow_hyphen_values = true)]
+    pub stop_at_return: Option<f64>,
+    /// End the run after N evaluations in a row without a new best.
+    #[arg(long)]
+    pub stop_after_no_improvement: Option<usize>,
+    /// `jsonl`: also print one JSON object per evaluation on stdout as the run goes.
+    #[arg(long, value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
     /// What a NaN or infinite loss does: stop the run (after writing diverged.safetensors)
     /// or skip that update and count it.
     #[arg(long, value_enum)]
@@ -96,7 +138,7 @@ pub struct TrainArgs {
     #[arg(long, conflicts_with_all = [
         "algo", "env", "env_kwargs", "mask", "preset", "steps", "seed", "out", "backend",
         "eval_freq", "window", "demos", "checkpoint_freq", "save_replay", "overwrite",
-        "on_nan", "tensorboard",
+        "on_nan", "tensorboard", "stop_at_return", "stop_after_no_improvement",
     ])]
     pub resume: Option<PathBuf>,
 }
@@ -104,6 +146,7 @@ pub struct TrainArgs {
 /// Trains: a new run, or the run in `--resume DIR` from its last checkpoint.
 pub fn run(args: TrainArgs) -> Result<ExitCode, Error> {
     let (resume, no_progress, overwrite) = (args.resume.clone(), args.no_progress, args.overwrite);
+    let log_format = args.log_format;
     let out_given = args.out.clone();
     let settings = match &resume {
         Some(dir) => RunSettings::read(dir)?,
@@ -133,6 +176,9 @@ pub fn run(args: TrainArgs) -> Result<ExitCode, Error> {
     let mut train = settings.train.clone();
     train.progress = !no_progress;
     let mut trainer = Trainer::new(train).run_dir(&out).run_lock(lock);
+    if log_format == LogFormat::Jsonl {
+        trainer = trainer.callback(JsonLines);
+    }
     if let Some(flag) = stop_on_signals() {
         trainer = trainer.stop_flag(flag);
     }
@@ -211,6 +257,7 @@ fn print_report(settings: &RunSettings, report: &TrainReport, out: &Path) {
             "eval_std": eval.map(|e| e.std),
             "best_eval_mean": report.best_eval.as_ref().map(|e| e.mean),
             "skipped_updates": report.skipped_updates,
+            "stopped_by": report.stopped_by,
             "checkpoint": out.join(FINAL_CHECKPOINT),
             // Only where one was written (no evaluation, no best checkpoint).
             "best_checkpoint": report.best_eval.as_ref().map(|_| out.join(BEST_CHECKPOINT)),
@@ -300,6 +347,12 @@ fn resolve_run(o: TrainArgs) -> Result<RunSettings, Error> {
     train.save_replay |= o.save_replay;
     if let Some(dir) = o.tensorboard {
         train.tensorboard = Some(dir);
+    }
+    if o.stop_at_return.is_some() {
+        train.stop_at_return = o.stop_at_return;
+    }
+    if o.stop_after_no_improvement.is_some() {
+        train.stop_after_no_improvement = o.stop_after_no_improvement;
     }
     if let Some(choice) = o.on_nan {
         train.on_nan = match choice {

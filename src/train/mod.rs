@@ -10,6 +10,7 @@
 //! threads, IMPALA-style.
 
 pub mod actor_learner;
+pub mod callback;
 mod metrics;
 pub mod resume;
 pub mod tensorboard;
@@ -29,6 +30,7 @@ use crate::agent::{Agent, Experience};
 pub use crate::config::{OnNan, TrainConfig};
 use crate::env::{Action, Env, make_from_spec};
 use crate::error::{Error, Result};
+use callback::{Callback, Control, EvaluationView};
 pub use metrics::{COLUMNS, MetricsRow, MetricsTable, MetricsWriter};
 pub use resume::{LatestCheckpoint, TrainingState};
 
@@ -128,6 +130,8 @@ pub struct TrainReport {
     pub last_returns_mean: Option<f64>,
     /// Updates skipped because their loss was not finite (with [`OnNan::Continue`]).
     pub skipped_updates: u64,
+    /// Why a callback ended the run before its budget, if one did.
+    pub stopped_by: Option<String>,
 }
 
 /// File name of the final checkpoint in a run directory.
@@ -178,6 +182,9 @@ pub struct Trainer<'a> {
     /// The run directory's lock, if the caller took it already ([`Trainer::run_lock`]);
     /// otherwise the loop takes it when it starts.
     pub lock: Option<resume::RunLock>,
+    /// Called at each episode end, evaluation and checkpoint ([`Trainer::callback`]), after
+    /// the built-in ones the config asks for (`stop_at_return`, `stop_after_no_improvement`).
+    pub callbacks: Vec<Box<dyn Callback>>,
 }
 
 /// Everything the loop itself carries from step to step, saved in checkpoints.
@@ -373,6 +380,8 @@ fn run_offline<A: Agent + ?Sized>(
         best_eval,
         last_returns_mean: None,
         skipped_updates: 0,
+        // Offline fits run every round they are given; callbacks act on online runs.
+        stopped_by: None,
     })
 }
 
@@ -385,7 +394,21 @@ impl<'a> Trainer<'a> {
             eval_env: None,
             stop: None,
             lock: None,
+            callbacks: Vec::new(),
         }
+    }
+
+    /// Evaluates on `env` (a user's env the registry cannot make again, say) instead of a
+    /// fresh instance of the training env's id.
+    pub fn eval_env(mut self, env: &'a mut dyn Env) -> Self {
+        self.eval_env = Some(env);
+        self
+    }
+
+    /// Adds a callback (see [`callback`]).
+    pub fn callback(mut self, callback: impl Callback + 'static) -> Self {
+        self.callbacks.push(Box::new(callback));
+        self
     }
 
     /// The run directory's lock, taken by the caller before it prepared the directory (the
@@ -492,6 +515,7 @@ impl<'a> Trainer<'a> {
             eval_env,
             stop,
             lock,
+            callbacks,
         } = self;
         config.validate()?;
         // Held to the end of the run: a second process on this directory is refused.
@@ -511,6 +535,15 @@ impl<'a> Trainer<'a> {
             Some(e) => Some(e),
             None => own_eval_env.as_deref_mut().map(|e| e as &mut dyn Env),
         };
+        if eval_env.is_none() && config.eval_episodes > 0 {
+            // A user's env that the registry cannot make again: say so now, not by a missing
+            // evaluation at the end.
+            eprintln!(
+                "note: {} cannot be made again from its spec, so this run has no evaluations; \
+                 give the trainer one with Trainer::eval_env",
+                env.spec().id
+            );
+        }
         if agent.learns_offline() {
             if resumed.is_some() {
                 return Err(Error::Resume(format!(
@@ -529,6 +562,8 @@ impl<'a> Trainer<'a> {
             );
         }
         let mut run = OnlineRun::start(agent, env, &config, run_dir.as_deref(), resumed)?;
+        run.callbacks = callback::built_in(&config);
+        run.callbacks.extend(callbacks);
         let mut obs = std::mem::take(&mut run.st.observation);
         for step in run.st.step + 1..=config.total_steps {
             let action = agent.explore(&obs)?;
@@ -598,6 +633,10 @@ impl<'a> Trainer<'a> {
                     run_dir: run_dir.clone(),
                 });
             }
+            run.steps_done = step;
+            if run.stopped_by.is_some() {
+                break;
+            }
         }
         run.finish(agent)
     }
@@ -616,6 +655,11 @@ struct OnlineRun<'r> {
     start: Instant,
     /// Whether the agent can write resumable checkpoints (cleared at the first that says no).
     resumable: bool,
+    callbacks: Vec<Box<dyn Callback>>,
+    /// Why a callback stopped the run.
+    stopped_by: Option<String>,
+    /// The last env step taken.
+    steps_done: u64,
 }
 
 impl<'r> OnlineRun<'r> {
@@ -670,6 +714,7 @@ impl<'r> OnlineRun<'r> {
             bar
         });
         agent.begin_training(config.total_steps - st.step.min(config.total_steps));
+        let st_step = st.step;
         if config.on_nan == OnNan::Continue {
             agent.skip_non_finite_updates()?;
         }
@@ -683,6 +728,9 @@ impl<'r> OnlineRun<'r> {
             progress,
             start: Instant::now(),
             resumable: true,
+            callbacks: Vec::new(),
+            stopped_by: None,
+            steps_done: st_step,
         })
     }
 
@@ -731,24 +779,31 @@ impl<'r> OnlineRun<'r> {
             st.recent.pop_front();
         }
         let elapsed = st.elapsed_s + self.start.elapsed().as_secs_f64();
+        let row = MetricsRow {
+            kind: "train",
+            step,
+            episode: st.episodes,
+            episode_return: st.episode_return,
+            length: st.episode_len as f64,
+            eval_std: None,
+            time_s: elapsed,
+            steps_per_s: step as f64 / elapsed.max(1e-9),
+            losses: st
+                .loss_sums
+                .iter()
+                .zip(&st.loss_counts)
+                .map(|(s, &c)| (c > 0).then(|| s / c as f64))
+                .collect(),
+        };
         if let Some(m) = self.metrics.as_mut() {
-            m.write(&MetricsRow {
-                kind: "train",
-                step,
-                episode: st.episodes,
-                episode_return: st.episode_return,
-                length: st.episode_len as f64,
-                eval_std: None,
-                time_s: elapsed,
-                steps_per_s: step as f64 / elapsed.max(1e-9),
-                losses: st
-                    .loss_sums
-                    .iter()
-                    .zip(&st.loss_counts)
-                    .map(|(s, &c)| (c > 0).then(|| s / c as f64))
-                    .collect(),
-            })?;
+            m.write(&row)?;
         }
+        for callback in &mut self.callbacks {
+            if let Control::Stop(why) = callback.on_episode_end(&row) {
+                self.stopped_by.get_or_insert(why);
+            }
+        }
+        let st = &mut self.st;
         st.loss_sums.iter_mut().for_each(|s| *s = 0.0);
         st.loss_counts.iter_mut().for_each(|c| *c = 0);
         if let Some(bar) = &self.progress {
@@ -790,16 +845,22 @@ impl<'r> OnlineRun<'r> {
             })?;
         }
         self.st.eval_message = format!(", eval {:.1} ± {:.1}", result.mean, result.std);
-        if self
-            .st
-            .best_eval
-            .as_ref()
-            .is_none_or(|b: &EvalResult| result.mean >= b.mean)
-        {
+        let previous_best = self.st.best_eval.as_ref().map(|b| b.mean);
+        if previous_best.is_none_or(|best| result.mean >= best) {
             if let Some(dir) = self.run_dir {
                 agent.save(&dir.join(BEST_CHECKPOINT))?;
             }
             self.st.best_eval = Some(result.clone());
+        }
+        let view = EvaluationView {
+            step,
+            result: &result,
+            previous_best,
+        };
+        for callback in &mut self.callbacks {
+            if let Control::Stop(why) = callback.on_evaluation(&view) {
+                self.stopped_by.get_or_insert(why);
+            }
         }
         self.st.last_eval = Some(result);
         Ok(())
@@ -827,7 +888,14 @@ impl<'r> OnlineRun<'r> {
         self.st.elapsed_s = before;
         self.st.observation = Vec::new();
         match written {
-            Ok(_) => Ok(()),
+            Ok(_) => {
+                for callback in &mut self.callbacks {
+                    if let Control::Stop(why) = callback.on_checkpoint(step, dir) {
+                        self.stopped_by.get_or_insert(why);
+                    }
+                }
+                Ok(())
+            }
             Err(e @ Error::ResumeUnsupported { .. }) => {
                 // Train on without checkpoints rather than lose the run.
                 eprintln!("warning: {e}; the run goes on without them");
@@ -850,15 +918,16 @@ impl<'r> OnlineRun<'r> {
         }
         let st = self.st;
         Ok(TrainReport {
-            steps: self.config.total_steps,
+            steps: self.steps_done,
             episodes: st.episodes,
             wall_time_s: wall,
-            steps_per_s: self.config.total_steps as f64 / wall.max(1e-9),
+            steps_per_s: self.steps_done as f64 / wall.max(1e-9),
             final_eval: st.last_eval,
             best_eval: st.best_eval,
             last_returns_mean: (!st.recent.is_empty())
                 .then(|| st.recent.iter().sum::<f64>() / st.recent.len() as f64),
             skipped_updates: st.skipped_updates,
+            stopped_by: self.stopped_by,
         })
     }
 }

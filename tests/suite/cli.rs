@@ -830,3 +830,85 @@ fn a_second_run_in_a_locked_run_directory_is_refused() {
         String::from_utf8_lossy(&third.stderr)
     );
 }
+
+#[test]
+fn log_format_jsonl_prints_each_evaluation_as_it_happens_and_stop_at_return_ends_the_run() {
+    let d = tmp("jsonl");
+    let out = cinder(&[
+        "train",
+        "--algo",
+        "random",
+        "--env",
+        "CartPole-v1",
+        "--steps",
+        "3000",
+        "--eval-freq",
+        "1000",
+        "--log-format",
+        "jsonl",
+        "--stop-at-return",
+        "1e6",
+        "--out",
+        d.to_str().unwrap(),
+        "--no-progress",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let evals: Vec<&serde_json::Value> = lines
+        .iter()
+        .filter(|l| l["event"] == "evaluation")
+        .collect();
+    let metrics = std::fs::read_to_string(d.join("metrics.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = metrics
+        .lines()
+        .filter(|l| l.starts_with("eval,"))
+        .map(|l| l.split(',').collect())
+        .collect();
+    assert_eq!(evals.len(), 3);
+    for (e, row) in evals.iter().zip(&rows) {
+        assert_eq!(e["step"].to_string(), row[1]);
+        assert_eq!(e["mean"].as_f64().unwrap(), row[3].parse::<f64>().unwrap());
+    }
+    // The summary comes last; 10⁶ is never reached, so the run used its whole budget.
+    assert_eq!(lines.last().unwrap()["steps"], 3000);
+    assert!(lines.last().unwrap()["stopped_by"].is_null());
+    // A threshold every evaluation meets ends the run at the first one, as a finished run.
+    let out = cinder(&[
+        "train",
+        "--algo",
+        "random",
+        "--env",
+        "CartPole-v1",
+        "--steps",
+        "3000",
+        "--eval-freq",
+        "1000",
+        "--stop-at-return",
+        "-5",
+        "--out",
+        d.to_str().unwrap(),
+        "--overwrite",
+        "--no-progress",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary = json_line(&out);
+    assert_eq!(summary["steps"], 1000);
+    assert!(
+        summary["stopped_by"]
+            .as_str()
+            .unwrap()
+            .contains("stop_at_return")
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -11,6 +11,7 @@ mod actor_critic_core;
 mod bad_input;
 mod bc;
 mod buffers;
+mod callbacks;
 mod checkpoint;
 mod cli;
 mod config_defaults;
