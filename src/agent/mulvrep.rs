@@ -64,7 +64,7 @@ use super::{ActInfo, AgentInfo, Experience, Loss};
 use crate::agent::noise::NoiseConfig;
 use crate::buffer::{Devices, SequenceBatch, SequenceBuffer};
 use crate::config::hyperparameters;
-use crate::config::{ConfigError, Preset, buffer_size, in_range, positive};
+use crate::config::{ConfigError, MAX_PARAMETERS, Preset, buffer_size, in_range, positive};
 use crate::env::wrappers::{HistoryLayout, encoded_action_dim};
 use crate::env::{Action, Env, Space, standard_normals};
 use crate::error::{Error, Result, check_action, check_observation};
@@ -210,6 +210,20 @@ impl MuLvRepConfig {
             return Err(ConfigError::Invalid {
                 field: "n_heads".into(),
                 message: format!("must divide d_model = {}", self.d_model),
+            });
+        }
+        // Bounded as a whole, not only field by field: the window encoder's layers hold
+        // n_layers · (4 d_model² + 2 d_model d_ff) weights (attention, feed-forward), which
+        // sizes that pass one by one can take past memory or hours of initialisation.
+        let (d, ff) = (self.d_model as u128, self.d_ff as u128);
+        let encoder = self.n_layers as u128 * (4 * d * d + 2 * d * ff);
+        if encoder > MAX_PARAMETERS as u128 {
+            return Err(ConfigError::Invalid {
+                field: "n_layers/d_model/d_ff".into(),
+                message: format!(
+                    "the window encoder would hold {encoder} weights, more than the \
+                     {MAX_PARAMETERS} one network may have"
+                ),
             });
         }
         target_smoothing(self.target_policy_noise, self.target_noise_clip)?;

@@ -94,6 +94,7 @@ impl MetricsWriter {
             )));
         }
         file.set_len(bytes).map_err(io(path))?;
+        check_kept_rows(path)?;
         let mut out = BufWriter::new(file);
         use std::io::Seek;
         out.seek(std::io::SeekFrom::End(0)).map_err(io(path))?;
@@ -147,6 +148,48 @@ impl MetricsWriter {
         }
         Ok(())
     }
+}
+
+/// Reads back what a resume keeps of `metrics.csv`: a header of the fixed columns and then
+/// loss columns, and whole rows of as many fields, each with a known kind and a step no
+/// earlier than the row before. A file edited since the checkpoint (line ends converted, bytes
+/// replaced) would otherwise leave a merged or torn row for the resumed run to append to.
+fn check_kept_rows(path: &Path) -> Result<()> {
+    let bytes = std::fs::read(path).map_err(io(path))?;
+    let bad = |message: String| {
+        Error::Resume(format!(
+            "{} does not read back as the checkpoint left it: {message}; restore it, or train \
+             again",
+            path.display()
+        ))
+    };
+    let text = std::str::from_utf8(&bytes).map_err(|e| bad(format!("not UTF-8 ({e})")))?;
+    if !text.ends_with('\n') || text.contains('\r') {
+        return Err(bad("its rows do not end where the checkpoint's did".into()));
+    }
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    let fixed = header.len() >= COLUMNS.len() && header[..COLUMNS.len()] == COLUMNS;
+    if !fixed
+        || !header[COLUMNS.len()..]
+            .iter()
+            .all(|c| c.starts_with("loss_"))
+    {
+        return Err(bad("its header is not a metrics.csv header".into()));
+    }
+    let mut last_step = 0u64;
+    for (i, line) in lines.enumerate() {
+        let fields: Vec<&str> = line.split(',').collect();
+        let step = fields.get(1).and_then(|s| s.parse::<u64>().ok());
+        let known = matches!(fields[0], "train" | "eval" | "fit");
+        match step {
+            Some(step) if fields.len() == header.len() && known && step >= last_step => {
+                last_step = step;
+            }
+            _ => return Err(bad(format!("row {} is {line:?}", i + 1))),
+        }
+    }
+    Ok(())
 }
 
 /// A row's TensorBoard scalars (see [`MetricsWriter::with_tensorboard`]).

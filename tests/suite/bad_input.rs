@@ -317,6 +317,19 @@ fn config_sizes_are_bounded() {
             "critic_hidden",
             pendulum.as_ref(),
         ),
+        // Each within the width limit, the window encoder too large as a whole.
+        (
+            "mulvrep",
+            "d_model = 16384\nd_ff = 16384\nn_layers = 16384".into(),
+            "n_layers/d_model/d_ff",
+            pendulum.as_ref(),
+        ),
+        (
+            "mulvrep",
+            "n_layers = 16384".into(),
+            "n_layers/d_model/d_ff",
+            pendulum.as_ref(),
+        ),
     ] {
         match cinder::agent::build(algo, &table(&text), None, on, &device) {
             Err(cinder::Error::Config(ConfigError::Invalid { field: f, .. })) => {

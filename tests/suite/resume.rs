@@ -551,3 +551,50 @@ fn resume_refuses_another_algorithm_and_a_run_without_checkpoint() {
         .unwrap();
     assert!(err.to_string().contains("`dqn` run"), "{err}");
 }
+
+#[test]
+fn a_metrics_file_changed_since_the_checkpoint_is_refused_on_resume() {
+    let case = Case {
+        algo: "qlearning",
+        env: "FrozenLake-v1",
+        window: None,
+        agent: "",
+    };
+    type Edit = fn(&str) -> String;
+    let edits: [(&str, Edit); 3] = [
+        ("crlf", |t| t.replace('\n', "\r\n")),
+        // A row before the checkpoint, same length, one separator changed.
+        ("torn", |t| {
+            let mut lines: Vec<String> = t.lines().map(str::to_string).collect();
+            lines[1] = lines[1].replacen(',', ";", 1);
+            lines.join("\n") + "\n"
+        }),
+        ("header", |t| t.replacen("kind,step", "kind;step", 1)),
+    ];
+    for (label, edit) in edits {
+        let dir = tmp(&format!("metrics-{label}"));
+        let (mut agent, environment) = build(&case);
+        let mut crashing = Interrupting {
+            inner: environment,
+            steps: 0,
+            when: Interruption::Crash(450),
+        };
+        let crashed = Trainer::new(train_config(600, true))
+            .run_dir(&dir)
+            .run(agent.as_mut(), &mut crashing);
+        assert!(matches!(crashed, Err(Error::Env(_))));
+        let metrics = dir.join("metrics.csv");
+        let text = std::fs::read_to_string(&metrics).unwrap();
+        std::fs::write(&metrics, edit(&text)).unwrap();
+        let (mut agent, mut environment) = build(&case);
+        let err = Trainer::new(train_config(600, true))
+            .run_dir(&dir)
+            .resume(agent.as_mut(), environment.as_mut())
+            .err()
+            .unwrap_or_else(|| panic!("{label}: the resume went on"));
+        assert!(
+            matches!(err, Error::Resume(_)) && err.to_string().contains("read back"),
+            "{label}: {err}"
+        );
+    }
+}
