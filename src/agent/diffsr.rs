@@ -33,14 +33,13 @@ use serde::{Deserialize, Serialize};
 
 pub use super::actor_critic::FourierCritics;
 use super::actor_critic::features::{
-    FeatureTd3, Features, HeadSizes, Td3Settings, UcbConfig, td3_settings_of,
+    FeatureTd3, Features, HeadSizes, Td3Settings, UcbConfig, feature_td3_hyperparameters,
+    td3_settings_of,
 };
 use super::actor_critic::{Actor, continuous_spaces};
 use super::off_policy::{Cadence, OffPolicy, OffPolicyLearner};
 use super::{ActInfo, AgentInfo, Experience, Loss};
-use crate::agent::noise::NoiseConfig;
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
-use crate::config::hyperparameters;
 use crate::config::{ConfigError, Preset, buffer_size};
 use crate::env::{Action, Env, standard_normals};
 use crate::error::Result;
@@ -48,7 +47,7 @@ use crate::nn::{Activation, FusedAdam, frozen_autodiff, to_vec};
 use crate::repr::score::{NoiseSchedule, ScoreBatch, ScoreModel, ScoreModelConfig, level_features};
 use crate::state::TrainingState;
 
-hyperparameters! {
+feature_td3_hyperparameters! {
     /// Diff-SR hyperparameters. The defaults are the values settled on for Pendulum-v1 (see
     /// docs/diffsr.md).
     #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -80,28 +79,6 @@ hyperparameters! {
         critic_fourier: usize = 128 => [positive, width],
         /// Hidden widths of each critic's head `w` after the Fourier features (`[]`: linear).
         critic_hidden: Vec<usize> = vec![128] => [widths],
-        /// Adam step size of actor and critics.
-        learning_rate: f64 = 1e-3,
-        /// Hidden widths of the actor.
-        actor_arch: Vec<usize> = vec![256, 256] => [widths],
-        /// Replay capacity.
-        buffer_size: usize = 1_000_000 => [positive],
-        /// Uniform-random steps before learning.
-        learning_starts: u64 = 5_000,
-        /// Minibatch size.
-        batch_size: usize = 256 => [positive],
-        /// Discount γ.
-        gamma: f64 = 0.98,
-        /// Polyak τ of actor and critic targets.
-        tau: f64 = 0.005,
-        /// Actor and target updates every this many critic updates.
-        policy_delay: u64 = 2,
-        /// Target-policy smoothing noise σ.
-        target_policy_noise: f64 = 0.2,
-        /// Its clip.
-        target_noise_clip: f64 = 0.5,
-        /// Exploration noise.
-        action_noise: NoiseConfig = NoiseConfig::Gaussian { sigma: 0.1 },
         /// The UCB exploration bonus in the TD target (`ucb = { alpha = … }`; off by default, and
         /// then not written, so configs and checkpoints without it read as before).
         #[serde(skip_serializing_if = "UcbConfig::is_default")]

@@ -36,10 +36,9 @@ use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use super::actor_critic::features::{
-    FeatureTd3, Features, Td3Settings, UcbConfig, td3_settings_of,
+    FeatureTd3, Features, Td3Settings, UcbConfig, feature_td3_hyperparameters, td3_settings_of,
 };
 use super::actor_critic::{Actor, FeatureCritics, LinearCritics, continuous_spaces};
-use crate::agent::noise::NoiseConfig;
 use crate::agent::off_policy::{Cadence, OffPolicy, OffPolicyLearner};
 use crate::agent::{ActInfo, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
@@ -64,7 +63,7 @@ hyperparameters! {
     }
 }
 
-hyperparameters! {
+feature_td3_hyperparameters! {
     /// SPEDE's hyperparameters; the defaults are the Pendulum-v1 preset's.
     #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
     #[serde(default, deny_unknown_fields)]
@@ -87,28 +86,6 @@ hyperparameters! {
         feature_tau: f64 = 0.005 => [fraction],
         /// Thompson sampling.
         thompson: ThompsonConfig = ThompsonConfig::default(),
-        /// Adam step size of actor and critics.
-        learning_rate: f64 = 1e-3,
-        /// Hidden widths of the actor.
-        actor_arch: Vec<usize> = vec![256, 256] => [widths],
-        /// Replay capacity.
-        buffer_size: usize = 1_000_000 => [positive],
-        /// Uniform-random steps before learning.
-        learning_starts: u64 = 5_000,
-        /// Minibatch size.
-        batch_size: usize = 256 => [positive],
-        /// Discount γ.
-        gamma: f64 = 0.98,
-        /// Polyak τ of actor and critic targets.
-        tau: f64 = 0.005,
-        /// Actor and target updates every this many critic updates.
-        policy_delay: u64 = 2,
-        /// Target-policy smoothing noise σ.
-        target_policy_noise: f64 = 0.2,
-        /// Its clip.
-        target_noise_clip: f64 = 0.5,
-        /// Exploration noise.
-        action_noise: NoiseConfig = NoiseConfig::Gaussian { sigma: 0.1 },
         /// `Λ`'s ridge λ and refresh schedule, and the optional UCB bonus in the TD target.
         ucb: UcbConfig = UcbConfig::default(),
     }

@@ -29,13 +29,14 @@ use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
-use super::features::{FeatureTd3, Features, HeadSizes, Td3Settings, UcbConfig, td3_settings_of};
+use super::features::{
+    FeatureTd3, Features, HeadSizes, Td3Settings, UcbConfig, feature_td3_hyperparameters,
+    td3_settings_of,
+};
 use super::{Actor, FourierCritics, continuous_spaces};
-use crate::agent::noise::NoiseConfig;
 use crate::agent::off_policy::{Cadence, OffPolicy, OffPolicyLearner};
 use crate::agent::{ActInfo, AgentInfo, Experience, Loss};
 use crate::buffer::{Devices, ReplayBatch, ReplayBuffer};
-use crate::config::hyperparameters;
 use crate::config::{ConfigError, Preset, buffer_size};
 use crate::env::{Action, Env};
 use crate::error::Result;
@@ -54,7 +55,7 @@ pub trait BilinearObjective: Send + Sync + 'static {
     fn loss(phi: Tensor<2>, mu: Tensor<2>) -> Tensor<1>;
 }
 
-hyperparameters! {
+feature_td3_hyperparameters! {
     /// Hyperparameters of CTRL-SR and SPEDER. The defaults are the Pendulum-v1 presets' values.
     #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
     #[serde(default, deny_unknown_fields)]
@@ -79,28 +80,6 @@ hyperparameters! {
         critic_fourier: usize = 128 => [width],
         /// Hidden widths of each critic's head `w` after the Fourier features (`[]`: linear).
         critic_hidden: Vec<usize> = vec![128] => [widths],
-        /// Adam step size of actor and critics.
-        learning_rate: f64 = 1e-3,
-        /// Hidden widths of the actor.
-        actor_arch: Vec<usize> = vec![256, 256] => [widths],
-        /// Replay capacity.
-        buffer_size: usize = 1_000_000 => [positive],
-        /// Uniform-random steps before learning.
-        learning_starts: u64 = 5_000,
-        /// Minibatch size (also the number of in-batch samples of the objectives; at least 2).
-        batch_size: usize = 256,
-        /// Discount γ.
-        gamma: f64 = 0.98,
-        /// Polyak τ of actor and critic targets.
-        tau: f64 = 0.005,
-        /// Actor and target updates every this many critic updates.
-        policy_delay: u64 = 2,
-        /// Target-policy smoothing noise σ.
-        target_policy_noise: f64 = 0.2,
-        /// Its clip.
-        target_noise_clip: f64 = 0.5,
-        /// Exploration noise.
-        action_noise: NoiseConfig = NoiseConfig::Gaussian { sigma: 0.1 },
         /// The UCB exploration bonus in the TD target (`ucb = { alpha = … }`; off by default, and
         /// then not written, so configs and checkpoints without it read as before).
         #[serde(skip_serializing_if = "UcbConfig::is_default")]

@@ -72,6 +72,47 @@ pub struct Td3Settings {
     pub target_noise_clip: f64,
 }
 
+/// A [`hyperparameters!`](crate::config) struct of a feature-TD3 agent (Diff-SR, CTRL-SR and
+/// SPEDER, SPEDE): its own fields as written, then the TD3 fields the three share, declared
+/// here once with their defaults (TD3's on Pendulum-v1, docs/diffsr.md): the actor, the replay,
+/// the discount and targets, the delay and smoothing, the exploration noise. Their ranges are
+/// checked by [`Td3Settings::validate`] and the config's own `validate`.
+macro_rules! feature_td3_hyperparameters {
+    ($(#[$meta:meta])* pub struct $name:ident { $($own:tt)* }) => {
+        $crate::config::hyperparameters! {
+            $(#[$meta])*
+            pub struct $name {
+                $($own)*
+                /// Adam step size of actor and critics.
+                learning_rate: f64 = 1e-3,
+                /// Hidden widths of the actor.
+                actor_arch: Vec<usize> = vec![256, 256] => [widths],
+                /// Replay capacity.
+                buffer_size: usize = 1_000_000 => [positive],
+                /// Uniform-random steps before learning.
+                learning_starts: u64 = 5_000,
+                /// Minibatch size (for CTRL-SR and SPEDER also the number of in-batch samples of
+                /// their objectives: at least 2).
+                batch_size: usize = 256 => [positive],
+                /// Discount γ.
+                gamma: f64 = 0.98,
+                /// Polyak τ of actor and critic targets.
+                tau: f64 = 0.005,
+                /// Actor and target updates every this many critic updates.
+                policy_delay: u64 = 2,
+                /// Target-policy smoothing noise σ.
+                target_policy_noise: f64 = 0.2,
+                /// Its clip.
+                target_noise_clip: f64 = 0.5,
+                /// Exploration noise.
+                action_noise: $crate::agent::noise::NoiseConfig =
+                    $crate::agent::noise::NoiseConfig::Gaussian { sigma: 0.1 },
+            }
+        }
+    };
+}
+pub(crate) use feature_td3_hyperparameters;
+
 /// [`Td3Settings`] read from a config that names these fields the same way (the feature
 /// agents' configs and [`ActorCriticConfig`](super::ActorCriticConfig)), so that no config
 /// repeats the mapping.
