@@ -57,8 +57,12 @@ pub enum Error {
         /// The env step.
         step: u64,
     },
-    /// A learned parameter became NaN or infinite: training stopped.
-    #[error("parameter `{name}` holds NaN or infinite values at step {step}: training stopped")]
+    /// A learned parameter became NaN, infinite or diverged (of magnitude at least
+    /// [`DIVERGED_MAGNITUDE`](crate::nn::DIVERGED_MAGNITUDE)): training stopped.
+    #[error(
+        "parameter `{name}` holds NaN, infinite or diverged (|x| ≥ 1.8e19) values at step \
+         {step}: training stopped"
+    )]
     NonFiniteParameter {
         /// Which parameter (its module path).
         name: String,

@@ -16,7 +16,7 @@ mod window_gru;
 
 pub use adam::{FusedAdam, FusedAdamState};
 pub use clip::clip_grad_norm;
-pub use finite::first_non_finite;
+pub use finite::{DIVERGED_MAGNITUDE, first_non_finite};
 pub use lazy_init::build_seeded;
 pub use loss::{TdLoss, td_loss};
 pub use mlp::{Activation, InitRng, Mlp, MlpConfig, linear};

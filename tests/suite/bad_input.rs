@@ -1076,3 +1076,29 @@ fn a_non_finite_reward_stops_training() {
         Ok(_) => panic!("a NaN reward was trained on"),
     }
 }
+
+/// A learning rate of 10³⁰ puts REINFORCE's weights near 10³⁰ after one update: every loss
+/// stays finite, so only the parameters tell. The run stops as a non-finite one would (it
+/// exited 0 with such weights before).
+#[test]
+fn a_run_whose_weights_diverge_while_finite_is_stopped() {
+    let mut env = cinder::env::make("CartPole-v1").unwrap();
+    let table: toml::Table = toml::from_str("learning_rate = 1e30").unwrap();
+    let device = Backend::Flex.device();
+    let mut agent = cinder::agent::build("reinforce", &table, None, env.as_ref(), &device).unwrap();
+    let config = cinder::train::TrainConfig::steps(2000);
+    match cinder::train::Trainer::new(config).run(agent.as_mut(), env.as_mut()) {
+        Err(cinder::Error::NonFiniteParameter { name, .. }) => assert!(!name.is_empty()),
+        Err(e) => panic!("another error: {e}"),
+        Ok(report) => panic!("trained on to {} steps", report.steps),
+    }
+    // Learning rates a user would pick train as before.
+    let table: toml::Table = toml::from_str("learning_rate = 1e-2").unwrap();
+    let mut agent = cinder::agent::build("reinforce", &table, None, env.as_ref(), &device).unwrap();
+    let config = cinder::train::TrainConfig::steps(2000);
+    assert!(
+        cinder::train::Trainer::new(config)
+            .run(agent.as_mut(), env.as_mut())
+            .is_ok()
+    );
+}
