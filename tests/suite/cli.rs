@@ -912,3 +912,36 @@ fn log_format_jsonl_prints_each_evaluation_as_it_happens_and_stop_at_return_ends
     );
     let _ = std::fs::remove_dir_all(&d);
 }
+
+#[test]
+fn the_filesystem_root_is_refused_as_a_run_directory() {
+    for args in [
+        vec![
+            "train",
+            "--algo",
+            "random",
+            "--steps",
+            "10",
+            "--out",
+            "/",
+            "--no-progress",
+        ],
+        vec![
+            "train",
+            "--algo",
+            "random",
+            "--steps",
+            "10",
+            "--out",
+            "/.",
+            "--overwrite",
+        ],
+    ] {
+        let out = cinder(&args);
+        assert_eq!(out.status.code(), Some(1), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("filesystem root"), "{err}");
+    }
+    assert!(!std::path::Path::new("/metrics.csv").exists());
+    assert!(!std::path::Path::new("/.lock").exists());
+}
