@@ -152,8 +152,11 @@ impl Bc {
                 return Err(Error::Demonstrations {
                     path: config.demos.clone(),
                     message: format!(
-                        "demo_episodes = {k}, but the file holds {} episodes",
-                        demos.episodes()
+                        "demo_episodes = {k}, but the file holds {n} episodes: set \
+                         `demo_episodes` in the preset's [agent] table to at most {n}, leave it \
+                         out to clone them all, or record more (`cinder record CKPT --episodes \
+                         {k} --out FILE`)",
+                        n = demos.episodes()
                     ),
                 });
             }

@@ -341,3 +341,25 @@ fn the_shipped_pendulum_clone_swings_up_like_its_expert() {
     // The card's −170.9; the bar is −200 (random play scores about −1250).
     assert!(eval.mean >= -200.0, "{}", eval.mean);
 }
+
+#[test]
+fn asking_for_more_episodes_than_the_file_holds_says_how_to_fix_it() {
+    let demos = expert_demos(2);
+    let path = tmp("two-episodes.safetensors");
+    demos.write(&path).unwrap();
+    let env = make("CartPole-v1").unwrap();
+    let config = BcConfig {
+        demos: path,
+        demo_episodes: Some(5),
+        ..BcConfig::default()
+    };
+    let err = Bc::new(config, env.as_ref(), &Backend::Flex.device())
+        .err()
+        .expect("5 of 2 episodes is refused")
+        .to_string();
+    assert!(err.contains("holds 2 episodes"), "{err}");
+    assert!(
+        err.contains("at most 2") && err.contains("cinder record"),
+        "{err}"
+    );
+}
