@@ -167,7 +167,6 @@ pub fn run(args: TrainArgs) -> Result<ExitCode, Error> {
     )?;
     // Before anything is written: a bad `[train]` value leaves no run directory.
     settings.train.validate()?;
-    refuse_root(&out)?;
     // Taken before the directory is checked or cleared, and held for the whole run.
     let lock = RunLock::acquire(&out)?;
     if resume.is_none() {
@@ -214,23 +213,6 @@ fn default_run_dir(settings: &RunSettings) -> PathBuf {
 
 /// Makes `out` ready for a new run: an earlier run's files there are an error, or removed
 /// with `overwrite`.
-/// A run directory holds a run's files beside its lock: the filesystem root (`--out /`) would
-/// have them written, and with `--overwrite` removed, at the top of the system.
-fn refuse_root(out: &Path) -> Result<(), Error> {
-    let resolved = std::fs::canonicalize(out).unwrap_or_else(|_| out.to_path_buf());
-    if resolved.parent().is_none() {
-        return Err(ConfigError::Invalid {
-            field: "out".into(),
-            message: format!(
-                "{} is the filesystem root; give the run a directory of its own",
-                out.display()
-            ),
-        }
-        .into());
-    }
-    Ok(())
-}
-
 fn claim_run_dir(out: &Path, overwrite: bool) -> Result<(), Error> {
     let existing = run_files(out);
     if existing.is_empty() {

@@ -63,6 +63,26 @@ pub fn pooled(tasks: &[Vec<f64>]) -> Vec<f64> {
     tasks.iter().flatten().copied().collect()
 }
 
+/// One stratified resample: each task's runs drawn with replacement, as many as it has, task
+/// by task in order.
+fn resample(tasks: &[Vec<f64>], rng: &mut Xoshiro256PlusPlus) -> Vec<Vec<f64>> {
+    tasks
+        .iter()
+        .map(|runs| {
+            (0..runs.len())
+                .map(|_| runs[rng.random_range(0..runs.len())])
+                .collect()
+        })
+        .collect()
+}
+
+/// The `(α/2, 1 − α/2)` percentiles of bootstrap values, `α = 1 − confidence`.
+fn percentile_interval(mut values: Vec<f64>, confidence: f64) -> (f64, f64) {
+    values.sort_by(f64::total_cmp);
+    let tail = (1.0 - confidence) / 2.0;
+    (quantile(&values, tail), quantile(&values, 1.0 - tail))
+}
+
 /// The percentile confidence interval (`confidence`, e.g. 0.95) of `statistic` over the pooled
 /// scores, from `reps` stratified bootstrap resamples drawn from a stream seeded with `seed`.
 pub fn stratified_bootstrap_ci(
@@ -73,19 +93,10 @@ pub fn stratified_bootstrap_ci(
     seed: u64,
 ) -> (f64, f64) {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
-    let mut draw = Vec::with_capacity(tasks.iter().map(Vec::len).sum());
-    let mut values: Vec<f64> = (0..reps)
-        .map(|_| {
-            draw.clear();
-            for runs in tasks {
-                draw.extend((0..runs.len()).map(|_| runs[rng.random_range(0..runs.len())]));
-            }
-            statistic(&draw)
-        })
+    let values = (0..reps)
+        .map(|_| statistic(&pooled(&resample(tasks, &mut rng))))
         .collect();
-    values.sort_by(f64::total_cmp);
-    let tail = (1.0 - confidence) / 2.0;
-    (quantile(&values, tail), quantile(&values, 1.0 - tail))
+    percentile_interval(values, confidence)
 }
 
 /// `P(X > Y)`: the probability that a run of `x` scores above a run of `y` on a task drawn
@@ -122,25 +133,13 @@ pub fn improvement_ci(
     seed: u64,
 ) -> (f64, f64) {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
-    let resample = |tasks: &[Vec<f64>], rng: &mut Xoshiro256PlusPlus| -> Vec<Vec<f64>> {
-        tasks
-            .iter()
-            .map(|runs| {
-                (0..runs.len())
-                    .map(|_| runs[rng.random_range(0..runs.len())])
-                    .collect()
-            })
-            .collect()
-    };
-    let mut values: Vec<f64> = (0..reps)
+    let values = (0..reps)
         .map(|_| {
             let (xs, ys) = (resample(x, &mut rng), resample(y, &mut rng));
             probability_of_improvement(&xs, &ys)
         })
         .collect();
-    values.sort_by(f64::total_cmp);
-    let tail = (1.0 - confidence) / 2.0;
-    (quantile(&values, tail), quantile(&values, 1.0 - tail))
+    percentile_interval(values, confidence)
 }
 
 #[cfg(test)]

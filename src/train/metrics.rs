@@ -2,6 +2,7 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
+use super::resume::io_error as io;
 use super::tensorboard::TensorBoardWriter;
 use crate::error::{Error, Result};
 
@@ -48,13 +49,6 @@ pub struct MetricsWriter {
     bytes: u64,
     /// Event files the same rows go to as TensorBoard scalars, with the loss names.
     tensorboard: Option<(TensorBoardWriter, Vec<String>)>,
-}
-
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
-    move |source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    }
 }
 
 impl MetricsWriter {

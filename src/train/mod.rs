@@ -734,6 +734,15 @@ impl<'r> OnlineRun<'r> {
         })
     }
 
+    /// Shows an event to every callback; the first to ask for a stop gives the reason.
+    fn notify(&mut self, mut event: impl FnMut(&mut dyn Callback) -> Control) {
+        for callback in &mut self.callbacks {
+            if let Control::Stop(why) = event(callback.as_mut()) {
+                self.stopped_by.get_or_insert(why);
+            }
+        }
+    }
+
     /// Seconds of the whole run, earlier sessions of a resumed one included.
     fn elapsed(&self) -> f64 {
         self.st.elapsed_s + self.start.elapsed().as_secs_f64()
@@ -798,11 +807,7 @@ impl<'r> OnlineRun<'r> {
         if let Some(m) = self.metrics.as_mut() {
             m.write(&row)?;
         }
-        for callback in &mut self.callbacks {
-            if let Control::Stop(why) = callback.on_episode_end(&row) {
-                self.stopped_by.get_or_insert(why);
-            }
-        }
+        self.notify(|c| c.on_episode_end(&row));
         let st = &mut self.st;
         st.loss_sums.iter_mut().for_each(|s| *s = 0.0);
         st.loss_counts.iter_mut().for_each(|c| *c = 0);
@@ -857,11 +862,7 @@ impl<'r> OnlineRun<'r> {
             result: &result,
             previous_best,
         };
-        for callback in &mut self.callbacks {
-            if let Control::Stop(why) = callback.on_evaluation(&view) {
-                self.stopped_by.get_or_insert(why);
-            }
-        }
+        self.notify(|c| c.on_evaluation(&view));
         self.st.last_eval = Some(result);
         Ok(())
     }
@@ -889,11 +890,7 @@ impl<'r> OnlineRun<'r> {
         self.st.observation = Vec::new();
         match written {
             Ok(_) => {
-                for callback in &mut self.callbacks {
-                    if let Control::Stop(why) = callback.on_checkpoint(step, dir) {
-                        self.stopped_by.get_or_insert(why);
-                    }
-                }
+                self.notify(|c| c.on_checkpoint(step, dir));
                 Ok(())
             }
             Err(e @ Error::ResumeUnsupported { .. }) => {

@@ -43,7 +43,21 @@ pub struct RunLock {
 impl RunLock {
     /// Takes the lock of `run_dir` (creating the directory), or fails at once if another
     /// process holds it.
+    ///
+    /// The filesystem root is refused: a run's files and this lock would be written (and with
+    /// `--overwrite` removed) at the top of the system.
     pub fn acquire(run_dir: &Path) -> Result<Self> {
+        let resolved = std::fs::canonicalize(run_dir).unwrap_or_else(|_| run_dir.to_path_buf());
+        if resolved.parent().is_none() {
+            return Err(crate::config::ConfigError::Invalid {
+                field: "out".into(),
+                message: format!(
+                    "{} is the filesystem root; give the run a directory of its own",
+                    run_dir.display()
+                ),
+            }
+            .into());
+        }
         std::fs::create_dir_all(run_dir).map_err(io_error(run_dir))?;
         let path = run_dir.join(LOCK_FILE);
         let file = std::fs::OpenOptions::new()
@@ -96,7 +110,8 @@ pub struct LatestCheckpoint {
     pub finished: bool,
 }
 
-fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
+/// The `Error::Io` of an I/O failure on `path` (for `map_err`).
+pub(super) fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
     move |source| Error::Io {
         path: path.to_path_buf(),
         source,

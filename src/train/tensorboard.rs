@@ -19,7 +19,8 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
-use crate::error::{Error, Result};
+use super::resume::io_error;
+use crate::error::Result;
 
 /// Appends scalar summaries to one event file.
 pub struct TensorBoardWriter {
@@ -37,17 +38,13 @@ impl TensorBoardWriter {
     /// Creates a new event file in `dir` (made if missing). Each run, or each resumed part of
     /// one, writes its own file; TensorBoard reads all the files of a directory as one run.
     pub fn create(dir: &Path) -> Result<Self> {
-        let io = |path: &Path| {
-            let path = path.to_path_buf();
-            move |source| Error::Io { path, source }
-        };
-        std::fs::create_dir_all(dir).map_err(io(dir))?;
+        std::fs::create_dir_all(dir).map_err(io_error(dir))?;
         let seconds = wall_time() as u64;
         let path = dir.join(format!(
             "events.out.tfevents.{seconds}.cinder.{}",
             std::process::id()
         ));
-        let file = File::create_new(&path).map_err(io(&path))?;
+        let file = File::create_new(&path).map_err(io_error(&path))?;
         let mut writer = Self {
             out: BufWriter::new(file),
             path,
@@ -81,10 +78,7 @@ impl TensorBoardWriter {
 
     /// Flushes to the file, so that TensorBoard sees what is written.
     pub fn flush(&mut self) -> Result<()> {
-        self.out.flush().map_err(|source| Error::Io {
-            path: self.path.clone(),
-            source,
-        })
+        self.out.flush().map_err(io_error(&self.path))
     }
 
     fn record(&mut self, data: &[u8]) -> Result<()> {
@@ -94,10 +88,7 @@ impl TensorBoardWriter {
         bytes.extend_from_slice(&masked_crc32c(&length).to_le_bytes());
         bytes.extend_from_slice(data);
         bytes.extend_from_slice(&masked_crc32c(data).to_le_bytes());
-        self.out.write_all(&bytes).map_err(|source| Error::Io {
-            path: self.path.clone(),
-            source,
-        })
+        self.out.write_all(&bytes).map_err(io_error(&self.path))
     }
 }
 
