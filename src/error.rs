@@ -119,6 +119,16 @@ pub enum Error {
     /// A run could not be checkpointed or resumed.
     #[error("cannot resume: {0}")]
     Resume(String),
+    /// A batch of the wrong size for the agent (one step per env copy, say).
+    #[error("{what}: {got} given, {expected} expected")]
+    BatchShape {
+        /// What is counted.
+        what: &'static str,
+        /// Count needed.
+        expected: usize,
+        /// Count given.
+        got: usize,
+    },
     /// Training was stopped by a signal after writing a checkpoint.
     #[error("interrupted at step {step}{}", match .run_dir {
         Some(dir) => format!("; resume with `cinder train --resume {}`", dir.display()),

@@ -1,6 +1,7 @@
 //! Agents: one file per algorithm, all behind the object-safe [`Agent`] trait so the CLI (and
 //! any program) can drive an agent chosen by id at run time.
 
+pub mod a2c;
 pub mod actor_critic;
 pub mod bc;
 pub mod ctrlsr;
@@ -14,7 +15,9 @@ pub mod mulvrep;
 pub mod mulvrep_discrete;
 pub mod noise;
 pub mod off_policy;
+pub mod on_policy;
 pub mod powr;
+pub mod ppo;
 mod random;
 mod registry;
 pub mod reinforce;
@@ -27,6 +30,7 @@ pub mod td3;
 
 use std::path::Path;
 
+pub use a2c::{A2c, A2cConfig, A2cLearner};
 pub use actor_critic::{ActorCritic, ActorCriticConfig};
 pub use bc::{Bc, BcConfig};
 pub use ctrlsr::{CtrlSr, CtrlSrConfig};
@@ -37,7 +41,9 @@ pub use lqr::{Lqr, LqrConfig};
 pub use mulvrep::{ActorInput, DiscreteHead, MuLvRep, MuLvRepConfig, MuLvRepLearner};
 pub use mulvrep_discrete::{MuLvRepDiscrete, MuLvRepDiscreteLearner};
 pub use off_policy::{Cadence, OffPolicy, OffPolicyLearner, ReplayStore};
+pub use on_policy::{OnPolicy, OnPolicyLearner};
 pub use powr::{Powr, PowrConfig};
+pub use ppo::{Ppo, PpoConfig, PpoLearner};
 pub use random::{RandomAgent, RandomConfig};
 pub use registry::{ALGORITHMS, build, load, required_window};
 pub use reinforce::{Reinforce, ReinforceConfig};
@@ -255,6 +261,33 @@ pub trait Agent: Send {
 
     /// Records one transition and updates if due; returns the losses of any update run.
     fn observe(&mut self, experience: &Experience<'_>) -> Result<Vec<Loss>>;
+
+    /// How many copies of the env the training loop steps side by side for this agent (a
+    /// [`VecEnv`](crate::env::VecEnv); PPO's and A2C's `n_envs`). One for most agents.
+    fn num_envs(&self) -> usize {
+        1
+    }
+
+    /// Exploring actions for one observation of each env copy (`N × obs_dim`, row-major), in
+    /// copy order. By default [`explore`](Agent::explore) on each row; batched agents answer
+    /// the whole batch with one forward pass.
+    fn explore_batch(&mut self, observations: &[f32]) -> Result<Vec<Action>> {
+        let d = self.observation_space().flat_dim().max(1);
+        observations
+            .chunks_exact(d)
+            .map(|o| self.explore(o))
+            .collect()
+    }
+
+    /// Records one step of every env copy, in copy order, and updates if due. By default
+    /// [`observe`](Agent::observe) on each, with their losses in order.
+    fn observe_batch(&mut self, experiences: &[Experience<'_>]) -> Result<Vec<Loss>> {
+        let mut losses = Vec::new();
+        for e in experiences {
+            losses.extend(self.observe(e)?);
+        }
+        Ok(losses)
+    }
 
     /// Whether the agent learns without env steps: from recorded demonstrations (behaviour
     /// cloning) or from the env's own model (LQR). The training loop then calls

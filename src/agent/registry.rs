@@ -6,10 +6,11 @@ use burn::tensor::Device;
 use serde::de::DeserializeOwned;
 
 use super::{
-    ActorCritic, ActorCriticConfig, Agent, Bc, BcConfig, CtrlSr, CtrlSrConfig, Ddpg, DiffSr,
-    DiffSrConfig, Dqn, DqnConfig, Lqr, LqrConfig, MuLvRep, MuLvRepConfig, MuLvRepDiscrete, Powr,
-    PowrConfig, QLearning, QLearningConfig, RandomAgent, RandomConfig, Reinforce, ReinforceConfig,
-    Sac, SacConfig, Spede, SpedeConfig, Speder, Td3, ddpg, td3,
+    A2c, A2cConfig, ActorCritic, ActorCriticConfig, Agent, Bc, BcConfig, CtrlSr, CtrlSrConfig,
+    Ddpg, DiffSr, DiffSrConfig, Dqn, DqnConfig, Lqr, LqrConfig, MuLvRep, MuLvRepConfig,
+    MuLvRepDiscrete, Powr, PowrConfig, Ppo, PpoConfig, QLearning, QLearningConfig, RandomAgent,
+    RandomConfig, Reinforce, ReinforceConfig, Sac, SacConfig, Spede, SpedeConfig, Speder, Td3,
+    ddpg, td3,
 };
 use crate::checkpoint::Checkpoint;
 use crate::config::{ConfigError, Preset, merge_onto, parse_table};
@@ -92,6 +93,7 @@ macro_rules! seeded {
     )*};
 }
 seeded!(
+    A2cConfig,
     BcConfig,
     DqnConfig,
     ActorCriticConfig,
@@ -101,6 +103,7 @@ seeded!(
     SpedeConfig,
     MuLvRepConfig,
     PowrConfig,
+    PpoConfig,
     QLearningConfig,
     ReinforceConfig,
     SacConfig,
@@ -124,7 +127,13 @@ fn no_window(_: &toml::Table, _: &str) -> Result<Option<usize>> {
 }
 
 /// The registry: one row per algorithm id.
-const REGISTRY: [Algorithm; 15] = [
+const REGISTRY: [Algorithm; 17] = [
+    Algorithm {
+        id: A2c::ID,
+        build: |t, a, s, env, d| Ok(Box::new(A2c::new(config(t, a, s)?, env, d)?)),
+        load: |path, d| Ok(Box::new(A2c::load(path, d)?)),
+        window: no_window,
+    },
     Algorithm {
         id: Bc::ID,
         build: |t, a, s, env, d| Ok(Box::new(Bc::new(config(t, a, s)?, env, d)?)),
@@ -175,6 +184,12 @@ const REGISTRY: [Algorithm; 15] = [
         id: Powr::ID,
         build: |t, a, s, env, d| Ok(Box::new(Powr::new(config(t, a, s)?, env, d)?)),
         load: |path, d| Ok(Box::new(Powr::load(path, d)?)),
+        window: no_window,
+    },
+    Algorithm {
+        id: Ppo::ID,
+        build: |t, a, s, env, d| Ok(Box::new(Ppo::new(config(t, a, s)?, env, d)?)),
+        load: |path, d| Ok(Box::new(Ppo::load(path, d)?)),
         window: no_window,
     },
     Algorithm {

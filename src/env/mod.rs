@@ -31,6 +31,7 @@ pub mod memory;
 mod registry;
 mod space;
 pub mod toy;
+pub mod vector;
 pub mod wrappers;
 
 use std::collections::BTreeMap;
@@ -46,6 +47,7 @@ pub use registry::{
 pub type Kwargs = BTreeMap<String, serde_json::Value>;
 
 pub use space::{Action, MAX_SPACE_SIZE, Space, standard_normal, standard_normals};
+pub use vector::{VecEnv, VecStep};
 
 /// What one call to [`Env::step`] returns.
 #[derive(Clone, Debug, PartialEq)]
@@ -167,6 +169,29 @@ pub enum EnvError {
         env: String,
         /// The feature.
         feature: &'static str,
+    },
+    /// A vector env of no copies.
+    #[error("a vector env needs at least one copy of the env, 0 were asked for")]
+    NoCopies,
+    /// The copies of a vector env do not share their spaces.
+    #[error("copy {index} of the vector env has the {role} space {other}, copy 0 has {first}")]
+    CopiesDiffer {
+        /// The first copy that differs.
+        index: usize,
+        /// `"observation"` or `"action"`.
+        role: &'static str,
+        /// Copy 0's space.
+        first: String,
+        /// The other copy's space.
+        other: String,
+    },
+    /// A batch of actions of the wrong size for a vector env.
+    #[error("the vector env needs a batch of {expected} action values, {got} were given")]
+    BatchSize {
+        /// Size needed.
+        expected: usize,
+        /// Size given.
+        got: usize,
     },
     /// The operation is not supported by this environment.
     #[error("{env} does not support {what}")]

@@ -188,3 +188,119 @@ impl Mlp {
         self.layers[self.layers.len() - 1].weight.dims()[1]
     }
 }
+
+/// A linear layer with an orthogonal weight scaled by `gain` and a zero bias: PyTorch's
+/// `nn.init.orthogonal_(weight, gain)` and `bias.fill_(0)`, as PPO's implementations initialise
+/// (Huang et al. 2022, detail 2). The Gaussian matrix is drawn from `rng` in PyTorch's
+/// `[out, in]` order and made orthogonal by Gram–Schmidt on its longer side, with the signs
+/// fixed so `R` has a positive diagonal (what `orthogonal_` does with its QR).
+pub fn orthogonal_linear(
+    d_in: usize,
+    d_out: usize,
+    gain: f64,
+    rng: &mut impl Rng,
+    device: &Device,
+) -> Linear {
+    let w = orthogonal(d_out, d_in, rng);
+    // `w` is [out, in]; Burn stores [in, out].
+    let mut burn_w = vec![0.0f32; d_in * d_out];
+    for o in 0..d_out {
+        for i in 0..d_in {
+            burn_w[i * d_out + o] = (gain * w[o * d_in + i]) as f32;
+        }
+    }
+    let mut layer = LinearConfig::new(d_in, d_out).init(device);
+    layer.weight = Param::from_tensor(Tensor::from_data(
+        TensorData::new(burn_w, [d_in, d_out]),
+        device,
+    ));
+    layer.bias = Some(Param::from_tensor(Tensor::from_data(
+        TensorData::new(vec![0.0f32; d_out], [d_out]),
+        device,
+    )));
+    layer
+}
+
+/// A `rows × cols` (row-major) matrix with orthonormal rows (if `rows ≤ cols`) or columns.
+pub(crate) fn orthogonal(rows: usize, cols: usize, rng: &mut impl Rng) -> Vec<f64> {
+    let a: Vec<f64> = (0..rows * cols)
+        .map(|_| crate::env::standard_normal(rng))
+        .collect();
+    // Orthonormalise the `k` vectors of length `len` along the longer side.
+    let (k, len, tall) = if rows >= cols {
+        (cols, rows, true)
+    } else {
+        (rows, cols, false)
+    };
+    let at = |v: usize, j: usize| {
+        if tall {
+            a[j * cols + v]
+        } else {
+            a[v * cols + j]
+        }
+    };
+    let mut q: Vec<Vec<f64>> = Vec::with_capacity(k);
+    for v in 0..k {
+        let mut u: Vec<f64> = (0..len).map(|j| at(v, j)).collect();
+        // Modified Gram–Schmidt, twice for the orthogonality of nearly dependent draws.
+        for _ in 0..2 {
+            for prev in &q {
+                let dot: f64 = u.iter().zip(prev).map(|(x, y)| x * y).sum();
+                u.iter_mut().zip(prev).for_each(|(x, y)| *x -= dot * y);
+            }
+        }
+        let norm = u.iter().map(|x| x * x).sum::<f64>().sqrt().max(1e-300);
+        u.iter_mut().for_each(|x| *x /= norm);
+        q.push(u);
+    }
+    let mut out = vec![0.0; rows * cols];
+    for (v, u) in q.iter().enumerate() {
+        for (j, &x) in u.iter().enumerate() {
+            if tall {
+                out[j * cols + v] = x;
+            } else {
+                out[v * cols + j] = x;
+            }
+        }
+    }
+    out
+}
+
+impl MlpConfig {
+    /// The network with orthogonal weights and zero biases: `hidden_gain` for the hidden
+    /// layers (√2 for tanh or ReLU nets in PPO), `output_gain` for the last (0.01 for a
+    /// policy head, 1 for a value head).
+    pub fn init_orthogonal(
+        &self,
+        hidden_gain: f64,
+        output_gain: f64,
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Mlp {
+        let mut widths = vec![self.input];
+        widths.extend(&self.hidden);
+        widths.push(self.output);
+        let last = widths.len() - 2;
+        let layers = widths
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| {
+                let gain = if i == last { output_gain } else { hidden_gain };
+                orthogonal_linear(w[0], w[1], gain, rng, device)
+            })
+            .collect();
+        let norms = match self.layer_norm {
+            true => self
+                .hidden
+                .iter()
+                .map(|&w| LayerNormConfig::new(w).init(device))
+                .collect(),
+            false => Vec::new(),
+        };
+        Mlp {
+            layers,
+            norms,
+            activation: self.activation,
+        }
+    }
+}

@@ -19,7 +19,7 @@ pub use clip::clip_grad_norm;
 pub use finite::{DIVERGED_MAGNITUDE, first_non_finite};
 pub use lazy_init::build_seeded;
 pub use loss::{TdLoss, td_loss};
-pub use mlp::{Activation, InitRng, Mlp, MlpConfig, linear};
+pub use mlp::{Activation, InitRng, Mlp, MlpConfig, linear, orthogonal_linear};
 pub use policy::{CategoricalPolicy, GaussianPolicy, Policy, gaussian_entropy, gaussian_log_prob};
 pub use target::{frozen_autodiff, hard_update, polyak_update};
 pub use window_encoder::{WindowEncoder, WindowEncoderConfig};

@@ -28,7 +28,7 @@ pub use crate::agent::noise;
 pub use crate::agent::schedule::LinearSchedule;
 use crate::agent::{Agent, Experience};
 pub use crate::config::{OnNan, TrainConfig};
-use crate::env::{Action, Env, make_from_spec};
+use crate::env::{Env, VecEnv, make_from_spec};
 use crate::error::{Error, Result};
 use callback::{Callback, Control, EvaluationView};
 pub use metrics::{COLUMNS, MetricsRow, MetricsTable, MetricsWriter};
@@ -194,8 +194,11 @@ struct LoopState {
     total_steps: u64,
     seed: u64,
     episodes: u64,
-    episode_return: f64,
-    episode_len: u64,
+    /// Env copies stepped side by side (the agent's [`Agent::num_envs`]).
+    num_envs: usize,
+    /// The running return and length of each copy's episode.
+    episode_returns: Vec<f64>,
+    episode_lens: Vec<u64>,
     recent: VecDeque<f64>,
     loss_sums: Vec<f64>,
     loss_counts: Vec<u64>,
@@ -204,6 +207,7 @@ struct LoopState {
     eval_message: String,
     elapsed_s: f64,
     metrics_bytes: u64,
+    /// Every copy's current observation, `num_envs × obs_dim`.
     observation: Vec<f32>,
     action_dim: usize,
     skipped_updates: u64,
@@ -213,36 +217,59 @@ const LOOP_KEY: &str = "loop";
 const ALGORITHM_KEY: &str = "agent.algorithm";
 const ACTIONS_KEY: &str = "loop.actions";
 
-/// Restores `env` to where the saved run left it by replaying its logged actions from
-/// `reset(Some(seed))`; fails if the replay does not end at the saved observation.
-fn replay_env(env: &mut dyn Env, state: &LoopState, actions: &[f32]) -> Result<Vec<f32>> {
-    let d = state.action_dim.max(1);
-    if actions.len() as u64 != state.step * d as u64 {
+/// Restores the env copies to where the saved run left them by replaying its logged actions
+/// from `reset(Some(seed))`; fails if the replay does not end at the saved observations.
+fn replay_env(envs: &mut VecEnv<'_>, state: &LoopState, actions: &[f32]) -> Result<Vec<f32>> {
+    let n = envs.len();
+    if state.num_envs != n {
         return Err(Error::Resume(format!(
-            "the action log holds {} values, {} steps of {d} were expected",
+            "the run stepped {} env copies, this agent steps {n}",
+            state.num_envs
+        )));
+    }
+    let d = state.action_dim.max(1);
+    if actions.len() as u64 != state.step * d as u64 || !state.step.is_multiple_of(n as u64) {
+        return Err(Error::Resume(format!(
+            "the action log holds {} values, {} steps of {d} over {n} copies were expected",
             actions.len(),
             state.step
         )));
     }
-    let mut obs = env.reset(Some(state.seed));
-    for chunk in actions.chunks_exact(d) {
-        let action = Action::from_slice(env.action_space(), chunk)?;
-        let outcome = env.step(&action)?;
-        obs = if outcome.done() {
-            env.reset(None)
-        } else {
-            outcome.observation
-        };
+    let mut obs = envs.reset(Some(state.seed));
+    for batch in actions.chunks_exact(n * d) {
+        obs = envs.step_flat(batch)?.observations;
     }
     if !crate::buffer::bits_equal(&obs, &state.observation) {
         return Err(Error::Resume(format!(
             "replaying {} logged actions did not bring {} back to the saved observation: the \
              env is not deterministic given its seed and actions",
             state.step,
-            env.spec().id
+            envs.spec().id
         )));
     }
     Ok(obs)
+}
+
+/// Refuses a vector env whose number of copies is not the agent's.
+fn check_copies<A: Agent + ?Sized>(agent: &A, envs: &VecEnv<'_>) -> Result<()> {
+    if envs.len() != agent.num_envs() {
+        return Err(Error::Env(crate::env::EnvError::InvalidArgument {
+            env: envs.spec().id,
+            message: format!(
+                "the vector env has {} copies, `{}` collects from {}",
+                envs.len(),
+                agent.algorithm(),
+                agent.num_envs()
+            ),
+        }));
+    }
+    Ok(())
+}
+
+/// Whether a multiple of `every` lies in `(before, now]`: a step count that moves by the
+/// number of env copies at a time passes each multiple once (for one copy: `now` is one).
+fn crossed(before: u64, now: u64, every: u64) -> bool {
+    every > 0 && before / every != now / every
 }
 
 /// Writes a resumable checkpoint of `agent` and the loop into `run_dir`.
@@ -430,9 +457,23 @@ impl<'a> Trainer<'a> {
         self
     }
 
-    /// Trains `agent` on `env`.
+    /// Trains `agent` on `env` (and on `agent.num_envs() − 1` more copies made from its spec,
+    /// for agents that collect from several).
     pub fn run<A: Agent + ?Sized>(self, agent: &mut A, env: &mut dyn Env) -> Result<TrainReport> {
-        self.run_from(agent, env, None)
+        let mut envs = VecEnv::around(env, agent.num_envs())?;
+        self.run_from(agent, &mut envs, None)
+    }
+
+    /// Trains `agent` on the copies of `envs` (as many as the agent's
+    /// [`num_envs`](Agent::num_envs)): for a user's env the registry cannot make again, or to
+    /// step the copies on threads ([`VecEnv::with_threads`]).
+    pub fn run_vec<A: Agent + ?Sized>(
+        self,
+        agent: &mut A,
+        envs: &mut VecEnv<'_>,
+    ) -> Result<TrainReport> {
+        check_copies(agent, envs)?;
+        self.run_from(agent, envs, None)
     }
 
     /// Continues the run in the run directory from its latest checkpoint. `agent` and `env`
@@ -445,6 +486,17 @@ impl<'a> Trainer<'a> {
         agent: &mut A,
         env: &mut dyn Env,
     ) -> Result<TrainReport> {
+        let mut envs = VecEnv::around(env, agent.num_envs())?;
+        self.resume_vec(agent, &mut envs)
+    }
+
+    /// [`resume`](Trainer::resume) on the copies of `envs`.
+    pub fn resume_vec<A: Agent + ?Sized>(
+        self,
+        agent: &mut A,
+        envs: &mut VecEnv<'_>,
+    ) -> Result<TrainReport> {
+        check_copies(agent, envs)?;
         let run_dir = self.run_dir.clone().ok_or_else(|| {
             Error::Resume("resuming needs the run directory (Trainer::run_dir)".into())
         })?;
@@ -495,18 +547,18 @@ impl<'a> Trainer<'a> {
         }
         agent.load_training_state(&state)?;
         let (_, actions) = state.f32(ACTIONS_KEY)?;
-        replay_env(env, &loop_state, actions)?;
+        replay_env(envs, &loop_state, actions)?;
         let actions = actions.to_vec();
         // The state holds a copy of the replay buffer (GBs for long windows): free it before
         // training on.
         drop(state);
-        self.run_from(agent, env, Some((loop_state, actions)))
+        self.run_from(agent, envs, Some((loop_state, actions)))
     }
 
     fn run_from<A: Agent + ?Sized>(
         self,
         agent: &mut A,
-        env: &mut dyn Env,
+        envs: &mut VecEnv<'_>,
         resumed: Option<(LoopState, Vec<f32>)>,
     ) -> Result<TrainReport> {
         let Trainer {
@@ -528,7 +580,7 @@ impl<'a> Trainer<'a> {
             resume::remove_stale_temporaries(dir)?;
         }
         let mut own_eval_env = match eval_env {
-            None => make_from_spec(&env.spec()).ok(),
+            None => make_from_spec(&envs.spec()).ok(),
             Some(_) => None,
         };
         let mut eval_env: Option<&mut dyn Env> = match eval_env {
@@ -541,7 +593,7 @@ impl<'a> Trainer<'a> {
             eprintln!(
                 "note: {} cannot be made again from its spec, so this run has no evaluations; \
                  give the trainer one with Trainer::eval_env",
-                env.spec().id
+                envs.spec().id
             );
         }
         if agent.learns_offline() {
@@ -554,59 +606,67 @@ impl<'a> Trainer<'a> {
             let loss_names = agent.loss_names();
             return run_offline(
                 agent,
-                env,
+                envs.copy_mut(0),
                 eval_env,
                 &config,
                 run_dir.as_deref(),
                 &loss_names,
             );
         }
-        let mut run = OnlineRun::start(agent, env, &config, run_dir.as_deref(), resumed)?;
+        let mut run = OnlineRun::start(agent, envs, &config, run_dir.as_deref(), resumed)?;
         run.callbacks = callback::built_in(&config);
         run.callbacks.extend(callbacks);
+        let n = envs.len();
+        let d = envs.observation_space().flat_dim();
         let mut obs = std::mem::take(&mut run.st.observation);
-        for step in run.st.step + 1..=config.total_steps {
-            let action = agent.explore(&obs)?;
-            let outcome = env.step(&action)?;
-            if !outcome.reward.is_finite() {
+        let mut step = run.st.step;
+        while step < config.total_steps {
+            let actions = agent.explore_batch(&obs)?;
+            let outcome = envs.step(&actions)?;
+            let before = step;
+            step += n as u64;
+            if let Some(i) = outcome.rewards.iter().position(|r| !r.is_finite()) {
                 // A user's env can return one; stored, it would poison the replay and resumes.
                 return Err(Error::NonFiniteReward {
-                    value: outcome.reward,
-                    step,
+                    value: outcome.rewards[i],
+                    step: before + i as u64 + 1,
                 });
             }
-            run.actions.extend(action.to_vec());
-            let losses = agent.observe(&Experience {
-                observation: &obs,
-                action: &action,
-                reward: outcome.reward,
-                next_observation: &outcome.observation,
-                terminated: outcome.terminated,
-                truncated: outcome.truncated,
-            })?;
+            for action in &actions {
+                run.actions.extend(action.to_vec());
+            }
+            let experiences: Vec<Experience<'_>> = (0..n)
+                .map(|i| Experience {
+                    observation: &obs[i * d..(i + 1) * d],
+                    action: &actions[i],
+                    reward: outcome.rewards[i],
+                    next_observation: outcome.next_observation(i),
+                    terminated: outcome.terminated[i],
+                    truncated: outcome.truncated[i],
+                })
+                .collect();
+            let losses = agent.observe_batch(&experiences)?;
             run.absorb_losses(agent, losses, step)?;
-            run.st.episode_return += outcome.reward;
-            run.st.episode_len += 1;
-            obs = if outcome.done() {
-                run.end_episode(step)?;
-                env.reset(None)
-            } else {
-                outcome.observation
-            };
-            let eval_due = (config.eval_freq > 0 && step.is_multiple_of(config.eval_freq))
-                || step == config.total_steps;
+            for i in 0..n {
+                run.st.episode_returns[i] += outcome.rewards[i];
+                run.st.episode_lens[i] += 1;
+                if outcome.done(i) {
+                    run.end_episode(i, step)?;
+                }
+            }
+            obs = outcome.observations;
+            let finished = step >= config.total_steps;
+            let eval_due = crossed(before, step, config.eval_freq) || finished;
             let stop_now = stop
                 .as_ref()
                 .is_some_and(|flag| flag.load(Ordering::SeqCst));
-            let checkpoint_due = config.checkpoint_freq > 0
-                && step.is_multiple_of(config.checkpoint_freq)
-                && step < config.total_steps;
+            let checkpoint_due = crossed(before, step, config.checkpoint_freq) && !finished;
             // Never evaluate, checkpoint or finish with broken weights: the last good
             // checkpoint must stay the last one.
             if eval_due
                 || checkpoint_due
                 || stop_now
-                || step.is_multiple_of(PARAMETER_CHECK_INTERVAL)
+                || crossed(before, step, PARAMETER_CHECK_INTERVAL)
             {
                 check_parameters(agent, step, run.run_dir)?;
             }
@@ -617,9 +677,9 @@ impl<'a> Trainer<'a> {
                 run.evaluate(agent, eval_env, step)?;
             }
             if let Some(bar) = &run.progress
-                && (step.is_multiple_of(256) || step == config.total_steps)
+                && (crossed(before, step, 256) || finished)
             {
-                bar.set_position(step);
+                bar.set_position(step.min(config.total_steps));
             }
             if checkpoint_due || stop_now {
                 run.checkpoint(agent, step, &obs)?;
@@ -667,7 +727,7 @@ impl<'r> OnlineRun<'r> {
     /// file and the progress bar opened, the agent told the budget.
     fn start<A: Agent + ?Sized>(
         agent: &mut A,
-        env: &mut dyn Env,
+        envs: &mut VecEnv<'_>,
         config: &'r TrainConfig,
         run_dir: Option<&'r Path>,
         resumed: Option<(LoopState, Vec<f32>)>,
@@ -678,14 +738,18 @@ impl<'r> OnlineRun<'r> {
             Some(r) => r,
             None => {
                 let seed = agent.seed();
-                let observation = env.reset(Some(seed));
+                let observation = envs.reset(Some(seed));
+                let n = envs.len();
                 let state = LoopState {
                     total_steps: config.total_steps,
                     seed,
+                    num_envs: n,
+                    episode_returns: vec![0.0; n],
+                    episode_lens: vec![0; n],
                     loss_sums: vec![0.0; loss_names.len()],
                     loss_counts: vec![0; loss_names.len()],
                     observation,
-                    action_dim: env.action_space().flat_dim(),
+                    action_dim: envs.action_space().flat_dim(),
                     ..LoopState::default()
                 };
                 (state, Vec::new())
@@ -779,11 +843,13 @@ impl<'r> OnlineRun<'r> {
         Ok(())
     }
 
-    /// Logs the finished episode (return, length, the mean of each loss) and starts the next.
-    fn end_episode(&mut self, step: u64) -> Result<()> {
+    /// Logs the episode env copy `copy` finished (return, length, the mean of each loss since
+    /// the last episode end of any copy) and starts its next.
+    fn end_episode(&mut self, copy: usize, step: u64) -> Result<()> {
         let st = &mut self.st;
         st.episodes += 1;
-        st.recent.push_back(st.episode_return);
+        let (episode_return, episode_len) = (st.episode_returns[copy], st.episode_lens[copy]);
+        st.recent.push_back(episode_return);
         if st.recent.len() > 100 {
             st.recent.pop_front();
         }
@@ -792,8 +858,8 @@ impl<'r> OnlineRun<'r> {
             kind: "train",
             step,
             episode: st.episodes,
-            episode_return: st.episode_return,
-            length: st.episode_len as f64,
+            episode_return,
+            length: episode_len as f64,
             eval_std: None,
             time_s: elapsed,
             steps_per_s: step as f64 / elapsed.max(1e-9),
@@ -815,8 +881,8 @@ impl<'r> OnlineRun<'r> {
             let mean = st.recent.iter().sum::<f64>() / st.recent.len() as f64;
             bar.set_message(format!("ep_ret_mean {mean:.1}{}", st.eval_message));
         }
-        st.episode_return = 0.0;
-        st.episode_len = 0;
+        st.episode_returns[copy] = 0.0;
+        st.episode_lens[copy] = 0;
         Ok(())
     }
 
