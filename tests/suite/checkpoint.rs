@@ -200,7 +200,7 @@ fn another_architecture_or_algorithm_is_refused() {
         other => panic!("{other}"),
     }
     let unknown = d.join("unknown.safetensors");
-    rewrite_metadata(&path, &unknown, keys::ALGORITHM, |_| "ppo".into());
+    rewrite_metadata(&path, &unknown, keys::ALGORITHM, |_| "trpo".into());
     assert!(matches!(
         agent::load(&unknown, &Backend::Flex.device()),
         Err(Error::Config(

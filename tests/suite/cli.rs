@@ -194,7 +194,7 @@ fn unknown_ids_list_the_valid_ones() {
     let out = cinder(&[
         "train",
         "--algo",
-        "ppo",
+        "trpo",
         "--env",
         "CartPole-v1",
         "--steps",
@@ -204,7 +204,7 @@ fn unknown_ids_list_the_valid_ones() {
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        err.contains("unknown algorithm `ppo`") && err.contains("dqn") && err.contains("random"),
+        err.contains("unknown algorithm `trpo`") && err.contains("dqn") && err.contains("random"),
         "{err}"
     );
     let out = cinder(&[

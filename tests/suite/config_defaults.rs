@@ -28,6 +28,8 @@ fn defaults() -> Value {
         "mulvrep.discrete": DiscreteHead::default(),
         "ucb": UcbConfig::default(),
         "reinforce": ReinforceConfig::default(),
+        "ppo": PpoConfig::default(),
+        "a2c": A2cConfig::default(),
         "bc": BcConfig::default(),
         "finite_difference": FiniteDifferenceConfig::default(),
         "qlearning": QLearningConfig::default(),

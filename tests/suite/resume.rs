@@ -182,8 +182,10 @@ fn check_resume_is_exact(case: &Case, steps: u64) {
             .run_dir(&dir)
             .stop_flag(Arc::clone(&flag))
             .run(agent.as_mut(), &mut interrupting);
+        // The wrapped env is copy 0 of the agent's copies: its step 400 is the loop's 400 · n.
+        let copies = agent.num_envs() as u64;
         match (label, outcome) {
-            ("stop", Err(Error::Interrupted { step, .. })) => assert_eq!(step, 400),
+            ("stop", Err(Error::Interrupted { step, .. })) => assert_eq!(step, 400 * copies),
             ("crash", Err(Error::Env(_))) => {}
             (_, other) => panic!(
                 "{}: unexpected outcome {:?}",
@@ -217,6 +219,47 @@ fn check_resume_is_exact(case: &Case, steps: u64) {
             .unwrap();
         assert!(err.to_string().contains("finished"), "{err}");
     }
+}
+
+#[test]
+fn ppo_on_four_env_copies_resumes_bit_identically() {
+    check_resume_is_exact(
+        &Case {
+            algo: "ppo",
+            env: "CartPole-v1",
+            window: None,
+            agent: "n_envs = 4\nn_steps = 48\nbatch_size = 64\nn_epochs = 3\n\
+                    policy_arch = [16]\nvalue_arch = [16]\nlearning_rate_schedule = \"linear\"",
+        },
+        2400,
+    );
+}
+
+#[test]
+fn ppo_with_a_gaussian_policy_resumes_bit_identically() {
+    check_resume_is_exact(
+        &Case {
+            algo: "ppo",
+            env: "Pendulum-v1",
+            window: None,
+            agent: "n_envs = 2\nn_steps = 100\nbatch_size = 50\nn_epochs = 2\n\
+                    policy_arch = [16]\nvalue_arch = [16]\nclip_range_vf = 0.2",
+        },
+        1200,
+    );
+}
+
+#[test]
+fn a2c_resumes_bit_identically() {
+    check_resume_is_exact(
+        &Case {
+            algo: "a2c",
+            env: "CartPole-v1",
+            window: None,
+            agent: "n_envs = 2\npolicy_arch = [16]\nvalue_arch = [16]",
+        },
+        1200,
+    );
 }
 
 #[test]

@@ -1,0 +1,363 @@
+//! PPO and A2C: GAE over a multi-copy rollout against `cinder::buffer::gae`, the clipped
+//! surrogate, value clipping and entropy against their closed forms, orthogonal initialisation,
+//! learning on CartPole, and bad configs and batches refused.
+
+use burn::tensor::{Tensor, TensorData};
+use cinder::Error;
+use cinder::agent::on_policy::{RolloutBatch, rollout_advantages};
+use cinder::agent::{A2c, A2cConfig, Agent, Experience, Ppo, PpoConfig};
+use cinder::buffer::gae;
+use cinder::config::Backend;
+use cinder::env::{Action, make};
+use cinder::nn::{Activation, MlpConfig, to_vec};
+use cinder::train::{Learn, evaluate};
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{RngExt, SeedableRng};
+
+#[test]
+fn rollout_advantages_are_gae_of_each_copys_episodes() {
+    // Two copies, six steps each, step-major. Copy 0's episode terminates at t = 2 and
+    // another starts; copy 1's is truncated at t = 3 and another starts.
+    let (n, t) = (2, 6);
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
+    let rewards: Vec<f64> = (0..n * t).map(|_| rng.random::<f64>() - 0.3).collect();
+    let values: Vec<f64> = (0..n * t).map(|_| rng.random::<f64>()).collect();
+    let next_values: Vec<f64> = (0..n * t).map(|_| rng.random::<f64>()).collect();
+    let mut terminated = vec![false; n * t];
+    let mut dones = vec![false; n * t];
+    terminated[2 * n] = true;
+    dones[2 * n] = true;
+    dones[3 * n + 1] = true;
+    // Within an episode the next observation is the next row's: so are their values.
+    let mut next_values = next_values;
+    for k in 0..n * (t - 1) {
+        if !dones[k] {
+            next_values[k] = values[k + n];
+        }
+    }
+    let (gamma, lambda) = (0.97, 0.9);
+    let (adv, ret) = rollout_advantages(
+        &rewards,
+        &values,
+        &next_values,
+        &terminated,
+        &dones,
+        n,
+        gamma,
+        lambda,
+    );
+    let column = |v: &[f64], copy: usize, range: std::ops::Range<usize>| -> Vec<f64> {
+        range.map(|k| v[k * n + copy]).collect()
+    };
+    // Each segment is one episode piece: terminated → bootstrap 0; truncated → V of its
+    // final observation; cut by the rollout's end → V of the next observation.
+    let segments = [
+        (0, 0..3, 0.0),
+        (0, 3..6, next_values[5 * n]),
+        (1, 0..4, next_values[3 * n + 1]),
+        (1, 4..6, next_values[5 * n + 1]),
+    ];
+    for (copy, range, bootstrap) in segments {
+        let expected = gae(
+            &column(&rewards, copy, range.clone()),
+            &column(&values, copy, range.clone()),
+            bootstrap,
+            gamma,
+            lambda,
+        );
+        let got = column(&adv, copy, range.clone());
+        for (e, g) in expected.iter().zip(&got) {
+            assert!(
+                (e - g).abs() < 1e-12,
+                "copy {copy} {range:?}: {expected:?} vs {got:?}"
+            );
+        }
+    }
+    for k in 0..n * t {
+        assert!((ret[k] - (adv[k] + values[k])).abs() < 1e-12);
+    }
+}
+
+fn batch_for(agent: &Ppo, rows: usize, dim: usize, discrete: bool) -> RolloutBatch {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(9);
+    let inputs: Vec<f32> = (0..rows * dim).map(|_| rng.random::<f32>() - 0.5).collect();
+    let actions: Vec<f32> = (0..rows)
+        .map(|_| match discrete {
+            true => rng.random_range(0..2usize) as f32,
+            false => 2.0 * rng.random::<f32>() - 1.0,
+        })
+        .collect();
+    // Old log-probabilities moved from the current ones so that some ratios leave [0.8, 1.2].
+    let offsets = [-0.5, -0.05, 0.05, 0.5];
+    let current = current_log_probs(agent, &inputs, &actions, dim);
+    let log_probs = current
+        .iter()
+        .enumerate()
+        .map(|(i, lp)| lp + offsets[i % 4])
+        .collect();
+    RolloutBatch {
+        input_dim: dim,
+        action_dim: 1,
+        actions,
+        log_probs,
+        values: (0..rows).map(|_| rng.random::<f64>() - 0.5).collect(),
+        advantages: (0..rows).map(|_| 2.0 * rng.random::<f64>() - 1.0).collect(),
+        returns: (0..rows).map(|_| 2.0 * rng.random::<f64>() - 1.0).collect(),
+        inputs,
+    }
+}
+
+fn current_log_probs(agent: &Ppo, inputs: &[f32], actions: &[f32], dim: usize) -> Vec<f64> {
+    let policy = &agent.core().acting.policy;
+    let log_std = policy.log_std(cinder::agent::on_policy::LOG_STD_CLAMP);
+    inputs
+        .chunks(dim)
+        .zip(actions)
+        .map(|(x, &a)| {
+            let x = Tensor::<2>::from_data(TensorData::new(x.to_vec(), [1, dim]), &device());
+            let out = to_vec(policy.output(x));
+            policy.log_prob_of(&out, log_std.as_deref(), &[a])
+        })
+        .collect()
+}
+
+fn device() -> burn::tensor::Device {
+    Backend::Flex.device()
+}
+
+fn closed_form_check(env_id: &str, discrete: bool, dim: usize) {
+    let env = make(env_id).unwrap();
+    let config = PpoConfig {
+        clip_range_vf: Some(0.1),
+        ..PpoConfig::default()
+    };
+    let agent = Ppo::new(config, env.as_ref(), &device()).unwrap();
+    let rows = 12;
+    let batch = batch_for(&agent, rows, dim, discrete);
+    let index: Vec<usize> = (0..rows).collect();
+    let clip = 0.2;
+    let (policy, value, entropy, _) =
+        agent
+            .learner()
+            .minibatch_losses(agent.core(), &batch, &index, clip);
+    // Closed forms on the host.
+    let current = current_log_probs(&agent, &batch.inputs, &batch.actions, dim);
+    let mean = batch.advantages.iter().sum::<f64>() / rows as f64;
+    let std = (batch
+        .advantages
+        .iter()
+        .map(|a| (a - mean).powi(2))
+        .sum::<f64>()
+        / (rows as f64 - 1.0))
+        .sqrt();
+    let mut surrogate = 0.0;
+    let mut outside = 0;
+    for i in 0..rows {
+        let a = (batch.advantages[i] - mean) / (std + 1e-8);
+        let r = (current[i] - batch.log_probs[i]).exp();
+        outside += usize::from(!(1.0 - clip..=1.0 + clip).contains(&r));
+        surrogate += (r * a).min(r.clamp(1.0 - clip, 1.0 + clip) * a);
+    }
+    assert!(outside >= rows / 2, "the batch exercises the clip");
+    let expected_policy = -surrogate / rows as f64;
+    let mut value_error = 0.0;
+    for i in 0..rows {
+        let x = &batch.inputs[i * dim..(i + 1) * dim];
+        let v = agent.state_value(x).unwrap() as f64;
+        let (old, ret) = (batch.values[i], batch.returns[i]);
+        let clipped = old + (v - old).clamp(-0.1, 0.1);
+        value_error += (v - ret).powi(2).max((clipped - ret).powi(2));
+    }
+    let expected_value = value_error / rows as f64;
+    let expected_entropy = match discrete {
+        true => {
+            let policy = &agent.core().acting.policy;
+            let mut h = 0.0;
+            for x in batch.inputs.chunks(dim) {
+                let x = Tensor::<2>::from_data(TensorData::new(x.to_vec(), [1, dim]), &device());
+                h -= to_vec(policy.output(x))
+                    .iter()
+                    .map(|&p| p as f64 * (p as f64).ln())
+                    .sum::<f64>();
+            }
+            h / rows as f64
+        }
+        // log σ = 0 at the start: ½ log 2πe per component.
+        false => 0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln(),
+    };
+    let close = |got: Tensor<1>, expected: f64, what: &str| {
+        let got = got.into_scalar::<f32>() as f64;
+        assert!(
+            (got - expected).abs() <= 1e-5 * (1.0 + expected.abs()),
+            "{env_id} {what}: {got} vs {expected}"
+        );
+    };
+    close(policy, expected_policy, "clipped surrogate");
+    close(value, expected_value, "clipped value loss");
+    close(entropy, expected_entropy, "entropy");
+}
+
+#[test]
+fn the_clipped_surrogate_value_clipping_and_entropy_match_their_closed_forms() {
+    closed_form_check("CartPole-v1", true, 4);
+    closed_form_check("Pendulum-v1", false, 3);
+}
+
+#[test]
+fn orthogonal_layers_have_orthonormal_rows_or_columns_times_the_gain() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+    // Wide [4 → 64], square and tall [64 → 2] layers, in Burn's [in, out] layout.
+    let net = MlpConfig::new(4, &[64, 64], 2, Activation::Tanh).init_orthogonal(
+        std::f64::consts::SQRT_2,
+        0.01,
+        &mut rng,
+        &device(),
+    );
+    for (layer, gain) in net.layers.iter().zip([2f64.sqrt(), 2f64.sqrt(), 0.01]) {
+        let [d_in, d_out] = layer.weight.dims();
+        let w = to_vec(layer.weight.val());
+        let (k, len) = (d_in.min(d_out), d_in.max(d_out));
+        // The shorter side's vectors are orthonormal (times the gain).
+        let vector = |v: usize| -> Vec<f64> {
+            (0..len)
+                .map(|j| match d_in <= d_out {
+                    true => w[v * d_out + j] as f64,
+                    false => w[j * d_out + v] as f64,
+                })
+                .collect()
+        };
+        for a in 0..k {
+            for b in 0..k {
+                let dot: f64 = vector(a).iter().zip(vector(b)).map(|(x, y)| x * y).sum();
+                let expected = if a == b { gain * gain } else { 0.0 };
+                assert!(
+                    (dot - expected).abs() < 1e-5,
+                    "[{d_in}, {d_out}] ({a}, {b}): {dot}"
+                );
+            }
+        }
+        let bias = to_vec(layer.bias.as_ref().unwrap().val());
+        assert!(bias.iter().all(|&b| b == 0.0));
+    }
+}
+
+#[test]
+fn ppo_balances_cartpole_with_the_zoo_preset_and_repeats_exactly() {
+    let config = PpoConfig {
+        seed: 1,
+        ..PpoConfig::from_preset("CartPole-v1").unwrap()
+    };
+    let mut env = make("CartPole-v1").unwrap();
+    let run = |env: &mut dyn cinder::env::Env, steps| {
+        let mut agent = Ppo::new(config.clone(), env, &device()).unwrap();
+        agent.learn(env, steps).unwrap();
+        agent
+    };
+    let mut agent = run(env.as_mut(), 40_000);
+    let trained = evaluate(&mut agent, env.as_mut(), 10, 100, true).unwrap();
+    // Random actions last about 22 steps.
+    assert!(trained.mean >= 400.0, "{}", trained.mean);
+    let (a, b) = (run(env.as_mut(), 2_048), run(env.as_mut(), 2_048));
+    let probe = [0.0, 0.1, 0.0, -0.1];
+    assert_eq!(
+        a.state_value(&probe).unwrap(),
+        b.state_value(&probe).unwrap()
+    );
+}
+
+#[test]
+fn a2c_learns_cartpole_with_eight_copies() {
+    let config = A2cConfig::from_preset("CartPole-v1").unwrap();
+    let mut env = make("CartPole-v1").unwrap();
+    let mut agent = A2c::new(config, env.as_ref(), &device()).unwrap();
+    agent.learn(env.as_mut(), 40_000).unwrap();
+    let trained = evaluate(&mut agent, env.as_mut(), 10, 100, true).unwrap();
+    assert!(trained.mean >= 200.0, "{}", trained.mean);
+}
+
+#[test]
+fn bad_configs_and_batches_are_refused() {
+    let env = make("CartPole-v1").unwrap();
+    for (config, field) in [
+        (
+            PpoConfig {
+                n_envs: 0,
+                ..PpoConfig::default()
+            },
+            "n_envs",
+        ),
+        (
+            PpoConfig {
+                batch_size: 5000,
+                ..PpoConfig::default()
+            },
+            "batch_size",
+        ),
+        (
+            PpoConfig {
+                n_steps: 1 << 30,
+                ..PpoConfig::default()
+            },
+            "n_steps",
+        ),
+        (
+            PpoConfig {
+                target_kl: Some(-1.0),
+                ..PpoConfig::default()
+            },
+            "target_kl",
+        ),
+        (
+            PpoConfig {
+                clip_range_vf: Some(0.0),
+                ..PpoConfig::default()
+            },
+            "clip_range_vf",
+        ),
+    ] {
+        let err = Ppo::new(config, env.as_ref(), &device()).err().unwrap();
+        assert!(err.to_string().contains(field), "{field}: {err}");
+    }
+    let config = PpoConfig {
+        n_envs: 2,
+        n_steps: 4,
+        batch_size: 4,
+        ..PpoConfig::default()
+    };
+    let mut agent = Ppo::new(config, env.as_ref(), &device()).unwrap();
+    let obs = [0.0f32; 4];
+    let action = Action::Discrete(0);
+    let one = Experience {
+        observation: &obs,
+        action: &action,
+        reward: 1.0,
+        next_observation: &obs,
+        terminated: false,
+        truncated: false,
+    };
+    let err = agent.observe_batch(&[one]).err().unwrap();
+    assert!(
+        matches!(
+            err,
+            Error::BatchShape {
+                expected: 2,
+                got: 1,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    let err = agent.explore_batch(&[0.0; 7]).err().unwrap();
+    assert!(matches!(err, Error::ObservationShape { .. }), "{err}");
+    let err = agent
+        .explore_batch(&[0.0, f32::NAN, 0.0, 0.0])
+        .err()
+        .unwrap();
+    assert!(matches!(err, Error::NonFiniteObservation { .. }), "{err}");
+    let bad = Action::Discrete(9);
+    let wrong = Experience {
+        action: &bad,
+        ..one
+    };
+    assert!(agent.observe_batch(&[wrong, one]).is_err());
+}
