@@ -48,6 +48,55 @@ pub fn bench_env(env_id: &str, steps: u64, seed: u64) -> Result<EnvBenchResult> 
     })
 }
 
+/// Steps per second of a vector env under uniformly random actions.
+#[derive(Clone, Debug, Serialize)]
+pub struct VecEnvBenchResult {
+    /// Env id.
+    pub env: String,
+    /// Copies N.
+    pub envs: usize,
+    /// Threads the copies were stepped on.
+    pub threads: usize,
+    /// Env steps run over all copies (autoresets included in the timing).
+    pub steps: u64,
+    /// Wall seconds.
+    pub seconds: f64,
+    /// Env steps per second over all copies.
+    pub steps_per_s: f64,
+}
+
+/// Steps `envs` copies of `env_id` as a [`VecEnv`](crate::env::VecEnv) on `threads` threads
+/// with random actions (drawn each step, as [`bench_env`] does) until `steps` env steps have
+/// run over all copies, and times it.
+pub fn bench_vec_env(
+    env_id: &str,
+    envs: usize,
+    threads: usize,
+    steps: u64,
+    seed: u64,
+) -> Result<VecEnvBenchResult> {
+    let mut vec_env = crate::env::VecEnv::make(env_id, envs)?.with_threads(threads)?;
+    let space = vec_env.action_space().clone();
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+    vec_env.reset(Some(seed));
+    let batches = steps.div_ceil(envs as u64);
+    let start = Instant::now();
+    for _ in 0..batches {
+        let actions: Vec<_> = (0..envs).map(|_| space.sample(&mut rng)).collect();
+        vec_env.step(&actions)?;
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let steps = batches * envs as u64;
+    Ok(VecEnvBenchResult {
+        env: env_id.to_string(),
+        envs,
+        threads,
+        steps,
+        seconds,
+        steps_per_s: steps as f64 / seconds.max(1e-12),
+    })
+}
+
 /// [`bench_env`] for every registered env.
 pub fn bench_all_envs(steps: u64, seed: u64) -> Result<Vec<EnvBenchResult>> {
     registered()

@@ -24,6 +24,21 @@ pub enum BenchCommand {
         #[arg(long)]
         gym: bool,
     },
+    /// A vector env's steps per second (over all copies) with random actions: one JSON line.
+    Vecenv {
+        /// Env id.
+        #[arg(long, default_value = "CartPole-v1")]
+        env: String,
+        /// Copies N.
+        #[arg(long, default_value_t = 8)]
+        envs: usize,
+        /// Env steps over all copies.
+        #[arg(long, default_value_t = 1_000_000)]
+        steps: u64,
+        /// Threads the copies are stepped on (1: the caller's thread).
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+    },
     /// MLP training step and batch-1 inference on both CPU backends (DQN's and DDPG's sizes),
     /// then the raw matrix product on the shapes the updates spend their time in (forward
     /// and both backward layouts), in GFLOP/s.
@@ -163,6 +178,18 @@ pub fn run(what: BenchCommand) -> Result<ExitCode, Error> {
                     2_000,
                 )?);
             }
+            Ok(ExitCode::SUCCESS)
+        }
+        BenchCommand::Vecenv {
+            env,
+            envs,
+            steps,
+            threads,
+        } => {
+            at_most("steps", steps, MAX_ENV_STEPS)?;
+            print(&cinder::bench::bench_vec_env(
+                &env, envs, threads, steps, 0,
+            )?);
             Ok(ExitCode::SUCCESS)
         }
         BenchCommand::Envs { steps, gym } => {

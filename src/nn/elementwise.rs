@@ -1,4 +1,4 @@
-//! Element-wise functions: `exp`, `sin`/`cos` and ELU, vectorised on the host and evaluated
+//! Element-wise functions: `exp`, `tanh`, `sin`/`cos` and ELU, vectorised on the host and evaluated
 //! once for the forward and the backward pass together.
 //!
 //! Burn's CPU backends compute `exp`, `sin` and `cos` with one scalar libm call per element,
@@ -8,8 +8,8 @@
 //! input `x̄`, and joined to the graph by a first-order term that is exactly zero:
 //! `f(x̄) + (x − x̄)·f′(x̄)` has the value `f(x)` and the gradient `g·f′(x)`.
 //!
-//! The kernels are Cephes' single-precision `expf` and `sinf`/`cosf` (S. L. Moshier): `exp`
-//! within 2 units in the last place, `sin` and `cos` within 1e-7 absolute (tests/suite/nn.rs checks
+//! The kernels are Cephes' single-precision `expf`, `tanhf` and `sinf`/`cosf` (S. L. Moshier):
+//! `exp` and `tanh` within 2 units in the last place, `sin` and `cos` within 1e-7 absolute (tests/suite/nn.rs checks
 //! both against f64). Every dispatch path performs the same IEEE operations (fused
 //! multiply-adds throughout), so a seed gives the same numbers whichever vector width the CPU
 //! has.
@@ -26,6 +26,18 @@ pub fn exp<const D: usize>(x: Tensor<D>) -> Tensor<D> {
         return value;
     }
     value.clone() + (x - detached) * value
+}
+
+/// `tanh x`, one kernel pass for forward and backward together (the derivative is
+/// `1 − tanh²`, from the same values).
+pub fn tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    let detached = x.clone().detach();
+    let [value] = on_host(detached.clone(), |x, [y]| kernels::tanh(x, y));
+    if !x.is_autodiff() {
+        return value;
+    }
+    let slope = value.clone().powi_scalar(2).neg().add_scalar(1.0);
+    value + (x - detached) * slope
 }
 
 /// Softmax over the last axis, its values from one vectorised `exp` pass on the host.
@@ -175,6 +187,11 @@ pub mod kernels {
     }
 
     vectorised! {
+        /// `output[i] = tanh(input[i])` on `path` (equal lengths).
+        fn tanh_on(input: &[f32], output: &mut [f32]) => tanh_loop
+    }
+
+    vectorised! {
         /// `sin[i], cos[i] = sin(input[i]), cos(input[i])` on `path`, accurate for
         /// `|input[i]| ≤ 8192` (equal lengths; [`sin_cos`] handles larger arguments).
         fn sin_cos_reduced_on(input: &[f32], sin: &mut [f32], cos: &mut [f32]) => sin_cos_loop
@@ -265,6 +282,12 @@ pub mod kernels {
         }
     }
 
+    /// `output[i] = tanh(input[i])`.
+    pub fn tanh(input: &[f32], output: &mut [f32]) {
+        assert_eq!(input.len(), output.len());
+        tanh_on(VectorPath::widest(), input, output);
+    }
+
     /// `output[i] = exp(input[i])`.
     pub fn exp(input: &[f32], output: &mut [f32]) {
         assert_eq!(input.len(), output.len());
@@ -350,6 +373,39 @@ pub mod kernels {
     fn exp_loop(input: &[f32], output: &mut [f32]) {
         for (y, &x) in output.iter_mut().zip(input) {
             *y = exp_one(x);
+        }
+    }
+
+    #[inline(always)]
+    fn tanh_loop(input: &[f32], output: &mut [f32]) {
+        for (y, &x) in output.iter_mut().zip(input) {
+            *y = tanh_one(x);
+        }
+    }
+
+    /// Cephes `tanhf`: an odd polynomial `x + x³ P(x²)` for `|x| < 0.625`, else
+    /// `1 − 2 / (e^{2|x|} + 1)` with the sign of `x` (1 beyond `|x|` = 44, where `e^{2|x|}` would
+    /// overflow). Both branches are computed and one selected, so the loop vectorises.
+    #[inline(always)]
+    fn tanh_one(x: f32) -> f32 {
+        let ax = x.abs();
+        let z = x * x;
+        let mut p = -5.704_988_7e-3_f32;
+        p = p.mul_add(z, 2.063_909e-2);
+        p = p.mul_add(z, -5.373_971_6e-2);
+        p = p.mul_add(z, 1.333_144_2e-1);
+        p = p.mul_add(z, -3.333_328e-1);
+        // The sign copied from x keeps tanh(−0) = −0.
+        let small = (p * z).mul_add(x, x).copysign(x);
+        let e = exp_one(2.0 * ax.min(44.0));
+        let large = 1.0 - 2.0 / (e + 1.0);
+        let large = if x < 0.0 { -large } else { large };
+        if ax < 0.625 {
+            small
+        } else if ax.is_nan() {
+            x
+        } else {
+            large
         }
     }
 

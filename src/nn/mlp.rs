@@ -27,7 +27,7 @@ impl Activation {
     pub fn apply<const D: usize>(self, x: Tensor<D>) -> Tensor<D> {
         match self {
             Activation::Relu => activation::relu(x),
-            Activation::Tanh => activation::tanh(x),
+            Activation::Tanh => super::elementwise::tanh(x),
             Activation::Elu => super::elementwise::elu(x),
             Activation::Gelu => activation::gelu(x),
             Activation::Identity => x,

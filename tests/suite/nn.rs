@@ -623,6 +623,42 @@ fn elementwise_kernels_are_accurate_over_their_range() {
     assert!(s.iter().chain(&c).all(|v| v.is_nan()));
 }
 
+/// The vectorised `tanh` within 2 units in the last place of f64's over the range where it is
+/// not ±1 in f32, odd, and IEEE's answers at the edges.
+#[test]
+fn tanh_kernel_is_accurate_and_odd() {
+    use cinder::nn::elementwise::kernels;
+    let n = 200_000;
+    let mut xs: Vec<f32> = (0..n).map(|i| -10.0 + 20.0 * i as f32 / n as f32).collect();
+    xs.extend((0..n).map(|i| 1e-6 * 1.0001f32.powi(i as i32 / 2)));
+    xs.extend([0.624, 0.625, 0.626, 43.9, 44.1, 1e-30]);
+    let mut out = vec![0.0; xs.len()];
+    kernels::tanh(&xs, &mut out);
+    let mut negated = vec![0.0; xs.len()];
+    let minus: Vec<f32> = xs.iter().map(|x| -x).collect();
+    kernels::tanh(&minus, &mut negated);
+    for ((x, y), m) in xs.iter().zip(&out).zip(&negated) {
+        let want = (*x as f64).tanh();
+        let ulp = want.abs().max(f32::MIN_POSITIVE as f64) * f32::EPSILON as f64;
+        assert!(
+            ((*y as f64) - want).abs() <= 2.0 * ulp,
+            "tanh({x}) = {y}, not {want}"
+        );
+        assert_eq!(-y, *m, "tanh(-{x})");
+    }
+    let mut edges = [0.0; 5];
+    kernels::tanh(
+        &[f32::INFINITY, f32::NEG_INFINITY, 0.0, -0.0, f32::NAN],
+        &mut edges,
+    );
+    assert_eq!(edges[..2], [1.0, -1.0]);
+    assert_eq!(
+        (edges[2].to_bits(), edges[3].to_bits()),
+        (0.0f32.to_bits(), (-0.0f32).to_bits())
+    );
+    assert!(edges[4].is_nan());
+}
+
 /// The AVX-512, AVX2 and baseline copies of the kernels give the same bits, so a seed gives
 /// the same numbers whatever the CPU's vector width (on the paths this CPU can run).
 #[test]
@@ -640,7 +676,9 @@ fn elementwise_kernels_agree_bit_for_bit_on_every_path() {
         );
         assert!(kernels::exp_on(path, &xs, &mut e), "{path:?} is available");
         assert!(kernels::sin_cos_reduced_on(path, &xs, &mut s, &mut c));
-        [e, s, c].map(|v| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>())
+        let mut t = vec![0.0; xs.len()];
+        assert!(kernels::tanh_on(path, &xs, &mut t));
+        [e, s, c, t].map(|v| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>())
     };
     let baseline = run(VectorPath::Baseline);
     let mut checked = 0;

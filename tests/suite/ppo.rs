@@ -125,6 +125,8 @@ fn device() -> burn::tensor::Device {
     Backend::Flex.device()
 }
 
+// Row i of several arrays at once reads clearer indexed.
+#[allow(clippy::needless_range_loop)]
 fn closed_form_check(env_id: &str, discrete: bool, dim: usize) {
     let env = make(env_id).unwrap();
     let config = PpoConfig {
