@@ -630,7 +630,7 @@ fn tanh_kernel_is_accurate_and_odd() {
     use cinder::nn::elementwise::kernels;
     let n = 200_000;
     let mut xs: Vec<f32> = (0..n).map(|i| -10.0 + 20.0 * i as f32 / n as f32).collect();
-    xs.extend((0..n).map(|i| 1e-6 * 1.0001f32.powi(i as i32 / 2)));
+    xs.extend((0..n).map(|i| 1e-6 * 1.0001f32.powi(i / 2)));
     xs.extend([0.624, 0.625, 0.626, 43.9, 44.1, 1e-30]);
     let mut out = vec![0.0; xs.len()];
     kernels::tanh(&xs, &mut out);
