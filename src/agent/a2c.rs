@@ -75,6 +75,15 @@ hyperparameters! {
         log_std_init: f64 = 0.0 => [in_range(-20.0, 20.0)],
         /// Orthogonal initialisation with PPO's gains (else PyTorch's default).
         ortho_init: bool = true,
+        /// Normalise observations by their running mean and variance (SB3's `VecNormalize`;
+        /// the statistics are saved in the checkpoint and frozen when evaluating).
+        normalize_observations: bool = false,
+        /// Scale rewards by the running standard deviation of the discounted return.
+        normalize_rewards: bool = false,
+        /// Normalised observations are clipped to ± this.
+        clip_observations: f64 = 10.0 => [positive],
+        /// Scaled rewards are clipped to ± this.
+        clip_rewards: f64 = 10.0 => [positive],
     }
 }
 
@@ -102,6 +111,9 @@ impl A2cConfig {
             activation: self.activation,
             log_std_init: self.log_std_init,
             ortho_init: self.ortho_init,
+            normalize_observations: self.normalize_observations,
+            normalize_rewards: self.normalize_rewards,
+            normalize_clips: (self.clip_observations, self.clip_rewards),
         }
     }
 

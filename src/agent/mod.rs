@@ -14,6 +14,7 @@ pub mod lqr;
 pub mod mulvrep;
 pub mod mulvrep_discrete;
 pub mod noise;
+pub mod normalize;
 pub mod off_policy;
 pub mod on_policy;
 pub mod powr;

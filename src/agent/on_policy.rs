@@ -25,6 +25,7 @@ use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
+use super::normalize::Normalizer;
 use super::{AgentInfo, Experience, Loss, ObservationEncoder};
 use crate::buffer::Devices;
 use crate::checkpoint::{self, Layout};
@@ -69,6 +70,12 @@ pub struct OnPolicySettings {
     pub log_std_init: f64,
     /// Orthogonal initialisation with PPO's gains (else PyTorch's default).
     pub ortho_init: bool,
+    /// Normalise observations by running statistics ([`Normalizer`]).
+    pub normalize_observations: bool,
+    /// Scale rewards by the running discounted return's spread.
+    pub normalize_rewards: bool,
+    /// The clips of normalised observations and scaled rewards.
+    pub normalize_clips: (f64, f64),
 }
 
 /// The steps collected since the last update, step-major: row `t · n_envs + i` is copy `i`'s
@@ -244,7 +251,12 @@ pub struct OnPolicyCore {
     pub rng: Xoshiro256PlusPlus,
     /// Env steps of the whole run (the schedules are fractions of it).
     pub total_steps: u64,
+    /// Running normalisation of observations and rewards, if the config asks for it.
+    pub normalizer: Option<Normalizer>,
 }
+
+/// The checkpoint metadata key of the normalisation statistics (JSON).
+pub const NORMALIZATION_KEY: &str = "cinder.normalization";
 
 impl OnPolicyCore {
     /// A core for `info`'s env, with fresh networks or `networks` (autodiff) from a checkpoint.
@@ -256,6 +268,20 @@ impl OnPolicyCore {
         networks: Option<ActorCriticNets>,
     ) -> Result<Self> {
         Policy::check_action_space(algorithm, &info.action_space)?;
+        if settings.normalize_observations && info.observation_space.is_discrete() {
+            return Err(Error::UnsupportedSpace {
+                algorithm: algorithm.into(),
+                what: "normalize_observations with a Discrete observation space".into(),
+            });
+        }
+        let normalizer = Normalizer::new(
+            settings.normalize_observations,
+            settings.normalize_rewards,
+            info.observation_space.flat_dim(),
+            settings.n_envs,
+            settings.gamma,
+            settings.normalize_clips,
+        );
         let encoder = ObservationEncoder::new(&info.observation_space);
         let devices = Devices::new(device);
         let nets = match networks {
@@ -278,6 +304,7 @@ impl OnPolicyCore {
             rollout: Rollout::default(),
             pending: None,
             total_steps: 0,
+            normalizer,
         })
     }
 
@@ -337,8 +364,26 @@ impl OnPolicyCore {
         Ok((x, rows))
     }
 
-    /// The policy's output rows for a batch of observations.
+    /// Observations as the networks see them: normalised with the current statistics when
+    /// the config asks for it (checked first: the statistics must not see a NaN).
+    fn normalized<'a>(&self, observations: &'a [f32]) -> Result<std::borrow::Cow<'a, [f32]>> {
+        match &self.normalizer {
+            None => Ok(observations.into()),
+            Some(n) => {
+                self.inputs(observations)?;
+                Ok(n.normalize(observations).into())
+            }
+        }
+    }
+
+    /// The policy's output rows for a batch of raw observations (normalised first).
     fn outputs(&self, observations: &[f32]) -> Result<(Vec<f32>, usize)> {
+        let observations = self.normalized(observations)?;
+        self.network_outputs(&observations)
+    }
+
+    /// The policy's output rows for a batch of observations as the networks see them.
+    fn network_outputs(&self, observations: &[f32]) -> Result<(Vec<f32>, usize)> {
         let (x, rows) = self.inputs(observations)?;
         let x = self.devices.tensor(&x, self.encoder.dim(), false);
         Ok((to_vec(self.acting.policy.output(x)), rows))
@@ -366,10 +411,11 @@ impl OnPolicyCore {
 
     /// `V(s)` for one observation.
     pub fn state_value(&self, observation: &[f32]) -> Result<f32> {
-        Ok(self.values(observation)?[0] as f32)
+        let observation = self.normalized(observation)?;
+        Ok(self.values(&observation)?[0] as f32)
     }
 
-    /// `V(s)` of a batch of observations (`rows × obs_dim`).
+    /// `V(s)` of a batch of observations as the networks see them (`rows × obs_dim`).
     fn values(&self, observations: &[f32]) -> Result<Vec<f64>> {
         let (x, _) = self.inputs(observations)?;
         let x = self.devices.tensor(&x, self.encoder.dim(), false);
@@ -382,6 +428,14 @@ impl OnPolicyCore {
     /// Sampled actions for one observation of each copy, in one forward pass; the unclipped
     /// samples and their log-probabilities wait for [`record`](OnPolicyCore::record).
     pub fn explore_batch(&mut self, observations: &[f32]) -> Result<Vec<Action>> {
+        if let Some(normalizer) = &mut self.normalizer {
+            // Checked before the statistics take it in.
+            let d = self.info.observation_space.flat_dim();
+            for o in observations.chunks(d.max(1)) {
+                self.encoder.check(o)?;
+            }
+            normalizer.observe(observations);
+        }
         let (out, rows) = self.outputs(observations)?;
         let width = out.len() / rows.max(1);
         let log_std = self.acting.policy.log_std(LOG_STD_CLAMP);
@@ -427,15 +481,26 @@ impl OnPolicyCore {
                 });
             }
         }
-        let r = &mut self.rollout;
-        for e in experiences {
-            r.observations.extend_from_slice(&e.observation[..d]);
-            r.next_observations
-                .extend_from_slice(&e.next_observation[..d]);
-            r.rewards.push(e.reward);
+        let rewards: Vec<f64> = experiences.iter().map(|e| e.reward).collect();
+        let dones: Vec<bool> = experiences
+            .iter()
+            .map(|e| e.terminated || e.truncated)
+            .collect();
+        let rewards = match &mut self.normalizer {
+            Some(n) => n.scale_rewards(&rewards, &dones),
+            None => rewards,
+        };
+        for (k, e) in experiences.iter().enumerate() {
+            let observation = self.normalized(&e.observation[..d])?.into_owned();
+            let next = self.normalized(&e.next_observation[..d])?.into_owned();
+            let r = &mut self.rollout;
+            r.observations.extend(observation);
+            r.next_observations.extend(next);
+            r.rewards.push(rewards[k]);
             r.terminated.push(e.terminated);
-            r.dones.push(e.terminated || e.truncated);
+            r.dones.push(dones[k]);
         }
+        let r = &mut self.rollout;
         r.actions.extend(samples);
         r.log_probs.extend(log_probs);
         self.info.steps += n as u64;
@@ -457,7 +522,8 @@ impl OnPolicyCore {
         Ok((samples, log_probs))
     }
 
-    /// Empties the rollout into a batch with its advantages under the acting networks.
+    /// Empties the rollout (observations as the networks see them) into a batch with its
+    /// advantages under the acting networks.
     pub fn take_batch(&mut self) -> Result<RolloutBatch> {
         let rollout = std::mem::take(&mut self.rollout);
         let values = self.values(&rollout.observations)?;
@@ -485,6 +551,31 @@ impl OnPolicyCore {
         })
     }
 
+    /// Replaces the normalisation statistics (from a checkpoint): they must be of the kind
+    /// the config asks for and fit the spaces and copies.
+    pub fn set_normalizer(&mut self, normalizer: Option<Normalizer>) -> Result<()> {
+        let s = &self.settings;
+        let kinds = match &normalizer {
+            None => (false, false),
+            Some(n) => (n.observations.is_some(), n.returns.is_some()),
+        };
+        let fits = normalizer
+            .as_ref()
+            .is_none_or(|n| n.fits(self.info.observation_space.flat_dim(), s.n_envs));
+        if kinds != (s.normalize_observations, s.normalize_rewards) || !fits {
+            return Err(Error::Algorithm(
+                format!(
+                    "normalisation statistics that do not match the config (observations {}, \
+                     rewards {}) or the spaces",
+                    s.normalize_observations, s.normalize_rewards
+                )
+                .into(),
+            ));
+        }
+        self.normalizer = normalizer;
+        Ok(())
+    }
+
     /// The fraction of the run still to go, 1 → 0 (Stable-Baselines3's
     /// `progress_remaining`, taken after the rollout that is about to be trained on).
     pub fn progress_remaining(&self) -> f64 {
@@ -506,7 +597,10 @@ impl OnPolicyCore {
         path: &std::path::Path,
         layout: Layout,
     ) -> Result<()> {
-        let metadata = self.info.metadata(config);
+        let mut metadata = self.info.metadata(config);
+        if let Some(normalizer) = &self.normalizer {
+            metadata.insert_json(NORMALIZATION_KEY, normalizer);
+        }
         Ok(checkpoint::write(&self.nets, &metadata, path, layout)?)
     }
 
@@ -515,6 +609,7 @@ impl OnPolicyCore {
         state.put_value("agent.steps", &self.info.steps);
         state.put_value("agent.rng", &self.rng);
         state.put_value("agent.rollout", &self.rollout);
+        state.put_value("agent.normalizer", &self.normalizer);
         state.put_module("networks", &self.nets)?;
         state.put_optimizer("optimizer", optimizer)
     }
@@ -534,6 +629,9 @@ impl OnPolicyCore {
         )?;
         self.rollout = rollout;
         self.pending = None;
+        let normalizer: Option<Normalizer> = state.value("agent.normalizer")?;
+        self.set_normalizer(normalizer)
+            .map_err(|e| Error::Resume(format!("the saved normalisation: {e}")))?;
         self.nets = state.module("networks", self.nets.clone())?;
         self.refresh_acting();
         state.optimizer("optimizer", optimizer.clone())
@@ -629,8 +727,14 @@ impl<L: OnPolicyLearner> OnPolicy<L> {
         let autodiff = device.clone().inner().autodiff();
         let input = ObservationEncoder::new(&info.observation_space).dim();
         let skeleton = OnPolicyCore::init_networks(&settings, input, &info.action_space, &autodiff);
+        let normalizer: Option<Normalizer> = match ckpt.metadata.get(NORMALIZATION_KEY) {
+            Ok(_) => Some(ckpt.metadata.get_json(NORMALIZATION_KEY)?),
+            Err(_) => None,
+        };
         let networks = ckpt.load_into(skeleton)?;
-        Self::build(config, info, device, Some(networks))
+        let mut agent = Self::build(config, info, device, Some(networks))?;
+        agent.core.set_normalizer(normalizer)?;
+        Ok(agent)
     }
 
     /// The config.

@@ -363,3 +363,124 @@ fn bad_configs_and_batches_are_refused() {
     };
     assert!(agent.observe_batch(&[wrong, one]).is_err());
 }
+
+/// The shipped models score what models/README.md says (`cinder eval MODEL --episodes 20
+/// --seed 0`: CartPole 500.0 ± 0.0, Pendulum −215.3 ± 105.1).
+#[test]
+fn the_shipped_models_balance_and_swing_up() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    for (file, env_id, floor) in [
+        ("ppo-CartPole-v1.safetensors", "CartPole-v1", 475.0),
+        ("ppo-Pendulum-v1.safetensors", "Pendulum-v1", -250.0),
+    ] {
+        let mut agent = Ppo::load(&dir.join(file), &device()).unwrap();
+        assert!(agent.num_envs() > 1, "{file} was trained on several copies");
+        let mut env = make(env_id).unwrap();
+        let result = evaluate(&mut agent, env.as_mut(), 20, 0, true).unwrap();
+        assert!(result.mean >= floor, "{file}: {}", result.mean);
+    }
+}
+
+#[test]
+fn running_statistics_equal_those_of_all_the_data_seen() {
+    use cinder::agent::normalize::RunningMeanStd;
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(3);
+    let data: Vec<f64> = (0..3 * 500)
+        .map(|_| 5.0 * rng.random::<f64>() - 1.0)
+        .collect();
+    let mut stats = RunningMeanStd::new(3);
+    for batch in data.chunks(3 * 37) {
+        stats.update(batch);
+    }
+    for j in 0..3 {
+        let column: Vec<f64> = data.iter().skip(j).step_by(3).copied().collect();
+        let n = column.len() as f64;
+        let mean = column.iter().sum::<f64>() / n;
+        let var = column.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
+        // The prior's count of 1e-4 (SB3's) moves them by about 1e-4 / 500 relative.
+        assert!(
+            (stats.mean[j] - mean).abs() < 1e-6,
+            "{} vs {mean}",
+            stats.mean[j]
+        );
+        assert!(
+            (stats.var[j] - var).abs() < 1e-5,
+            "{} vs {var}",
+            stats.var[j]
+        );
+    }
+}
+
+#[test]
+fn rewards_are_scaled_by_the_discounted_returns_spread_restarting_at_episode_ends() {
+    use cinder::agent::normalize::{Normalizer, RunningMeanStd};
+    let mut normalizer = Normalizer::new(false, true, 3, 1, 0.9, (10.0, 10.0)).unwrap();
+    let rewards = [1.0, -2.0, 0.5, 3.0, 1.5];
+    let dones = [false, true, false, false, true];
+    let (mut g, mut seen, mut reference) = (0.0, Vec::new(), RunningMeanStd::new(1));
+    for (&r, &done) in rewards.iter().zip(&dones) {
+        let scaled = normalizer.scale_rewards(&[r], &[done])[0];
+        g = 0.9 * g + r;
+        seen.push(g);
+        reference.update(&[g]);
+        let expected = (r / (reference.var[0] + 1e-8).sqrt()).clamp(-10.0, 10.0);
+        assert!((scaled - expected).abs() < 1e-12, "{scaled} vs {expected}");
+        if done {
+            g = 0.0;
+        }
+    }
+    assert_eq!(
+        normalizer.discounted,
+        vec![0.0],
+        "the return restarts after the end"
+    );
+    assert_eq!(seen.len(), 5);
+}
+
+#[test]
+fn normalisation_is_saved_in_the_checkpoint_and_frozen_when_evaluating() {
+    let mut env = make("Pendulum-v1").unwrap();
+    let config = PpoConfig {
+        n_envs: 2,
+        n_steps: 64,
+        batch_size: 64,
+        n_epochs: 2,
+        normalize_observations: true,
+        normalize_rewards: true,
+        ..PpoConfig::default()
+    };
+    let mut agent = Ppo::new(config, env.as_ref(), &device()).unwrap();
+    agent.learn(env.as_mut(), 512).unwrap();
+    let trained = agent.core().normalizer.clone().unwrap();
+    let stats = trained.observations.as_ref().unwrap();
+    assert!(
+        stats.count > 500.0,
+        "every explored observation counted: {}",
+        stats.count
+    );
+    assert!(stats.var.iter().all(|&v| v != 1.0), "the statistics moved");
+    // Acting (what an evaluation does) leaves them as they are.
+    evaluate(&mut agent, env.as_mut(), 2, 0, true).unwrap();
+    assert_eq!(agent.core().normalizer.as_ref(), Some(&trained));
+    let path = std::env::temp_dir().join(format!(
+        "cinder-ppo-norm-{}.safetensors",
+        std::process::id()
+    ));
+    agent.save(&path).unwrap();
+    let mut loaded = Ppo::load(&path, &device()).unwrap();
+    assert_eq!(
+        loaded.core().normalizer.as_ref(),
+        Some(&trained),
+        "bit-identical statistics"
+    );
+    let probe = [0.3, -0.9, 4.0];
+    assert_eq!(
+        loaded.act(&probe, true).unwrap(),
+        agent.act(&probe, true).unwrap()
+    );
+    assert_eq!(
+        loaded.state_value(&probe).unwrap(),
+        agent.state_value(&probe).unwrap()
+    );
+    std::fs::remove_file(&path).ok();
+}

@@ -236,14 +236,15 @@ fn ppo_on_four_env_copies_resumes_bit_identically() {
 }
 
 #[test]
-fn ppo_with_a_gaussian_policy_resumes_bit_identically() {
+fn ppo_with_a_gaussian_policy_and_normalisation_resumes_bit_identically() {
     check_resume_is_exact(
         &Case {
             algo: "ppo",
             env: "Pendulum-v1",
             window: None,
             agent: "n_envs = 2\nn_steps = 100\nbatch_size = 50\nn_epochs = 2\n\
-                    policy_arch = [16]\nvalue_arch = [16]\nclip_range_vf = 0.2",
+                    policy_arch = [16]\nvalue_arch = [16]\nclip_range_vf = 0.2\n\
+                    normalize_observations = true\nnormalize_rewards = true",
         },
         1200,
     );
