@@ -84,6 +84,9 @@ hyperparameters! {
         clip_observations: f64 = 10.0 => [positive],
         /// Scaled rewards are clipped to ± this.
         clip_rewards: f64 = 10.0 => [positive],
+        /// Where the env gives action masks (`Env::action_mask`), sample and train on the
+        /// valid actions only (sb3-contrib's MaskablePPO).
+        use_action_masks: bool = true,
     }
 }
 
@@ -114,6 +117,7 @@ impl A2cConfig {
             normalize_observations: self.normalize_observations,
             normalize_rewards: self.normalize_rewards,
             normalize_clips: (self.clip_observations, self.clip_rewards),
+            use_action_masks: self.use_action_masks,
         }
     }
 
@@ -185,10 +189,13 @@ impl OnPolicyLearner for A2cLearner {
         let device = &core.devices.autodiff;
         let all: Vec<usize> = (0..batch.len()).collect();
         let (x, actions) = batch.rows(&all, device);
-        let (log_prob, entropy) =
-            core.nets
-                .policy
-                .log_prob_and_entropy(x.clone(), &actions, LOG_STD_CLAMP, device);
+        let (log_prob, entropy) = core.nets.policy.log_prob_and_entropy_masked(
+            x.clone(),
+            &actions,
+            LOG_STD_CLAMP,
+            batch.mask_rows(&all).as_deref(),
+            device,
+        );
         let advantages = RolloutBatch::column(&batch.advantages, &all, device);
         let policy_loss = (log_prob * advantages).mean().neg();
         let returns = RolloutBatch::column(&batch.returns, &all, device);

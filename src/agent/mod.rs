@@ -263,6 +263,15 @@ pub trait Agent: Send {
     /// Records one transition and updates if due; returns the losses of any update run.
     fn observe(&mut self, experience: &Experience<'_>) -> Result<Vec<Loss>>;
 
+    /// The action masks of the observations the next [`act`](Agent::act) or
+    /// [`explore_batch`](Agent::explore_batch) answers (one `Discrete(n)` mask of `n` flags per
+    /// observation, from [`Env::action_mask`](crate::env::Env::action_mask)); `None` when the
+    /// env has none. Agents that do not mask ignore them.
+    fn set_action_masks(&mut self, masks: Option<&[bool]>) -> Result<()> {
+        let _ = masks;
+        Ok(())
+    }
+
     /// How many copies of the env the training loop steps side by side for this agent (a
     /// [`VecEnv`](crate::env::VecEnv); PPO's and A2C's `n_envs`). One for most agents.
     fn num_envs(&self) -> usize {

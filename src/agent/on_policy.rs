@@ -76,6 +76,8 @@ pub struct OnPolicySettings {
     pub normalize_rewards: bool,
     /// The clips of normalised observations and scaled rewards.
     pub normalize_clips: (f64, f64),
+    /// Sample and train on the valid actions only, where the env gives action masks.
+    pub use_action_masks: bool,
 }
 
 /// The steps collected since the last update, step-major: row `t · n_envs + i` is copy `i`'s
@@ -96,6 +98,9 @@ pub struct Rollout {
     pub dones: Vec<bool>,
     /// The true next observations (the final one where an episode ended), `rows × obs_dim`.
     pub next_observations: Vec<f32>,
+    /// The action masks the actions were sampled under, `rows × n` (empty: no masks).
+    #[serde(default)]
+    pub masks: Vec<bool>,
 }
 
 impl Rollout {
@@ -109,14 +114,15 @@ impl Rollout {
         self.rewards.is_empty()
     }
 
-    fn check(&self, obs_dim: usize, action_dim: usize) -> Result<()> {
+    fn check(&self, obs_dim: usize, action_dim: usize, actions: usize) -> Result<()> {
         let n = self.len();
         let consistent = self.observations.len() == n * obs_dim
             && self.next_observations.len() == n * obs_dim
             && self.actions.len() == n * action_dim
             && self.log_probs.len() == n
             && self.terminated.len() == n
-            && self.dones.len() == n;
+            && self.dones.len() == n
+            && (self.masks.is_empty() || self.masks.len() == n * actions);
         match consistent {
             true => Ok(()),
             false => Err(Error::Resume(
@@ -178,6 +184,8 @@ pub struct RolloutBatch {
     pub advantages: Vec<f64>,
     /// Value targets `A + V_old`.
     pub returns: Vec<f64>,
+    /// The action masks, `rows × n`, if the env gave them.
+    pub masks: Option<Vec<bool>>,
 }
 
 impl RolloutBatch {
@@ -202,6 +210,18 @@ impl RolloutBatch {
         }
         let x = Tensor::from_data(TensorData::new(x, [index.len(), d]), device);
         (x, a)
+    }
+
+    /// The masks of the rows `index`, if there are masks.
+    pub fn mask_rows(&self, index: &[usize]) -> Option<Vec<bool>> {
+        let masks = self.masks.as_ref()?;
+        let n = masks.len() / self.len().max(1);
+        Some(
+            index
+                .iter()
+                .flat_map(|&i| masks[i * n..(i + 1) * n].iter().copied())
+                .collect(),
+        )
     }
 
     /// `values[index]` as a `[b, 1]` tensor.
@@ -245,14 +265,24 @@ pub struct OnPolicyCore {
     pub acting: ActorCriticNets,
     /// Steps since the last update.
     pub rollout: Rollout,
-    /// The unclipped samples of the last `explore_batch` and their log-probabilities.
-    pending: Option<(Vec<f32>, Vec<f64>)>,
+    /// The unclipped samples of the last `explore_batch`, their log-probabilities and the
+    /// masks they were sampled under.
+    pending: Option<Pending>,
+    /// The action masks of the observations the next `act` or `explore_batch` answers.
+    masks: Option<Vec<bool>>,
     /// Action sampling and minibatch order.
     pub rng: Xoshiro256PlusPlus,
     /// Env steps of the whole run (the schedules are fractions of it).
     pub total_steps: u64,
     /// Running normalisation of observations and rewards, if the config asks for it.
     pub normalizer: Option<Normalizer>,
+}
+
+/// What `explore_batch` leaves for `record`.
+struct Pending {
+    samples: Vec<f32>,
+    log_probs: Vec<f64>,
+    masks: Option<Vec<bool>>,
 }
 
 /// The checkpoint metadata key of the normalisation statistics (JSON).
@@ -303,6 +333,7 @@ impl OnPolicyCore {
             devices,
             rollout: Rollout::default(),
             pending: None,
+            masks: None,
             total_steps: 0,
             normalizer,
         })
@@ -392,7 +423,9 @@ impl OnPolicyCore {
     /// The deterministic (modal) or a sampled action for one observation, clipped to the
     /// action bounds.
     pub fn act(&mut self, observation: &[f32], deterministic: bool) -> Result<Action> {
-        let (out, _) = self.outputs(observation)?;
+        let (mut out, _) = self.outputs(observation)?;
+        let masks = self.masks.take();
+        self.apply_masks(&mut out, 1, masks.as_deref())?;
         let log_std = self.acting.policy.log_std(LOG_STD_CLAMP);
         let a = self
             .acting
@@ -436,8 +469,10 @@ impl OnPolicyCore {
             }
             normalizer.observe(observations);
         }
-        let (out, rows) = self.outputs(observations)?;
+        let (mut out, rows) = self.outputs(observations)?;
         let width = out.len() / rows.max(1);
+        let masks = self.masks.take().filter(|_| self.settings.use_action_masks);
+        self.apply_masks(&mut out, rows, masks.as_deref())?;
         let log_std = self.acting.policy.log_std(LOG_STD_CLAMP);
         let mut samples = Vec::new();
         let mut log_probs = Vec::with_capacity(rows);
@@ -449,8 +484,55 @@ impl OnPolicyCore {
             actions.push(self.info.action_space.clip(&sample));
             samples.extend(sample);
         }
-        self.pending = Some((samples, log_probs));
+        self.pending = Some(Pending {
+            samples,
+            log_probs,
+            masks,
+        });
         Ok(actions)
+    }
+
+    /// Sets the masks the next `act` or `explore_batch` samples under (see
+    /// [`Agent::set_action_masks`](super::Agent::set_action_masks)).
+    pub fn set_action_masks(&mut self, masks: Option<&[bool]>) {
+        self.masks = masks
+            .filter(|_| self.settings.use_action_masks && self.info.action_space.is_discrete())
+            .map(<[bool]>::to_vec);
+    }
+
+    /// Zeroes the probabilities of invalid actions in each of `rows` output rows and
+    /// renormalises (a softmax of the logits with the invalid ones at −∞). A mask of the wrong
+    /// size, or one with no valid action, is an error.
+    fn apply_masks(&self, out: &mut [f32], rows: usize, masks: Option<&[bool]>) -> Result<()> {
+        let Some(masks) = masks else {
+            return Ok(());
+        };
+        if masks.len() != out.len() {
+            return Err(Error::BatchShape {
+                what: "action-mask flags (one per action of each observation)",
+                expected: out.len(),
+                got: masks.len(),
+            });
+        }
+        let width = out.len() / rows.max(1);
+        for (row, (p, valid)) in out.chunks_mut(width).zip(masks.chunks(width)).enumerate() {
+            if !valid.contains(&true) {
+                return Err(Error::Env(crate::env::EnvError::InvalidArgument {
+                    env: self.info.env.id.clone(),
+                    message: format!("the action mask of observation {row} allows no action"),
+                }));
+            }
+            let total: f32 = p
+                .iter()
+                .zip(valid)
+                .filter(|(_, v)| **v)
+                .map(|(p, _)| p)
+                .sum();
+            for (p, &v) in p.iter_mut().zip(valid) {
+                *p = if v { *p / total } else { 0.0 };
+            }
+        }
+        Ok(())
     }
 
     /// Stores one step of every copy; true when the rollout is full. Actions the agent did
@@ -466,9 +548,12 @@ impl OnPolicyCore {
             });
         }
         let d = self.info.observation_space.flat_dim();
-        let (samples, log_probs) = match self.pending.take() {
-            Some((s, lp)) if lp.len() == n => (s, lp),
-            _ => self.score(experiences)?,
+        let (samples, log_probs, masks) = match self.pending.take() {
+            Some(p) if p.log_probs.len() == n => (p.samples, p.log_probs, p.masks),
+            _ => {
+                let (s, lp) = self.score(experiences)?;
+                (s, lp, None)
+            }
         };
         for e in experiences {
             self.info.action_space.validate(e.action)?;
@@ -500,7 +585,19 @@ impl OnPolicyCore {
             r.terminated.push(e.terminated);
             r.dones.push(dones[k]);
         }
+        // Rows sampled without a mask count as all actions valid once any row has one.
+        let width = self.info.action_space.n().unwrap_or(0);
         let r = &mut self.rollout;
+        match masks {
+            Some(masks) => {
+                if r.masks.is_empty() {
+                    r.masks = vec![true; r.log_probs.len() * width];
+                }
+                r.masks.extend(masks);
+            }
+            None if !r.masks.is_empty() => r.masks.extend(std::iter::repeat_n(true, n * width)),
+            None => {}
+        }
         r.actions.extend(samples);
         r.log_probs.extend(log_probs);
         self.info.steps += n as u64;
@@ -548,6 +645,7 @@ impl OnPolicyCore {
             values,
             advantages,
             returns,
+            masks: (!rollout.masks.is_empty()).then_some(rollout.masks),
         })
     }
 
@@ -626,6 +724,7 @@ impl OnPolicyCore {
         rollout.check(
             self.info.observation_space.flat_dim(),
             self.info.action_space.flat_dim(),
+            self.info.action_space.n().unwrap_or(0),
         )?;
         self.rollout = rollout;
         self.pending = None;
@@ -791,6 +890,11 @@ impl<L: OnPolicyLearner> super::Agent for OnPolicy<L> {
 
     fn num_envs(&self) -> usize {
         self.core.settings.n_envs
+    }
+
+    fn set_action_masks(&mut self, masks: Option<&[bool]>) -> Result<()> {
+        self.core.set_action_masks(masks);
+        Ok(())
     }
 
     fn explore_batch(&mut self, observations: &[f32]) -> Result<Vec<Action>> {

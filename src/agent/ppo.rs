@@ -119,6 +119,9 @@ hyperparameters! {
         clip_observations: f64 = 10.0 => [positive],
         /// Scaled rewards are clipped to ± this.
         clip_rewards: f64 = 10.0 => [positive],
+        /// Where the env gives action masks (`Env::action_mask`), sample and train on the
+        /// valid actions only (sb3-contrib's MaskablePPO).
+        use_action_masks: bool = true,
         /// Adam's ε.
         adam_epsilon: f64 = 1e-5 => [positive],
     }
@@ -158,6 +161,7 @@ impl PpoConfig {
             normalize_observations: self.normalize_observations,
             normalize_rewards: self.normalize_rewards,
             normalize_clips: (self.clip_observations, self.clip_rewards),
+            use_action_masks: self.use_action_masks,
         }
     }
 }
@@ -220,10 +224,13 @@ impl PpoLearner {
     ) -> (Tensor<1>, Tensor<1>, Tensor<1>, Tensor<2>) {
         let device = &core.devices.autodiff;
         let (x, actions) = batch.rows(index, device);
-        let (log_prob, entropy) =
-            core.nets
-                .policy
-                .log_prob_and_entropy(x.clone(), &actions, LOG_STD_CLAMP, device);
+        let (log_prob, entropy) = core.nets.policy.log_prob_and_entropy_masked(
+            x.clone(),
+            &actions,
+            LOG_STD_CLAMP,
+            batch.mask_rows(index).as_deref(),
+            device,
+        );
         let old_log_prob = RolloutBatch::column(&batch.log_probs, index, device);
         let advantages = self.minibatch_advantages(batch, index, device);
         let log_ratio = log_prob - old_log_prob;

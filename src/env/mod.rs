@@ -261,6 +261,12 @@ pub trait Env: Send {
             what: "set_state",
         })
     }
+    /// Which actions of a `Discrete(n)` space are valid in the current state (`n` flags), for
+    /// envs that have invalid actions (sb3-contrib's `action_masks()`); `None` when every
+    /// action is valid. Agents that mask (PPO, A2C) sample and train on the valid ones only.
+    fn action_mask(&self) -> Option<Vec<bool>> {
+        None
+    }
 }
 
 impl<E: Env + ?Sized> Env for Box<E> {
@@ -281,6 +287,9 @@ impl<E: Env + ?Sized> Env for Box<E> {
     }
     fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError> {
         (**self).set_state(state)
+    }
+    fn action_mask(&self) -> Option<Vec<bool>> {
+        (**self).action_mask()
     }
 }
 

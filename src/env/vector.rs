@@ -238,6 +238,35 @@ impl<'a> VecEnv<'a> {
         self.copies[i].env()
     }
 
+    /// Every copy's [`Env::action_mask`] for its current state, `N × n` flags, or `None` if
+    /// the env has no masks. A copy with a mask of another length, or none where the others
+    /// have one, is an error.
+    pub fn action_masks(&self) -> Result<Option<Vec<bool>>, EnvError> {
+        let n = self.action_space.n().unwrap_or(0);
+        let mut masks = Vec::new();
+        let mut any = false;
+        for (i, copy) in self.copies.iter().enumerate() {
+            match copy.env_ref().action_mask() {
+                Some(mask) if mask.len() == n => {
+                    any = true;
+                    masks.extend(mask);
+                }
+                None if !any && i == 0 => return Ok(None),
+                other => {
+                    return Err(EnvError::InvalidArgument {
+                        env: self.spec().id,
+                        message: format!(
+                            "copy {i} gave an action mask of {:?} flags where {} were expected",
+                            other.map(|m| m.len()),
+                            n
+                        ),
+                    });
+                }
+            }
+        }
+        Ok(Some(masks))
+    }
+
     /// Resets every copy: `Some(s)` seeds copy `i` with `s + i`. Returns `N × obs_dim`
     /// observations.
     pub fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {

@@ -72,6 +72,21 @@ impl Policy {
         clamp: (f64, f64),
         device: &Device,
     ) -> (Tensor<2>, Tensor<1>) {
+        self.log_prob_and_entropy_masked(obs, actions, clamp, None, device)
+    }
+
+    /// [`log_prob_and_entropy`](Policy::log_prob_and_entropy) with the invalid actions of a
+    /// Categorical policy masked out: `mask` holds `[batch, n]` flags, and an invalid action's
+    /// logit gets −1e8 added (sb3-contrib's MaskablePPO), so its probability is exactly 0 and
+    /// the entropy stays finite. Gaussian policies ignore the mask.
+    pub fn log_prob_and_entropy_masked(
+        &self,
+        obs: Tensor<2>,
+        actions: &[f32],
+        clamp: (f64, f64),
+        mask: Option<&[bool]>,
+        device: &Device,
+    ) -> (Tensor<2>, Tensor<1>) {
         let b = obs.dims()[0];
         match self {
             Policy::Gaussian(p) => {
@@ -84,7 +99,13 @@ impl Policy {
             Policy::Categorical(p) => {
                 let idx: Vec<i64> = actions.iter().map(|&a| a as i64).collect();
                 let idx = Tensor::<2, Int>::from_data(TensorData::new(idx, [b, 1]), device);
-                let log_p = log_softmax(p.logits.forward(obs), 1);
+                let mut logits = p.logits.forward(obs);
+                if let Some(mask) = mask {
+                    let n = logits.dims()[1];
+                    let bias: Vec<f32> = mask.iter().map(|&v| if v { 0.0 } else { -1e8 }).collect();
+                    logits = logits + Tensor::<2>::from_data(TensorData::new(bias, [b, n]), device);
+                }
+                let log_p = log_softmax(logits, 1);
                 let entropy = (log_p.clone().exp() * log_p.clone())
                     .sum_dim(1)
                     .neg()

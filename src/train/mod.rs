@@ -96,6 +96,7 @@ pub fn evaluate<A: Agent + ?Sized>(
         let mut obs = env.reset(Some(seed.wrapping_add(i as u64)));
         let (mut ret, mut len) = (0.0, 0);
         loop {
+            agent.set_action_masks(env.action_mask().as_deref())?;
             let action = agent.act(&obs, deterministic)?;
             let step = env.step(&action)?;
             ret += step.reward;
@@ -621,6 +622,7 @@ impl<'a> Trainer<'a> {
         let mut obs = std::mem::take(&mut run.st.observation);
         let mut step = run.st.step;
         while step < config.total_steps {
+            agent.set_action_masks(envs.action_masks()?.as_deref())?;
             let actions = agent.explore_batch(&obs)?;
             let outcome = envs.step(&actions)?;
             let before = step;

@@ -103,6 +103,7 @@ fn batch_for(agent: &Ppo, rows: usize, dim: usize, discrete: bool) -> RolloutBat
         values: (0..rows).map(|_| rng.random::<f64>() - 0.5).collect(),
         advantages: (0..rows).map(|_| 2.0 * rng.random::<f64>() - 1.0).collect(),
         returns: (0..rows).map(|_| 2.0 * rng.random::<f64>() - 1.0).collect(),
+        masks: None,
         inputs,
     }
 }
@@ -483,4 +484,160 @@ fn normalisation_is_saved_in_the_checkpoint_and_frozen_when_evaluating() {
         agent.state_value(&probe).unwrap()
     );
     std::fs::remove_file(&path).ok();
+}
+
+/// Four actions, a random non-empty subset valid at each step (shown as the observation); the
+/// reward is 1 for the highest valid action. An invalid action is an error: a run that ever
+/// sends one fails.
+struct MaskedChoice {
+    rng: Xoshiro256PlusPlus,
+    valid: [bool; 4],
+    t: usize,
+    observation_space: cinder::env::Space,
+    action_space: cinder::env::Space,
+}
+
+impl MaskedChoice {
+    fn new() -> Self {
+        Self {
+            rng: Xoshiro256PlusPlus::seed_from_u64(0),
+            valid: [true; 4],
+            t: 0,
+            observation_space: cinder::env::Space::bounded(vec![0.0; 4], vec![1.0; 4]),
+            action_space: cinder::env::Space::Discrete(4),
+        }
+    }
+
+    fn draw(&mut self) -> Vec<f32> {
+        loop {
+            for v in &mut self.valid {
+                *v = self.rng.random::<f64>() < 0.5;
+            }
+            if self.valid.contains(&true) {
+                return self.valid.iter().map(|&v| f32::from(u8::from(v))).collect();
+            }
+        }
+    }
+}
+
+impl cinder::env::Env for MaskedChoice {
+    fn spec(&self) -> cinder::env::EnvSpec {
+        cinder::env::EnvSpec::new("MaskedChoice")
+    }
+    fn observation_space(&self) -> &cinder::env::Space {
+        &self.observation_space
+    }
+    fn action_space(&self) -> &cinder::env::Space {
+        &self.action_space
+    }
+    fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
+        if let Some(seed) = seed {
+            self.rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+        }
+        self.t = 0;
+        self.draw()
+    }
+    fn step(&mut self, action: &Action) -> Result<cinder::env::Step, cinder::env::EnvError> {
+        let Action::Discrete(a) = *action else {
+            unreachable!()
+        };
+        if !self.valid[a] {
+            return Err(cinder::env::EnvError::InvalidArgument {
+                env: "MaskedChoice".into(),
+                message: format!("action {a} is masked out"),
+            });
+        }
+        let best = (0..4).rev().find(|&i| self.valid[i]).unwrap();
+        self.t += 1;
+        let observation = self.draw();
+        Ok(cinder::env::Step {
+            observation,
+            reward: f64::from(u8::from(a == best)),
+            terminated: false,
+            truncated: self.t == 20,
+        })
+    }
+    fn action_mask(&self) -> Option<Vec<bool>> {
+        Some(self.valid.to_vec())
+    }
+}
+
+fn masked_run(use_action_masks: bool, steps: u64) -> cinder::Result<cinder::train::TrainReport> {
+    let config = PpoConfig {
+        n_envs: 4,
+        n_steps: 64,
+        batch_size: 64,
+        n_epochs: 4,
+        learning_rate: 1e-3,
+        use_action_masks,
+        ..PpoConfig::default()
+    };
+    let mut eval_env = MaskedChoice::new();
+    let mut agent = Ppo::new(config, &eval_env, &device())?;
+    let mut copies = cinder::env::VecEnv::new(
+        (0..4)
+            .map(|_| Box::new(MaskedChoice::new()) as Box<dyn cinder::env::Env>)
+            .collect(),
+    )?;
+    let train = cinder::train::TrainConfig {
+        total_steps: steps,
+        eval_freq: 0,
+        eval_episodes: 10,
+        ..cinder::train::TrainConfig::default()
+    };
+    cinder::train::Trainer::new(train)
+        .eval_env(&mut eval_env)
+        .run_vec(&mut agent, &mut copies)
+}
+
+#[test]
+fn masked_ppo_never_samples_an_invalid_action_and_learns_among_the_valid_ones() {
+    // Training and the final evaluation would fail at the first invalid action.
+    let report = masked_run(true, 12_000).unwrap();
+    let eval = report.final_eval.unwrap();
+    // Uniform among the valid actions scores about 10 of 20; the best valid action 20.
+    assert!(eval.mean >= 17.0, "{}", eval.mean);
+    // Without the masks the same run sends an invalid action.
+    let err = masked_run(false, 2_000).err().unwrap();
+    assert!(err.to_string().contains("masked out"), "{err}");
+}
+
+#[test]
+fn a_mask_with_no_valid_action_or_of_the_wrong_size_is_refused() {
+    let env = MaskedChoice::new();
+    let mut agent = Ppo::new(
+        PpoConfig {
+            n_envs: 2,
+            ..PpoConfig::default()
+        },
+        &env,
+        &device(),
+    )
+    .unwrap();
+    let obs = [1.0f32, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0];
+    agent
+        .set_action_masks(Some(&[
+            true, false, false, false, false, false, false, false,
+        ]))
+        .unwrap();
+    let err = agent.explore_batch(&obs).err().unwrap();
+    assert!(err.to_string().contains("allows no action"), "{err}");
+    agent.set_action_masks(Some(&[true, false, false])).unwrap();
+    let err = agent.explore_batch(&obs).err().unwrap();
+    assert!(
+        matches!(
+            err,
+            Error::BatchShape {
+                expected: 8,
+                got: 3,
+                ..
+            }
+        ),
+        "{err}"
+    );
+    // A valid mask is obeyed by acting too.
+    agent
+        .set_action_masks(Some(&[false, false, true, false]))
+        .unwrap();
+    assert_eq!(agent.act(&obs[..4], true).unwrap(), Action::Discrete(2));
 }

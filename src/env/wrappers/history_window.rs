@@ -193,6 +193,10 @@ impl<E: Env> Env for HistoryWindow<E> {
         self.inner.action_space()
     }
 
+    fn action_mask(&self) -> Option<Vec<bool>> {
+        self.inner.action_mask()
+    }
+
     fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
         let obs = self.inner.reset(seed);
         self.tokens.clear();

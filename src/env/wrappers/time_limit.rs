@@ -48,6 +48,10 @@ impl<E: Env> Env for TimeLimit<E> {
         self.inner.action_space()
     }
 
+    fn action_mask(&self) -> Option<Vec<bool>> {
+        self.inner.action_mask()
+    }
+
     fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
         self.elapsed = 0;
         self.ended = false;
