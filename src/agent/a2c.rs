@@ -1,6 +1,6 @@
 //! Advantage Actor-Critic (Mnih et al. 2016, synchronous: A2C), as Stable-Baselines3 runs it:
 //! a rollout of `n_steps` steps from each of `n_envs` env copies (see
-//! [`on_policy`](super::on_policy): GAE(λ) advantages, λ = 1 giving n-step returns
+//! [`on_policy`]: GAE(λ) advantages, λ = 1 giving n-step returns
 //! bootstrapped at the rollout's end), then one gradient step on all of it:
 //!
 //! ```text

@@ -265,7 +265,7 @@ pub trait Agent: Send {
 
     /// The action masks of the observations the next [`act`](Agent::act) or
     /// [`explore_batch`](Agent::explore_batch) answers (one `Discrete(n)` mask of `n` flags per
-    /// observation, from [`Env::action_mask`](crate::env::Env::action_mask)); `None` when the
+    /// observation, from [`Env::action_mask`](crate::env::Env::action_mask())); `None` when the
     /// env has none. Agents that do not mask ignore them.
     fn set_action_masks(&mut self, masks: Option<&[bool]>) -> Result<()> {
         let _ = masks;

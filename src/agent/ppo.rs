@@ -3,7 +3,7 @@
 //! Stable-Baselines3 implements them.
 //!
 //! Each rollout of `n_steps` steps from each of `n_envs` env copies (see
-//! [`on_policy`](super::on_policy): GAE(λ) advantages, truncation bootstrapped from the final
+//! [`on_policy`]: GAE(λ) advantages, truncation bootstrapped from the final
 //! observation) is trained on for `n_epochs` epochs of shuffled minibatches of `batch_size`:
 //!
 //! ```text
