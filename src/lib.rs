@@ -43,6 +43,8 @@
 
 pub mod agent;
 pub mod bench;
+#[cfg(feature = "python")]
+mod bindings;
 pub mod buffer;
 pub mod checkpoint;
 pub mod config;

@@ -1,0 +1,222 @@
+//! The Python extension module `cinder._cinder` (cargo feature `python`; `pip install .`
+//! builds it with maturin). It exposes cinder's envs and vector envs at the level of flat
+//! little-endian byte buffers; the Python package in `src/python/cinder/` turns them into
+//! NumPy arrays and Gymnasium's `Env` and `VectorEnv` (one copy per batch, not per env).
+
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyBytes;
+
+use crate::env::{self, Action, Env, Kwargs, Space, VecEnv};
+
+fn value_error(e: impl std::fmt::Display) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+fn kwargs(json: &str) -> PyResult<Kwargs> {
+    serde_json::from_str(json).map_err(|e| value_error(format!("kwargs: {e}")))
+}
+
+fn json(value: &impl serde::Serialize) -> String {
+    serde_json::to_string(value).expect("spaces and specs serialise")
+}
+
+fn f32_bytes<'py>(py: Python<'py>, values: &[f32]) -> Bound<'py, PyBytes> {
+    PyBytes::new(py, bytemuck::cast_slice(values))
+}
+
+/// The f32 values of a little-endian byte buffer (NumPy's `float32.tobytes()`).
+fn f32_values(bytes: &[u8]) -> PyResult<Vec<f32>> {
+    if !bytes.len().is_multiple_of(4) {
+        return Err(value_error(format!(
+            "an action buffer of {} bytes is not a whole number of float32 values",
+            bytes.len()
+        )));
+    }
+    Ok(bytes
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect())
+}
+
+/// One env (no autoreset: `reset` after an episode ends, as Gymnasium's `Env`).
+#[pyclass(name = "Env", module = "cinder._cinder", unsendable)]
+struct PyEnv {
+    env: Box<dyn Env>,
+}
+
+#[pymethods]
+impl PyEnv {
+    /// A registered env by id with keyword arguments as JSON.
+    #[new]
+    #[pyo3(signature = (id, kwargs_json = "{}"))]
+    fn new(id: &str, kwargs_json: &str) -> PyResult<Self> {
+        let env = env::make_with(id, &kwargs(kwargs_json)?).map_err(value_error)?;
+        Ok(Self { env })
+    }
+
+    /// The observation space as cinder's JSON.
+    fn observation_space(&self) -> String {
+        json(self.env.observation_space())
+    }
+
+    /// The action space as cinder's JSON.
+    fn action_space(&self) -> String {
+        json(self.env.action_space())
+    }
+
+    /// The env's spec (id, kwargs, time limit) as JSON.
+    fn spec(&self) -> String {
+        json(&self.env.spec())
+    }
+
+    /// Starts an episode; the observation as float32 bytes.
+    #[pyo3(signature = (seed = None))]
+    fn reset<'py>(&mut self, py: Python<'py>, seed: Option<u64>) -> Bound<'py, PyBytes> {
+        f32_bytes(py, &self.env.reset(seed))
+    }
+
+    /// One step with the action as float32 bytes (an index for Discrete): the observation's
+    /// bytes, reward, terminated, truncated.
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        action: &[u8],
+    ) -> PyResult<(Bound<'py, PyBytes>, f64, bool, bool)> {
+        let values = f32_values(action)?;
+        let action = Action::from_slice(self.env.action_space(), &values).map_err(value_error)?;
+        let step = self.env.step(&action).map_err(value_error)?;
+        Ok((
+            f32_bytes(py, &step.observation),
+            step.reward,
+            step.terminated,
+            step.truncated,
+        ))
+    }
+
+    /// The valid actions of the current state, if the env has masks.
+    fn action_mask(&self) -> Option<Vec<bool>> {
+        self.env.action_mask()
+    }
+}
+
+/// N copies stepped as a batch in Rust, with same-step autoreset.
+#[pyclass(name = "VecEnv", module = "cinder._cinder", unsendable)]
+struct PyVecEnv {
+    envs: VecEnv<'static>,
+}
+
+/// What one batched step returns: observations (float32 bytes, N × obs_dim), rewards
+/// (float64 bytes), terminated and truncated flags, and the final observation (float32 bytes)
+/// of each copy whose episode ended, by copy index.
+type BatchStep<'py> = (
+    Bound<'py, PyBytes>,
+    Bound<'py, PyBytes>,
+    Vec<bool>,
+    Vec<bool>,
+    Vec<(usize, Bound<'py, PyBytes>)>,
+);
+
+#[pymethods]
+impl PyVecEnv {
+    /// `num_envs` copies of a registered env, stepped on `threads` threads.
+    #[new]
+    #[pyo3(signature = (id, num_envs, kwargs_json = "{}", threads = 1))]
+    fn new(id: &str, num_envs: usize, kwargs_json: &str, threads: usize) -> PyResult<Self> {
+        let kwargs = kwargs(kwargs_json)?;
+        let envs = (0..num_envs.min(env::vector::MAX_COPIES + 1))
+            .map(|_| env::make_with(id, &kwargs))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(value_error)?;
+        if num_envs > env::vector::MAX_COPIES {
+            return Err(value_error(format!(
+                "{num_envs} copies is more than {}",
+                env::vector::MAX_COPIES
+            )));
+        }
+        let envs = VecEnv::new(envs)
+            .and_then(|v| v.with_threads(threads))
+            .map_err(value_error)?;
+        Ok(Self { envs })
+    }
+
+    /// Number of copies.
+    fn num_envs(&self) -> usize {
+        self.envs.len()
+    }
+
+    /// The observation space of one copy as cinder's JSON.
+    fn observation_space(&self) -> String {
+        json(self.envs.observation_space())
+    }
+
+    /// The action space of one copy as cinder's JSON.
+    fn action_space(&self) -> String {
+        json(self.envs.action_space())
+    }
+
+    /// Resets every copy (copy i seeded `seed + i`); the observations as float32 bytes.
+    #[pyo3(signature = (seed = None))]
+    fn reset<'py>(&mut self, py: Python<'py>, seed: Option<u64>) -> Bound<'py, PyBytes> {
+        f32_bytes(py, &self.envs.reset(seed))
+    }
+
+    /// One step of every copy, the actions as float32 bytes (N × action_dim; one index per
+    /// copy for Discrete).
+    fn step<'py>(&mut self, py: Python<'py>, actions: &[u8]) -> PyResult<BatchStep<'py>> {
+        let values = f32_values(actions)?;
+        let out = self.envs.step_flat(&values).map_err(value_error)?;
+        let finals = out
+            .final_observations
+            .iter()
+            .enumerate()
+            .filter_map(|(i, o)| o.as_ref().map(|o| (i, f32_bytes(py, o))))
+            .collect();
+        Ok((
+            f32_bytes(py, &out.observations),
+            PyBytes::new(py, bytemuck::cast_slice(&out.rewards)),
+            out.terminated,
+            out.truncated,
+            finals,
+        ))
+    }
+
+    /// Every copy's action mask, N × n flags, if the env has masks.
+    fn action_masks(&self) -> PyResult<Option<Vec<bool>>> {
+        self.envs.action_masks().map_err(value_error)
+    }
+}
+
+/// Every registered env id with its spaces as JSON: `(id, observation space, action space)`.
+#[pyfunction]
+fn registered_envs() -> Vec<(String, String, String)> {
+    env::registered()
+        .iter()
+        .filter_map(|info| {
+            let env = env::make(info.id).ok()?;
+            Some((
+                info.id.to_string(),
+                json(env.observation_space()),
+                json(env.action_space()),
+            ))
+        })
+        .collect()
+}
+
+/// The Space JSON round trip, for the package's tests of its space conversion.
+#[pyfunction]
+fn space_json(text: &str) -> PyResult<String> {
+    let space: Space = serde_json::from_str(text).map_err(value_error)?;
+    Ok(json(&space))
+}
+
+/// The extension module.
+#[pymodule]
+fn _cinder(module: &Bound<'_, PyModule>) -> PyResult<()> {
+    module.add_class::<PyEnv>()?;
+    module.add_class::<PyVecEnv>()?;
+    module.add_function(wrap_pyfunction!(registered_envs, module)?)?;
+    module.add_function(wrap_pyfunction!(space_json, module)?)?;
+    module.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

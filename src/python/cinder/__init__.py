@@ -1,0 +1,178 @@
+"""cinder from Python: cinder's environments (Rust ports of Gymnasium's classic control, toy
+text and memory tasks) as Gymnasium envs, and vector envs that step every copy in Rust.
+
+    import cinder, gymnasium
+    env = cinder.make("CartPole-v1")                 # a gymnasium.Env
+    envs = cinder.make_vec("CartPole-v1", 8)         # a gymnasium.vector.VectorEnv
+    env = gymnasium.make("cinder/CartPole-v1")       # every id, registered on import
+    env = gymnasium.make("cinder:cinder/CartPole-v1")  # without importing cinder first
+
+Observations are float32 NumPy arrays (an int for a Discrete observation space), rewards
+Python floats, and `step` returns `(obs, reward, terminated, truncated, info)`.
+"""
+
+import json
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from . import _cinder
+
+__version__ = _cinder.__version__
+__all__ = ["CinderEnv", "CinderVecEnv", "make", "make_vec", "env_ids"]
+
+
+def _space(text):
+    """A Gymnasium space from cinder's space JSON."""
+    value = json.loads(text)
+    if "Discrete" in value:
+        return spaces.Discrete(int(value["Discrete"]))
+    box = value["Box"]
+    low = np.array([float(v) for v in box["low"]], dtype=np.float32).reshape(box["shape"])
+    high = np.array([float(v) for v in box["high"]], dtype=np.float32).reshape(box["shape"])
+    return spaces.Box(low=low, high=high, dtype=np.float32)
+
+
+def _kwargs_json(kwargs):
+    return json.dumps(kwargs, sort_keys=True)
+
+
+def _action_bytes(space, action, n=None):
+    """Actions as the float32 bytes the Rust side reads (indices for Discrete)."""
+    array = np.asarray(action, dtype=np.float32)
+    if n is not None:
+        per_copy = 1 if isinstance(space, spaces.Discrete) else int(np.prod(space.shape))
+        if array.size != n * per_copy:
+            raise ValueError(
+                f"a batch of {array.size} action values for {n} copies of {per_copy} each")
+    return np.ascontiguousarray(array).tobytes()
+
+
+class CinderEnv(gym.Env):
+    """One cinder env behind Gymnasium's `Env` interface."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, id, **kwargs):
+        self._env = _cinder.Env(id, _kwargs_json(kwargs))
+        self.observation_space = _space(self._env.observation_space())
+        self.action_space = _space(self._env.action_space())
+        self._discrete_obs = isinstance(self.observation_space, spaces.Discrete)
+        self.cinder_id = id
+
+    def _obs(self, data):
+        obs = np.frombuffer(data, dtype=np.float32)
+        if self._discrete_obs:
+            return int(obs[0])
+        return obs.reshape(self.observation_space.shape).copy()
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        info = {}
+        obs = self._obs(self._env.reset(seed))
+        mask = self._env.action_mask()
+        if mask is not None:
+            info["action_mask"] = np.array(mask, dtype=bool)
+        return obs, info
+
+    def step(self, action):
+        data, reward, terminated, truncated = self._env.step(
+            _action_bytes(self.action_space, action))
+        info = {}
+        mask = self._env.action_mask()
+        if mask is not None:
+            info["action_mask"] = np.array(mask, dtype=bool)
+        return self._obs(data), float(reward), bool(terminated), bool(truncated), info
+
+    def action_masks(self):
+        """The valid actions of the current state (sb3-contrib's MaskablePPO reads this)."""
+        mask = self._env.action_mask()
+        return None if mask is None else np.array(mask, dtype=bool)
+
+
+class CinderVecEnv(VectorEnv):
+    """`num_envs` copies stepped as one batch in Rust (optionally on `threads` threads), with
+    Gymnasium 1.x's same-step autoreset: a copy whose episode ends is reset in that step, its
+    row of the observations starts the next episode, and `info["final_obs"][i]` (with
+    `info["_final_obs"][i]` True) holds the finished episode's last observation."""
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(self, id, num_envs, threads=1, **kwargs):
+        self._envs = _cinder.VecEnv(id, int(num_envs), _kwargs_json(kwargs), int(threads))
+        self.num_envs = int(num_envs)
+        self.single_observation_space = _space(self._envs.observation_space())
+        self.single_action_space = _space(self._envs.action_space())
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._discrete_obs = isinstance(self.single_observation_space, spaces.Discrete)
+        self.cinder_id = id
+
+    def _obs(self, data):
+        obs = np.frombuffer(data, dtype=np.float32)
+        if self._discrete_obs:
+            return obs.astype(np.int64)
+        return obs.reshape((self.num_envs,) + self.single_observation_space.shape).copy()
+
+    def reset(self, *, seed=None, options=None):
+        if isinstance(seed, (list, tuple)):
+            raise ValueError("cinder seeds copy i with seed + i: give one int")
+        return self._obs(self._envs.reset(seed)), {}
+
+    def step(self, actions):
+        data, rewards, terminated, truncated, finals = self._envs.step(
+            _action_bytes(self.single_action_space, actions, self.num_envs))
+        info = {}
+        if finals:
+            final_obs = np.empty(self.num_envs, dtype=object)
+            has_final = np.zeros(self.num_envs, dtype=bool)
+            for i, obs in finals:
+                obs = np.frombuffer(obs, dtype=np.float32)
+                final_obs[i] = int(obs[0]) if self._discrete_obs else obs.copy()
+                has_final[i] = True
+            info = {"final_obs": final_obs, "_final_obs": has_final}
+        return (self._obs(data), np.frombuffer(rewards, dtype=np.float64).copy(),
+                np.array(terminated, dtype=bool), np.array(truncated, dtype=bool), info)
+
+    def action_masks(self):
+        """Every copy's valid actions, `num_envs × n`, or None."""
+        masks = self._envs.action_masks()
+        if masks is None:
+            return None
+        return np.array(masks, dtype=bool).reshape(self.num_envs, -1)
+
+
+def make(id, **kwargs):
+    """A cinder env by id (`CartPole-v1`, `RepeatPreviousEasy-v0`, ...), time limit included,
+    with keyword arguments as `gymnasium.make`'s (`is_slippery=False` for FrozenLake, ...)."""
+    return CinderEnv(id, **kwargs)
+
+
+def make_vec(id, num_envs, threads=1, **kwargs):
+    """`num_envs` copies of a cinder env stepped in Rust (see `CinderVecEnv`)."""
+    return CinderVecEnv(id, num_envs, threads=threads, **kwargs)
+
+
+def env_ids():
+    """Every registered cinder env id."""
+    return [id for id, _, _ in _cinder.registered_envs()]
+
+
+def _make_for_gym(cinder_id, **kwargs):
+    return CinderEnv(cinder_id, **kwargs)
+
+
+def register_envs():
+    """Registers every cinder id with Gymnasium as `cinder/<id>` (done on import). The time
+    limit is cinder's own, so Gymnasium adds none."""
+    for id in env_ids():
+        name = f"cinder/{id}"
+        if name not in gym.registry:
+            gym.register(id=name, entry_point=_make_for_gym, kwargs={"cinder_id": id},
+                         max_episode_steps=None, disable_env_checker=False)
+
+
+register_envs()

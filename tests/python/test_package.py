@@ -1,0 +1,105 @@
+"""The Python package (`pip install .`): every cinder env passes Gymnasium's env checker, is
+registered as `cinder/<id>`, and the vector env autoresets in the same step with the final
+observation kept, equal to single envs stepped alike. Skipped, with the reason, where the
+package is not installed."""
+
+import unittest
+import warnings
+
+try:
+    import gymnasium as gym
+    import numpy as np
+    from gymnasium.utils.env_checker import check_env
+
+    import cinder
+    MISSING = None
+except ImportError as e:  # the package or Gymnasium is not installed
+    MISSING = f"cinder's Python package is not installed (pip install .): {e}"
+
+
+@unittest.skipIf(MISSING, MISSING or "")
+class Package(unittest.TestCase):
+    def test_every_env_passes_gymnasiums_checker(self):
+        ids = cinder.env_ids()
+        self.assertGreaterEqual(len(ids), 15)
+        for id in ids:
+            with self.subTest(id=id), warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # infinite Box bounds, no render modes
+                env = cinder.make(id)
+                check_env(env, skip_render_check=True)
+                obs, _ = env.reset(seed=3)
+                self.assertTrue(env.observation_space.contains(obs), f"{id}: {obs}")
+
+    def test_every_env_is_registered_under_the_cinder_namespace(self):
+        for id in cinder.env_ids():
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                env = gym.make(f"cinder/{id}")
+            obs, _ = env.reset(seed=0)
+            self.assertTrue(env.observation_space.contains(obs), id)
+        # The module prefix imports cinder itself (Gymnasium 1.x has no plugin entry points).
+        env = gym.make("cinder:cinder/CartPole-v1")
+        self.assertEqual(env.action_space, gym.spaces.Discrete(2))
+
+    def test_discrete_observations_are_ints_and_seeds_repeat(self):
+        env = cinder.make("FrozenLake-v1", is_slippery=False)
+        obs, _ = env.reset(seed=1)
+        self.assertIsInstance(obs, int)
+        obs, reward, terminated, truncated, _ = env.step(2)
+        self.assertIsInstance(reward, float)
+        a, b = cinder.make("Pendulum-v1"), cinder.make("Pendulum-v1")
+        np.testing.assert_array_equal(a.reset(seed=9)[0], b.reset(seed=9)[0])
+
+    def test_the_vector_env_autoresets_in_the_same_step_as_single_envs_step(self):
+        n, seed = 3, 40
+        envs = cinder.make_vec("CartPole-v1", n)
+        singles = [cinder.make("CartPole-v1") for _ in range(n)]
+        rows, _ = envs.reset(seed=seed)
+        for i, single in enumerate(singles):
+            np.testing.assert_array_equal(rows[i], single.reset(seed=seed + i)[0])
+        rng = np.random.default_rng(0)
+        ended = 0
+        for _ in range(200):
+            actions = rng.integers(0, 2, size=n)
+            rows, rewards, terminated, truncated, info = envs.step(actions)
+            for i, single in enumerate(singles):
+                obs, reward, term, trunc, _ = single.step(int(actions[i]))
+                self.assertEqual((terminated[i], truncated[i], rewards[i]), (term, trunc, reward))
+                if term or trunc:
+                    ended += 1
+                    self.assertTrue(info["_final_obs"][i])
+                    np.testing.assert_array_equal(info["final_obs"][i], obs)
+                    np.testing.assert_array_equal(rows[i], single.reset()[0])
+                else:
+                    self.assertFalse("_final_obs" in info and info["_final_obs"][i])
+                    np.testing.assert_array_equal(rows[i], obs)
+        self.assertGreater(ended, n, "the run crossed episode ends")
+        threaded = cinder.make_vec("CartPole-v1", n, threads=2)
+        one = cinder.make_vec("CartPole-v1", n)
+        np.testing.assert_array_equal(threaded.reset(seed=5)[0], one.reset(seed=5)[0])
+        for _ in range(50):
+            actions = rng.integers(0, 2, size=n)
+            for x, y in zip(threaded.step(actions)[:4], one.step(actions)[:4]):
+                np.testing.assert_array_equal(x, y)
+
+    def test_bad_input_raises_value_errors(self):
+        with self.assertRaises(ValueError):
+            cinder.make("NoSuchEnv-v0")
+        with self.assertRaises(ValueError):
+            cinder.make("FrozenLake-v1", no_such_keyword=1)
+        with self.assertRaises(ValueError):
+            cinder.make_vec("CartPole-v1", 0)
+        envs = cinder.make_vec("CartPole-v1", 2)
+        envs.reset(seed=0)
+        with self.assertRaises(ValueError):
+            envs.step(np.array([0, 1, 1]))
+        with self.assertRaises(ValueError):
+            envs.step(np.array([0, 7]))
+        env = cinder.make("Pendulum-v1")
+        env.reset(seed=0)
+        with self.assertRaises(ValueError):
+            env.step(np.array([np.nan], dtype=np.float32))
+
+
+if __name__ == "__main__":
+    unittest.main()
