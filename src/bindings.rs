@@ -165,7 +165,9 @@ impl PyVecEnv {
     /// copy for Discrete).
     fn step<'py>(&mut self, py: Python<'py>, actions: &[u8]) -> PyResult<BatchStep<'py>> {
         let values = f32_values(actions)?;
-        let out = self.envs.step_flat(&values).map_err(value_error)?;
+        // Other Python threads run while the copies step.
+        let envs = &mut self.envs;
+        let out = py.detach(|| envs.step_flat(&values)).map_err(value_error)?;
         let finals = out
             .final_observations
             .iter()

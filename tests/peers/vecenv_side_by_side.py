@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Vector-env throughput side by side (issue #37): cinder's VecEnv (`cinder bench vecenv`),
 EnvPool (sync and async) and Gymnasium's SyncVectorEnv / AsyncVectorEnv, random actions, on
-CartPole-v1 and Pendulum-v1 at N = 1, 8, 64, each case interleaved in one run.
+CartPole-v1 and Pendulum-v1 at N = 1, 8, 64, each case interleaved in one run; and cinder's
+Python package (`cinder.make_vec`) driven from Python as the others are.
 
 Not part of the build: run it with a Python that has envpool and gymnasium 1.x, and a release
 build of cinder:
@@ -69,6 +70,15 @@ def gymnasium_rate(env_id, n, seconds, asynchronous):
     return rate
 
 
+def cinder_python_rate(env_id, n, seconds):
+    """cinder's Python package (`pip install .`), driven as the other Python libraries are."""
+    import cinder
+    rng = np.random.default_rng(0)
+    env = cinder.make_vec(env_id, n)
+    env.reset(seed=0)
+    return timed(lambda: env.step(random_actions(env_id, n, rng)), n, seconds)
+
+
 def cinder_rate(binary, env_id, n, threads, steps):
     out = subprocess.run([binary, "bench", "vecenv", "--env", env_id, "--envs", str(n),
                           "--steps", str(steps), "--threads", str(threads)],
@@ -81,8 +91,8 @@ def main():
     parser.add_argument("--cinder", required=True)
     parser.add_argument("--seconds", type=float, default=2.0)
     args = parser.parse_args()
-    columns = ["cinder 1 thread", "cinder 2 threads", "EnvPool sync", "EnvPool async",
-               "Gymnasium Sync", "Gymnasium Async"]
+    columns = ["cinder 1 thread", "cinder 2 threads", "cinder from Python", "EnvPool sync",
+               "EnvPool async", "Gymnasium Sync", "Gymnasium Async"]
     print("| env | N | " + " | ".join(columns) + " |")
     print("|---|---|" + "---|" * len(columns))
     for env_id in ("CartPole-v1", "Pendulum-v1"):
@@ -90,6 +100,7 @@ def main():
             rates = [
                 cinder_rate(args.cinder, env_id, n, 1, 5_000_000),
                 cinder_rate(args.cinder, env_id, n, 2, 1_000_000),
+                cinder_python_rate(env_id, n, args.seconds),
                 envpool_rate(env_id, n, args.seconds, False),
                 envpool_rate(env_id, n, args.seconds, True),
                 gymnasium_rate(env_id, n, args.seconds, False),
