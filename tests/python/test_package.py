@@ -103,3 +103,32 @@ class Package(unittest.TestCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+try:
+    import stable_baselines3  # noqa: F401
+    NO_SB3 = None
+except ImportError:
+    NO_SB3 = "stable-baselines3 is not installed"
+
+
+@unittest.skipIf(MISSING or NO_SB3, MISSING or NO_SB3 or "")
+class StableBaselines3Client(unittest.TestCase):
+    def test_sb3_ppo_collects_from_cinders_copies_and_bootstraps_truncations(self):
+        from stable_baselines3 import PPO
+        from cinder.sb3 import CinderSB3VecEnv
+        envs = CinderSB3VecEnv("CartPole-v1", 4)
+        envs.seed(3)
+        obs = envs.reset()
+        self.assertEqual(obs.shape, (4, 4))
+        # A step that ends an episode carries SB3's terminal observation.
+        rng = np.random.default_rng(0)
+        for _ in range(100):
+            envs.step_async(rng.integers(0, 2, size=4))
+            obs, rewards, dones, infos = envs.step_wait()
+            for i in np.flatnonzero(dones):
+                self.assertEqual(infos[i]["terminal_observation"].shape, (4,))
+                self.assertIn("TimeLimit.truncated", infos[i])
+        model = PPO("MlpPolicy", envs, n_steps=64, batch_size=64, n_epochs=1, seed=0)
+        model.learn(512)
+        self.assertGreaterEqual(model.num_timesteps, 512)
