@@ -7,7 +7,12 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyBytes;
 
+use std::path::PathBuf;
+
+use crate::agent::Agent;
+use crate::config::Backend;
 use crate::env::{self, Action, Env, Kwargs, Space, VecEnv};
+use crate::train::run::{self, RunRequest};
 
 fn value_error(e: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(e.to_string())
@@ -212,11 +217,110 @@ fn space_json(text: &str) -> PyResult<String> {
     Ok(json(&space))
 }
 
+/// Trains a run: `request_json` holds the options of `cinder train` (algo, env, steps, seed,
+/// preset, eval_freq, ...) as JSON; the run directory `out` is claimed as the CLI claims it.
+/// Returns the CLI's report as JSON. The GIL is released while training.
+#[pyfunction]
+#[pyo3(signature = (request_json, out, overwrite = false, agent_json = "{}"))]
+fn train(
+    py: Python<'_>,
+    request_json: &str,
+    out: PathBuf,
+    overwrite: bool,
+    agent_json: &str,
+) -> PyResult<String> {
+    let request: RunRequest = serde_json::from_str(request_json).map_err(value_error)?;
+    let overrides: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_str(agent_json).map_err(value_error)?;
+    py.detach(|| {
+        let mut settings = run::resolve(request)?;
+        for (key, value) in overrides {
+            let value: toml::Value =
+                serde_json::from_value(value).map_err(|e| crate::config::ConfigError::Invalid {
+                    field: key.clone(),
+                    message: e.to_string(),
+                })?;
+            settings.agent.insert(key, value);
+        }
+        let (_, outcome) = run::execute(&settings, &out, false, overwrite, |t| t)?;
+        Ok::<_, crate::Error>(run::report_json(&settings, &outcome?, &out).to_string())
+    })
+    .map_err(value_error)
+}
+
+/// A trained agent rebuilt from its checkpoint.
+#[pyclass(name = "Agent", module = "cinder._cinder", unsendable)]
+struct PyAgent {
+    agent: Box<dyn Agent>,
+}
+
+#[pymethods]
+impl PyAgent {
+    /// Loads any cinder checkpoint.
+    #[new]
+    fn new(path: PathBuf) -> PyResult<Self> {
+        let agent = crate::agent::load(&path, &Backend::Flex.device()).map_err(value_error)?;
+        Ok(Self { agent })
+    }
+
+    /// The algorithm id.
+    fn algorithm(&self) -> &'static str {
+        self.agent.algorithm()
+    }
+
+    /// The observation space as cinder's JSON.
+    fn observation_space(&self) -> String {
+        json(self.agent.observation_space())
+    }
+
+    /// The action space as cinder's JSON.
+    fn action_space(&self) -> String {
+        json(self.agent.action_space())
+    }
+
+    /// Actions for `rows` observations given as float32 bytes (`rows × obs_dim`), as float32
+    /// bytes (`rows × action_dim`; indices for Discrete).
+    #[pyo3(signature = (observations, rows, deterministic = true))]
+    fn predict<'py>(
+        &mut self,
+        py: Python<'py>,
+        observations: &[u8],
+        rows: usize,
+        deterministic: bool,
+    ) -> PyResult<Bound<'py, PyBytes>> {
+        let values = f32_values(observations)?;
+        let d = self.agent.observation_space().flat_dim();
+        if rows == 0 || values.len() != rows * d {
+            return Err(value_error(format!(
+                "{} observation values for {rows} rows of {d}",
+                values.len()
+            )));
+        }
+        let mut actions = Vec::new();
+        for o in values.chunks_exact(d) {
+            actions.extend(
+                self.agent
+                    .act(o, deterministic)
+                    .map_err(value_error)?
+                    .to_vec(),
+            );
+        }
+        Ok(f32_bytes(py, &actions))
+    }
+
+    /// Writes the agent as a checkpoint.
+    fn save(&self, path: PathBuf) -> PyResult<()> {
+        self.agent.save(&path).map_err(value_error)
+    }
+}
+
 /// The extension module.
 #[pymodule]
 fn _cinder(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add_class::<PyEnv>()?;
     module.add_class::<PyVecEnv>()?;
+    module.add_class::<PyAgent>()?;
+    module.add_function(wrap_pyfunction!(train, module)?)?;
     module.add_function(wrap_pyfunction!(registered_envs, module)?)?;
     module.add_function(wrap_pyfunction!(space_json, module)?)?;
     module.add("__version__", env!("CARGO_PKG_VERSION"))?;

@@ -1,7 +1,7 @@
 //! `train`: resolve the run's settings (preset, overrides or a run directory to resume), lock
 //! in the run directory, train, and print one JSON line.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
@@ -9,14 +9,12 @@ use std::sync::atomic::AtomicBool;
 use clap::{Args, ValueEnum};
 use serde_json::json;
 
-use super::{EXIT_INTERRUPTED, backend};
+use super::EXIT_INTERRUPTED;
 use cinder::Error;
-use cinder::agent;
-use cinder::config::{ConfigError, Preset};
-use cinder::env::make_from_spec;
 use cinder::train::callback::{Callback, Control, EvaluationView};
-use cinder::train::resume::{RunLock, RunSettings, remove_run_files, run_files};
-use cinder::train::{BEST_CHECKPOINT, FINAL_CHECKPOINT, OnNan, TrainConfig, TrainReport, Trainer};
+use cinder::train::resume::RunSettings;
+use cinder::train::run::{self, RunRequest};
+use cinder::train::{FINAL_CHECKPOINT, OnNan};
 
 /// What a NaN or infinite loss does.
 #[derive(Clone, Copy, ValueEnum)]
@@ -143,6 +141,34 @@ pub struct TrainArgs {
     pub resume: Option<PathBuf>,
 }
 
+impl TrainArgs {
+    /// The options as the library's run request (resolved by [`run::resolve`]).
+    fn request(self) -> RunRequest {
+        RunRequest {
+            algo: self.algo,
+            env: self.env,
+            env_kwargs: self.env_kwargs,
+            mask: self.mask,
+            preset: self.preset,
+            steps: self.steps,
+            seed: self.seed,
+            backend: self.backend,
+            eval_freq: self.eval_freq,
+            window: self.window,
+            demos: self.demos,
+            checkpoint_freq: self.checkpoint_freq,
+            save_replay: self.save_replay,
+            tensorboard: self.tensorboard,
+            stop_at_return: self.stop_at_return,
+            stop_after_no_improvement: self.stop_after_no_improvement,
+            on_nan: self.on_nan.map(|choice| match choice {
+                NanChoice::Stop => OnNan::Stop,
+                NanChoice::Continue => OnNan::Continue,
+            }),
+        }
+    }
+}
+
 /// Trains: a new run, or the run in `--resume DIR` from its last checkpoint.
 pub fn run(args: TrainArgs) -> Result<ExitCode, Error> {
     let (resume, no_progress, overwrite) = (args.resume.clone(), args.no_progress, args.overwrite);
@@ -150,45 +176,25 @@ pub fn run(args: TrainArgs) -> Result<ExitCode, Error> {
     let out_given = args.out.clone();
     let settings = match &resume {
         Some(dir) => RunSettings::read(dir)?,
-        None => resolve_run(args)?,
+        None => run::resolve(args.request())?,
     };
     let out = match &resume {
         Some(dir) => dir.clone(),
         None => out_given.unwrap_or_else(|| default_run_dir(&settings)),
     };
-    let device = backend(&settings.backend)?.device();
-    let mut environment = make_from_spec(&settings.env_spec()?)?;
-    let mut agent = agent::build(
-        &settings.algo,
-        &settings.agent,
-        Some(settings.seed),
-        environment.as_ref(),
-        &device,
-    )?;
-    // Before anything is written: a bad `[train]` value leaves no run directory.
-    settings.train.validate()?;
-    // Taken before the directory is checked or cleared, and held for the whole run.
-    let lock = RunLock::acquire(&out)?;
-    if resume.is_none() {
-        claim_run_dir(&out, overwrite)?;
-        settings.write(&out)?;
-    }
-    let mut train = settings.train.clone();
-    train.progress = !no_progress;
-    let mut trainer = Trainer::new(train).run_dir(&out).run_lock(lock);
-    if log_format == LogFormat::Jsonl {
-        trainer = trainer.callback(JsonLines);
-    }
-    if let Some(flag) = stop_on_signals() {
-        trainer = trainer.stop_flag(flag);
-    }
-    let outcome = match resume {
-        Some(_) => trainer.resume(agent.as_mut(), environment.as_mut()),
-        None => trainer.run(agent.as_mut(), environment.as_mut()),
-    };
+    let (agent, outcome) = run::execute(&settings, &out, resume.is_some(), overwrite, |t| {
+        let mut trainer = t.progress(!no_progress);
+        if log_format == LogFormat::Jsonl {
+            trainer = trainer.callback(JsonLines);
+        }
+        match stop_on_signals() {
+            Some(flag) => trainer.stop_flag(flag),
+            None => trainer,
+        }
+    })?;
     match outcome {
         Ok(report) => {
-            print_report(&settings, &report, &out);
+            println!("{}", run::report_json(&settings, &report, &out));
             Ok(ExitCode::SUCCESS)
         }
         Err(e @ Error::Interrupted { .. }) => {
@@ -209,207 +215,6 @@ fn default_run_dir(settings: &RunSettings) -> PathBuf {
         settings.env.replace([':', '/'], "-"),
         settings.seed
     ))
-}
-
-/// Makes `out` ready for a new run: an earlier run's files there are an error, or removed
-/// with `overwrite`.
-fn claim_run_dir(out: &Path, overwrite: bool) -> Result<(), Error> {
-    let existing = run_files(out);
-    if existing.is_empty() {
-        return Ok(());
-    }
-    if !overwrite {
-        let names: Vec<String> = existing
-            .iter()
-            .filter_map(|p| p.file_name())
-            .map(|n| n.to_string_lossy().into_owned())
-            .collect();
-        return Err(ConfigError::Invalid {
-            field: "out".into(),
-            message: format!(
-                "{} already holds a run ({}); pass --overwrite to replace it or `--resume {}` \
-                 to continue it",
-                out.display(),
-                names.join(", "),
-                out.display()
-            ),
-        }
-        .into());
-    }
-    remove_run_files(out)
-}
-
-/// The run's one JSON line.
-fn print_report(settings: &RunSettings, report: &TrainReport, out: &Path) {
-    let eval = report.final_eval.as_ref();
-    println!(
-        "{}",
-        json!({
-            "algo": settings.algo,
-            "env": settings.env,
-            "seed": settings.seed,
-            "backend": settings.backend,
-            "steps": report.steps,
-            "episodes": report.episodes,
-            "wall_time_s": report.wall_time_s,
-            "steps_per_s": report.steps_per_s,
-            "eval_mean": eval.map(|e| e.mean),
-            "eval_std": eval.map(|e| e.std),
-            "best_eval_mean": report.best_eval.as_ref().map(|e| e.mean),
-            "skipped_updates": report.skipped_updates,
-            "stopped_by": report.stopped_by,
-            "checkpoint": out.join(FINAL_CHECKPOINT),
-            // Only where one was written (no evaluation, no best checkpoint).
-            "best_checkpoint": report.best_eval.as_ref().map(|_| out.join(BEST_CHECKPOINT)),
-            "metrics": out.join("metrics.csv"),
-        })
-    );
-}
-
-/// Default checkpoint interval of `cinder train`, in env steps.
-const DEFAULT_CHECKPOINT_FREQ: u64 = 10_000;
-
-/// The run's settings from the preset (given, embedded or defaults) and the overrides.
-fn resolve_run(o: TrainArgs) -> Result<RunSettings, Error> {
-    let backend_name = o.backend.unwrap_or_else(|| "flex".into());
-    backend(&backend_name)?;
-    let env_kwargs = o
-        .env_kwargs
-        .map(|text| cinder::config::kwargs_from_json(&text))
-        .transpose()?;
-    let preset = match o.preset {
-        Some(path) => {
-            let mut p = Preset::from_file(&path)?;
-            if let Some(a) = o.algo.filter(|a| *a != p.algo) {
-                return Err(ConfigError::Invalid {
-                    field: "algo".into(),
-                    message: format!("--algo {a} contradicts the preset's algo {}", p.algo),
-                }
-                .into());
-            }
-            if let Some(e) = o.env.filter(|e| *e != p.env) {
-                // The preset's kwargs and mask were for its own env.
-                if !p.env_kwargs.is_empty() || p.mask.is_some() {
-                    eprintln!(
-                        "note: --env {e} replaces the preset's {}; its env_kwargs and mask are dropped",
-                        p.env
-                    );
-                    p.env_kwargs.clear();
-                    p.mask = None;
-                }
-                p.env = e;
-            }
-            p
-        }
-        None => {
-            let algo = o.algo.unwrap_or_else(|| "dqn".into());
-            let env = o.env.unwrap_or_else(|| "CartPole-v1".into());
-            match Preset::embedded(&algo, &env) {
-                Ok(p) => p,
-                Err(ConfigError::NoPreset { .. }) => {
-                    eprintln!("note: no preset for {algo} on {env}; using the defaults");
-                    Preset {
-                        algo: algo.clone(),
-                        env: env.clone(),
-                        train: TrainConfig {
-                            checkpoint_freq: DEFAULT_CHECKPOINT_FREQ,
-                            ..TrainConfig::default()
-                        },
-                        agent: toml::Table::new(),
-                        env_kwargs: toml::Table::new(),
-                        mask: None,
-                        window: None,
-                    }
-                }
-                Err(e) => return Err(e.into()),
-            }
-        }
-    };
-    let mut train = preset.train.clone();
-    if let Some(s) = o.steps {
-        train.total_steps = s;
-    }
-    if train.total_steps == 0 {
-        return Err(ConfigError::Invalid {
-            field: "steps".into(),
-            message: "a run needs at least one env step".into(),
-        }
-        .into());
-    }
-    if let Some(f) = o.eval_freq {
-        train.eval_freq = f;
-    }
-    train.checkpoint_freq = o.checkpoint_freq.unwrap_or(if train.checkpoint_freq > 0 {
-        train.checkpoint_freq
-    } else {
-        DEFAULT_CHECKPOINT_FREQ
-    });
-    train.save_replay |= o.save_replay;
-    if let Some(dir) = o.tensorboard {
-        train.tensorboard = Some(dir);
-    }
-    if o.stop_at_return.is_some() {
-        train.stop_at_return = o.stop_at_return;
-    }
-    if o.stop_after_no_improvement.is_some() {
-        train.stop_after_no_improvement = o.stop_after_no_improvement;
-    }
-    if let Some(choice) = o.on_nan {
-        train.on_nan = match choice {
-            NanChoice::Stop => OnNan::Stop,
-            NanChoice::Continue => OnNan::Continue,
-        };
-    }
-    let mut preset = preset;
-    if let Some(path) = o.demos {
-        preset.agent.insert(
-            "demos".into(),
-            toml::Value::String(path.to_string_lossy().into_owned()),
-        );
-    }
-    let needed = agent::required_window(&preset.algo, &preset.agent)?;
-    if let (Some(given), Some(needed)) = (o.window.or(preset.window), needed)
-        && given != needed
-    {
-        return Err(ConfigError::Invalid {
-            field: "window".into(),
-            message: format!(
-                "{} is configured for windows of {needed}, not {given}",
-                preset.algo
-            ),
-        }
-        .into());
-    }
-    let seed = match o.seed {
-        Some(s) => s,
-        None => match preset.agent.get("seed") {
-            Some(toml::Value::Integer(s)) => {
-                u64::try_from(*s).map_err(|_| ConfigError::Invalid {
-                    field: "seed".into(),
-                    message: format!("{s} is negative"),
-                })?
-            }
-            Some(other) => {
-                return Err(ConfigError::Invalid {
-                    field: "seed".into(),
-                    message: format!("{other} is not an integer"),
-                }
-                .into());
-            }
-            None => 0,
-        },
-    };
-    Ok(RunSettings {
-        algo: preset.algo,
-        env: preset.env,
-        env_kwargs: env_kwargs.unwrap_or(preset.env_kwargs),
-        mask: o.mask.or(preset.mask),
-        window: o.window.or(preset.window).or(needed),
-        backend: backend_name,
-        seed,
-        train,
-        agent: preset.agent,
-    })
 }
 
 /// A flag that SIGINT and SIGTERM set, so training stops after the current step with a

@@ -13,6 +13,7 @@ pub mod actor_learner;
 pub mod callback;
 mod metrics;
 pub mod resume;
+pub mod run;
 pub mod tensorboard;
 
 use std::collections::VecDeque;
@@ -449,6 +450,12 @@ impl<'a> Trainer<'a> {
     /// Writes metrics and the final checkpoint under `dir`.
     pub fn run_dir(mut self, dir: impl Into<PathBuf>) -> Self {
         self.run_dir = Some(dir.into());
+        self
+    }
+
+    /// Shows a progress bar on stderr (or not).
+    pub fn progress(mut self, show: bool) -> Self {
+        self.config.progress = show;
         self
     }
 

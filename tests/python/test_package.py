@@ -132,3 +132,42 @@ class StableBaselines3Client(unittest.TestCase):
         model = PPO("MlpPolicy", envs, n_steps=64, batch_size=64, n_epochs=1, seed=0)
         model.learn(512)
         self.assertGreaterEqual(model.num_timesteps, 512)
+
+
+@unittest.skipIf(MISSING, MISSING or "")
+class Agents(unittest.TestCase):
+    def test_train_runs_cinders_loop_and_load_predicts_as_the_run_evaluated(self):
+        import tempfile
+        with tempfile.TemporaryDirectory() as tmp:
+            run = cinder.train("ppo", "CartPole-v1", steps=20_000, seed=1, out=f"{tmp}/run",
+                               eval_freq=10_000)
+            self.assertEqual(run.steps, 20_000)
+            # Random actions last about 22 steps.
+            self.assertGreater(run.eval_mean, 100.0, run)
+            evals = [r for r in run.metrics() if r["kind"] == "eval"]
+            self.assertEqual([r["step"] for r in evals], [10_000.0, 20_000.0])
+            agent = cinder.load(run.checkpoint)
+            self.assertEqual(agent.algorithm, "ppo")
+            env = cinder.make("CartPole-v1")
+            # The run's final evaluation: 10 episodes from seeds 1,000,000 + seed + i.
+            returns = []
+            for i in range(10):
+                obs, _ = env.reset(seed=1_000_000 + 1 + i)
+                total, done = 0.0, False
+                while not done:
+                    obs, r, term, trunc, _ = env.step(agent.predict(obs))
+                    total, done = total + r, term or trunc
+                returns.append(total)
+            self.assertAlmostEqual(np.mean(returns), run.eval_mean, places=6)
+            batch = agent.predict(np.zeros((3, 4), dtype=np.float32))
+            self.assertEqual(batch.shape, (3,))
+            with self.assertRaises(ValueError):
+                cinder.train("ppo", "CartPole-v1", steps=100, out=f"{tmp}/run")  # a run is there
+            with self.assertRaises(ValueError):
+                agent.predict(np.zeros(5, dtype=np.float32))
+            with self.assertRaises(ValueError):
+                cinder.train("ppo", "CartPole-v1", steps=100, out=f"{tmp}/other", n_envs=0)
+            with open(f"{tmp}/corrupt.safetensors", "wb") as f:
+                f.write(b"not a checkpoint")
+            with self.assertRaises(ValueError):
+                cinder.load(f"{tmp}/corrupt.safetensors")

@@ -9,6 +9,10 @@ text and memory tasks) as Gymnasium envs, and vector envs that step every copy i
 
 Observations are float32 NumPy arrays (an int for a Discrete observation space), rewards
 Python floats, and `step` returns `(obs, reward, terminated, truncated, info)`.
+
+    run = cinder.train("ppo", "CartPole-v1", steps=50_000, out="runs/ppo")  # cinder's loop
+    agent = cinder.load(run.checkpoint)
+    action = agent.predict(obs)
 """
 
 import json
@@ -22,7 +26,8 @@ from gymnasium.vector.utils import batch_space
 from . import _cinder
 
 __version__ = _cinder.__version__
-__all__ = ["CinderEnv", "CinderVecEnv", "make", "make_vec", "env_ids"]
+__all__ = ["CinderEnv", "CinderVecEnv", "make", "make_vec", "env_ids", "train", "load", "Run",
+           "Agent"]
 
 
 def _space(text):
@@ -159,6 +164,85 @@ def make_vec(id, num_envs, threads=1, **kwargs):
 def env_ids():
     """Every registered cinder env id."""
     return [id for id, _, _ in _cinder.registered_envs()]
+
+
+class Run:
+    """A finished training run: its report (the CLI's JSON line) and files."""
+
+    def __init__(self, report):
+        self.report = report
+        self.checkpoint = report["checkpoint"]
+        self.best_checkpoint = report.get("best_checkpoint")
+        self.metrics_path = report["metrics"]
+        self.eval_mean = report.get("eval_mean")
+        self.best_eval_mean = report.get("best_eval_mean")
+        self.steps = report["steps"]
+
+    def metrics(self):
+        """The rows of metrics.csv as dicts (numbers as floats; empty cells None)."""
+        import csv
+        with open(self.metrics_path) as f:
+            rows = list(csv.DictReader(f))
+        def value(v):
+            try:
+                return float(v) if v != "" else None
+            except ValueError:
+                return v
+        return [{k: value(v) for k, v in row.items()} for row in rows]
+
+    def __repr__(self):
+        return f"Run(steps={self.steps}, eval_mean={self.eval_mean}, checkpoint={self.checkpoint!r})"
+
+
+def train(algo, env="CartPole-v1", steps=None, seed=None, preset=None, out=None,
+          overwrite=False, eval_freq=None, **agent):
+    """Trains with cinder's loop, as `cinder train` does: `algo` on the cinder env id `env`
+    from the embedded preset for them (or the file `preset`, or the defaults), `steps` env
+    steps, `agent` keyword arguments overriding the preset's `[agent]` table. Writes the run
+    directory `out` (default `runs/<algo>-<env>-s<seed>`; an earlier run there is an error
+    unless `overwrite`). Returns a `Run`. The GIL is released while it trains."""
+    request = {"algo": algo, "env": env, "steps": steps, "seed": seed,
+               "preset": None if preset is None else str(preset), "eval_freq": eval_freq}
+    request = {k: v for k, v in request.items() if v is not None}
+    if out is None:
+        out = f"runs/{algo}-{env.replace(':', '-').replace('/', '-')}-s{seed or 0}"
+    report = _cinder.train(json.dumps(request), str(out), bool(overwrite), json.dumps(agent))
+    return Run(json.loads(report))
+
+
+class Agent:
+    """A cinder agent rebuilt from any of its checkpoints (`cinder.load`)."""
+
+    def __init__(self, path):
+        self._agent = _cinder.Agent(str(path))
+        self.algorithm = self._agent.algorithm()
+        self.observation_space = _space(self._agent.observation_space())
+        self.action_space = _space(self._agent.action_space())
+
+    def predict(self, observation, deterministic=True):
+        """The action for one observation, or an array of actions for a batch of them (the
+        agent's mode when `deterministic`, else a sample)."""
+        obs = np.asarray(observation, dtype=np.float32)
+        space = self.observation_space
+        width = 1 if isinstance(space, spaces.Discrete) else int(np.prod(space.shape))
+        single = obs.size == width
+        rows = 1 if single else obs.shape[0]
+        data = self._agent.predict(np.ascontiguousarray(obs).tobytes(), rows, bool(deterministic))
+        actions = np.frombuffer(data, dtype=np.float32)
+        if isinstance(self.action_space, spaces.Discrete):
+            actions = actions.astype(np.int64)
+            return int(actions[0]) if single else actions
+        actions = actions.reshape((rows,) + self.action_space.shape)
+        return actions[0].copy() if single else actions.copy()
+
+    def save(self, path):
+        """Writes the agent as a checkpoint."""
+        self._agent.save(str(path))
+
+
+def load(path):
+    """The agent in a cinder checkpoint (`.safetensors`)."""
+    return Agent(path)
 
 
 def _make_for_gym(cinder_id, **kwargs):
