@@ -210,6 +210,14 @@ fn registered_envs() -> Vec<(String, String, String)> {
         .collect()
 }
 
+/// A checkpoint's metadata (algorithm, env spec, spaces, config, steps, seed, ...) as JSON
+/// strings by key, read without building the agent.
+#[pyfunction]
+fn checkpoint_metadata(path: PathBuf) -> PyResult<std::collections::BTreeMap<String, String>> {
+    let metadata = crate::checkpoint::Checkpoint::read_metadata(&path).map_err(value_error)?;
+    Ok(metadata.entries().clone())
+}
+
 /// The Space JSON round trip, for the package's tests of its space conversion.
 #[pyfunction]
 fn space_json(text: &str) -> PyResult<String> {
@@ -308,6 +316,14 @@ impl PyAgent {
         Ok(f32_bytes(py, &actions))
     }
 
+    /// The deterministic action with what the agent knows about it (`action`, and
+    /// `q_values` or `mean` where it has them) as JSON, for one observation as float32 bytes.
+    fn inspect(&mut self, observation: &[u8]) -> PyResult<String> {
+        let values = f32_values(observation)?;
+        let info = self.agent.inspect(&values).map_err(value_error)?;
+        Ok(json(&info))
+    }
+
     /// Writes the agent as a checkpoint.
     fn save(&self, path: PathBuf) -> PyResult<()> {
         self.agent.save(&path).map_err(value_error)
@@ -321,6 +337,7 @@ fn _cinder(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add_class::<PyVecEnv>()?;
     module.add_class::<PyAgent>()?;
     module.add_function(wrap_pyfunction!(train, module)?)?;
+    module.add_function(wrap_pyfunction!(checkpoint_metadata, module)?)?;
     module.add_function(wrap_pyfunction!(registered_envs, module)?)?;
     module.add_function(wrap_pyfunction!(space_json, module)?)?;
     module.add("__version__", env!("CARGO_PKG_VERSION"))?;

@@ -159,6 +159,10 @@ class Agents(unittest.TestCase):
                     total, done = total + r, term or trunc
                 returns.append(total)
             self.assertAlmostEqual(np.mean(returns), run.eval_mean, places=6)
+            self.assertEqual(agent.metadata["cinder.algorithm"], "ppo")
+            self.assertEqual(agent.metadata["cinder.step"], 20_000)
+            self.assertEqual(agent.metadata["cinder.config"]["seed"], 1)
+            self.assertIsNone(agent.q_values(obs))
             batch = agent.predict(np.zeros((3, 4), dtype=np.float32))
             self.assertEqual(batch.shape, (3,))
             with self.assertRaises(ValueError):
@@ -167,6 +171,17 @@ class Agents(unittest.TestCase):
                 agent.predict(np.zeros(5, dtype=np.float32))
             with self.assertRaises(ValueError):
                 cinder.train("ppo", "CartPole-v1", steps=100, out=f"{tmp}/other", n_envs=0)
+            # A shipped DQN's Q-values pick its action; a Gaussian policy reports its mean.
+            import os
+            models = os.path.join(os.path.dirname(__file__), "..", "..", "models")
+            dqn = cinder.load(os.path.join(models, "dqn-CartPole-v1.safetensors"))
+            probe = np.array([0.0, 0.1, 0.02, -0.1], dtype=np.float32)
+            self.assertEqual(int(np.argmax(dqn.q_values(probe))), dqn.predict(probe))
+            ppo = cinder.load(os.path.join(models, "ppo-Pendulum-v1.safetensors"))
+            mean = ppo.mean(np.array([1.0, 0.0, 0.0], dtype=np.float32))
+            self.assertEqual(mean.shape, (1,))
+            np.testing.assert_allclose(ppo.predict(np.array([1.0, 0.0, 0.0])),
+                                       np.clip(mean, -2.0, 2.0), rtol=1e-6)
             with open(f"{tmp}/corrupt.safetensors", "wb") as f:
                 f.write(b"not a checkpoint")
             with self.assertRaises(ValueError):

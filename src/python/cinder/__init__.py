@@ -215,6 +215,13 @@ class Agent:
 
     def __init__(self, path):
         self._agent = _cinder.Agent(str(path))
+        #: The checkpoint's metadata: JSON values parsed (config, env spec, spaces, step, ...).
+        self.metadata = {}
+        for key, value in _cinder.checkpoint_metadata(str(path)).items():
+            try:
+                self.metadata[key] = json.loads(value)
+            except ValueError:
+                self.metadata[key] = value
         self.algorithm = self._agent.algorithm()
         self.observation_space = _space(self._agent.observation_space())
         self.action_space = _space(self._agent.action_space())
@@ -234,6 +241,21 @@ class Agent:
             return int(actions[0]) if single else actions
         actions = actions.reshape((rows,) + self.action_space.shape)
         return actions[0].copy() if single else actions.copy()
+
+    def _inspect(self, observation):
+        obs = np.ascontiguousarray(np.asarray(observation, dtype=np.float32))
+        return json.loads(self._agent.inspect(obs.tobytes()))
+
+    def q_values(self, observation):
+        """The Q-value of each action for one observation (value-based agents), or None."""
+        q = self._inspect(observation).get("q_values")
+        return None if q is None else np.array(q, dtype=np.float32)
+
+    def mean(self, observation):
+        """The policy's mean action before clipping (Gaussian and deterministic policies), or
+        None."""
+        m = self._inspect(observation).get("mean")
+        return None if m is None else np.array(m, dtype=np.float32)
 
     def save(self, path):
         """Writes the agent as a checkpoint."""
