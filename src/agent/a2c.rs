@@ -16,12 +16,12 @@ use serde::{Deserialize, Serialize};
 use super::Loss;
 use super::on_policy::{
     self, LOG_STD_CLAMP, OnPolicy, OnPolicyCore, OnPolicyLearner, OnPolicySettings, RolloutBatch,
+    on_policy_hyperparameters,
 };
-use super::ppo::{Schedule, check_rollout};
-use crate::config::hyperparameters;
+use super::ppo::check_rollout;
 use crate::config::{ConfigError, Preset};
 use crate::error::Result;
-use crate::nn::{Activation, FusedAdam, clip_grad_norm};
+use crate::nn::{FusedAdam, clip_grad_norm};
 
 /// The optimiser of an A2C update.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -34,59 +34,23 @@ pub enum A2cOptimizer {
     Adam,
 }
 
-hyperparameters! {
+on_policy_hyperparameters! {
     /// A2C hyperparameters (Stable-Baselines3's defaults).
     #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
     #[serde(default, deny_unknown_fields)]
     pub struct A2cConfig {
-        /// Seed of initialisation and action sampling.
-        seed: u64 = 0,
-        /// Env copies collected from side by side.
-        n_envs: usize = 1 => [in_range(1.0, 4096.0)],
         /// Steps per env copy in one rollout.
         n_steps: usize = 5 => [at_least_one],
         /// Step size (its value at the start with a linear schedule).
         learning_rate: f64 = 7e-4 => [positive],
-        /// How the learning rate moves over the run.
-        learning_rate_schedule: Schedule = Schedule::Constant,
-        /// Discount γ.
-        gamma: f64 = 0.99 => [in_range(0.0, 1.0)],
         /// GAE's λ (1: n-step returns).
         gae_lambda: f64 = 1.0 => [in_range(0.0, 1.0)],
         /// Standardise the advantages of each rollout.
         normalize_advantage: bool = false,
-        /// Entropy bonus coefficient.
-        ent_coef: f64 = 0.0 => [in_range(0.0, 1e6)],
-        /// Value loss coefficient.
-        vf_coef: f64 = 0.5 => [in_range(0.0, 1e6)],
-        /// Global gradient-norm clip.
-        max_grad_norm: f64 = 0.5 => [positive],
         /// The optimiser.
         optimizer: A2cOptimizer = A2cOptimizer::RmsProp,
         /// The optimiser's ε.
         optimizer_epsilon: f64 = 1e-5 => [positive],
-        /// Hidden widths of the policy.
-        policy_arch: Vec<usize> = vec![64, 64] => [widths],
-        /// Hidden widths of the value net.
-        value_arch: Vec<usize> = vec![64, 64] => [widths],
-        /// Hidden nonlinearity.
-        activation: Activation = Activation::Tanh,
-        /// Initial `log σ` of a Gaussian policy.
-        log_std_init: f64 = 0.0 => [in_range(-20.0, 20.0)],
-        /// Orthogonal initialisation with PPO's gains (else PyTorch's default).
-        ortho_init: bool = true,
-        /// Normalise observations by their running mean and variance (SB3's `VecNormalize`;
-        /// the statistics are saved in the checkpoint and frozen when evaluating).
-        normalize_observations: bool = false,
-        /// Scale rewards by the running standard deviation of the discounted return.
-        normalize_rewards: bool = false,
-        /// Normalised observations are clipped to ± this.
-        clip_observations: f64 = 10.0 => [positive],
-        /// Scaled rewards are clipped to ± this.
-        clip_rewards: f64 = 10.0 => [positive],
-        /// Where the env gives action masks (`Env::action_mask`), sample and train on the
-        /// valid actions only (sb3-contrib's MaskablePPO).
-        use_action_masks: bool = true,
     }
 }
 
@@ -100,25 +64,6 @@ impl A2cConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.check_fields()?;
         check_rollout(self.n_envs, self.n_steps, None)
-    }
-
-    fn settings(&self) -> OnPolicySettings {
-        OnPolicySettings {
-            seed: self.seed,
-            n_envs: self.n_envs,
-            n_steps: self.n_steps,
-            gamma: self.gamma,
-            gae_lambda: self.gae_lambda,
-            policy_arch: self.policy_arch.clone(),
-            value_arch: self.value_arch.clone(),
-            activation: self.activation,
-            log_std_init: self.log_std_init,
-            ortho_init: self.ortho_init,
-            normalize_observations: self.normalize_observations,
-            normalize_rewards: self.normalize_rewards,
-            normalize_clips: (self.clip_observations, self.clip_rewards),
-            use_action_masks: self.use_action_masks,
-        }
     }
 
     fn optimizer(&self) -> ModuleOptimizer {

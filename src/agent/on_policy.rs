@@ -38,6 +38,102 @@ use crate::state::TrainingState;
 /// diverging `log σ` from overflowing `exp`.
 pub const LOG_STD_CLAMP: (f64, f64) = (-20.0, 20.0);
 
+/// Declares an on-policy config (`hyperparameters!`) with the fields PPO and A2C share, same
+/// defaults and checks, after its own (which must include `n_steps` and `gae_lambda`), and its
+/// `settings()`: each shared field written once.
+macro_rules! on_policy_hyperparameters {
+    ($(#[$meta:meta])* pub struct $name:ident { $($own:tt)* }) => {
+        $crate::config::hyperparameters! {
+            $(#[$meta])*
+            pub struct $name {
+                $($own)*
+                /// Seed of initialisation, action sampling (and PPO's minibatch order).
+                seed: u64 = 0,
+                /// Env copies collected from side by side.
+                n_envs: usize = 1 => [in_range(1.0, 4096.0)],
+                /// How the learning rate moves over the run.
+                learning_rate_schedule: $crate::agent::on_policy::Schedule =
+                    $crate::agent::on_policy::Schedule::Constant,
+                /// Discount γ.
+                gamma: f64 = 0.99 => [in_range(0.0, 1.0)],
+                /// Entropy bonus coefficient.
+                ent_coef: f64 = 0.0 => [in_range(0.0, 1e6)],
+                /// Value loss coefficient.
+                vf_coef: f64 = 0.5 => [in_range(0.0, 1e6)],
+                /// Global gradient-norm clip.
+                max_grad_norm: f64 = 0.5 => [positive],
+                /// Hidden widths of the policy.
+                policy_arch: Vec<usize> = vec![64, 64] => [widths],
+                /// Hidden widths of the value net.
+                value_arch: Vec<usize> = vec![64, 64] => [widths],
+                /// Hidden nonlinearity.
+                activation: $crate::nn::Activation = $crate::nn::Activation::Tanh,
+                /// Initial `log σ` of a Gaussian policy.
+                log_std_init: f64 = 0.0 => [in_range(-20.0, 20.0)],
+                /// Orthogonal initialisation with PPO's gains (else PyTorch's default).
+                ortho_init: bool = true,
+                /// Normalise observations by their running mean and variance (SB3's
+                /// `VecNormalize`; the statistics are saved in the checkpoint and frozen when
+                /// evaluating).
+                normalize_observations: bool = false,
+                /// Scale rewards by the running standard deviation of the discounted return.
+                normalize_rewards: bool = false,
+                /// Normalised observations are clipped to ± this.
+                clip_observations: f64 = 10.0 => [positive],
+                /// Scaled rewards are clipped to ± this.
+                clip_rewards: f64 = 10.0 => [positive],
+                /// Where the env gives action masks (`Env::action_mask`), sample and train on
+                /// the valid actions only (sb3-contrib's MaskablePPO).
+                use_action_masks: bool = true,
+            }
+        }
+
+        impl $name {
+            /// The sizes of the shared core.
+            fn settings(&self) -> $crate::agent::on_policy::OnPolicySettings {
+                $crate::agent::on_policy::OnPolicySettings {
+                    seed: self.seed,
+                    n_envs: self.n_envs,
+                    n_steps: self.n_steps,
+                    gamma: self.gamma,
+                    gae_lambda: self.gae_lambda,
+                    policy_arch: self.policy_arch.clone(),
+                    value_arch: self.value_arch.clone(),
+                    activation: self.activation,
+                    log_std_init: self.log_std_init,
+                    ortho_init: self.ortho_init,
+                    normalize_observations: self.normalize_observations,
+                    normalize_rewards: self.normalize_rewards,
+                    normalize_clips: (self.clip_observations, self.clip_rewards),
+                    use_action_masks: self.use_action_masks,
+                }
+            }
+        }
+    };
+}
+pub(crate) use on_policy_hyperparameters;
+
+/// How a coefficient moves over the run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Schedule {
+    /// It stays at its value.
+    #[default]
+    Constant,
+    /// It falls linearly from its value to 0 at the end of the run (the zoo's `lin_<value>`).
+    Linear,
+}
+
+impl Schedule {
+    /// The coefficient `value` with `progress_remaining` (1 → 0) of the run to go.
+    pub fn at(self, value: f64, progress_remaining: f64) -> f64 {
+        match self {
+            Schedule::Constant => value,
+            Schedule::Linear => value * progress_remaining,
+        }
+    }
+}
+
 /// The actor and the critic.
 #[derive(Module, Debug)]
 pub struct ActorCriticNets {

@@ -29,47 +29,23 @@ use burn::tensor::{Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
 use super::Loss;
+pub use super::on_policy::Schedule;
 use super::on_policy::{
     self, LOG_STD_CLAMP, OnPolicy, OnPolicyCore, OnPolicyLearner, OnPolicySettings, RolloutBatch,
+    on_policy_hyperparameters,
 };
-use crate::config::hyperparameters;
 use crate::config::{ConfigError, Preset, in_range, positive};
 use crate::error::Result;
-use crate::nn::{Activation, FusedAdam, clip_grad_norm, to_vec};
-
-/// How a coefficient moves over the run.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Schedule {
-    /// It stays at its value.
-    #[default]
-    Constant,
-    /// It falls linearly from its value to 0 at the end of the run (the zoo's `lin_<value>`).
-    Linear,
-}
-
-impl Schedule {
-    /// The coefficient `value` with `progress_remaining` (1 → 0) of the run to go.
-    pub fn at(self, value: f64, progress_remaining: f64) -> f64 {
-        match self {
-            Schedule::Constant => value,
-            Schedule::Linear => value * progress_remaining,
-        }
-    }
-}
+use crate::nn::{FusedAdam, clip_grad_norm, to_vec};
 
 /// Env copies and rollout rows at most (one rollout is held in memory).
 pub const MAX_ROLLOUT_ROWS: usize = 1 << 22;
 
-hyperparameters! {
+on_policy_hyperparameters! {
     /// PPO hyperparameters (Stable-Baselines3's defaults).
     #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
     #[serde(default, deny_unknown_fields)]
     pub struct PpoConfig {
-        /// Seed of initialisation, action sampling and minibatch order.
-        seed: u64 = 0,
-        /// Env copies collected from side by side.
-        n_envs: usize = 1 => [in_range(1.0, 4096.0)],
         /// Steps per env copy in one rollout.
         n_steps: usize = 2048 => [at_least_one],
         /// Rows per minibatch.
@@ -78,10 +54,6 @@ hyperparameters! {
         n_epochs: usize = 10 => [count],
         /// Adam step size (its value at the start with a linear schedule).
         learning_rate: f64 = 3e-4 => [positive],
-        /// How the learning rate moves over the run.
-        learning_rate_schedule: Schedule = Schedule::Constant,
-        /// Discount γ.
-        gamma: f64 = 0.99 => [in_range(0.0, 1.0)],
         /// GAE's λ.
         gae_lambda: f64 = 0.95 => [in_range(0.0, 1.0)],
         /// The surrogate's clip ε.
@@ -92,36 +64,8 @@ hyperparameters! {
         clip_range_vf: Option<f64> = None,
         /// Standardise the advantages in each minibatch.
         normalize_advantage: bool = true,
-        /// Entropy bonus coefficient.
-        ent_coef: f64 = 0.0 => [in_range(0.0, 1e6)],
-        /// Value loss coefficient.
-        vf_coef: f64 = 0.5 => [in_range(0.0, 1e6)],
-        /// Global gradient-norm clip.
-        max_grad_norm: f64 = 0.5 => [positive],
         /// Stop the epochs when the approximate KL passes 1.5 × this (none: never).
         target_kl: Option<f64> = None,
-        /// Hidden widths of the policy.
-        policy_arch: Vec<usize> = vec![64, 64] => [widths],
-        /// Hidden widths of the value net.
-        value_arch: Vec<usize> = vec![64, 64] => [widths],
-        /// Hidden nonlinearity.
-        activation: Activation = Activation::Tanh,
-        /// Initial `log σ` of a Gaussian policy.
-        log_std_init: f64 = 0.0 => [in_range(-20.0, 20.0)],
-        /// Orthogonal initialisation with PPO's gains (else PyTorch's default).
-        ortho_init: bool = true,
-        /// Normalise observations by their running mean and variance (SB3's `VecNormalize`;
-        /// the statistics are saved in the checkpoint and frozen when evaluating).
-        normalize_observations: bool = false,
-        /// Scale rewards by the running standard deviation of the discounted return.
-        normalize_rewards: bool = false,
-        /// Normalised observations are clipped to ± this.
-        clip_observations: f64 = 10.0 => [positive],
-        /// Scaled rewards are clipped to ± this.
-        clip_rewards: f64 = 10.0 => [positive],
-        /// Where the env gives action masks (`Env::action_mask`), sample and train on the
-        /// valid actions only (sb3-contrib's MaskablePPO).
-        use_action_masks: bool = true,
         /// Adam's ε.
         adam_epsilon: f64 = 1e-5 => [positive],
     }
@@ -144,25 +88,6 @@ impl PpoConfig {
             positive("target_kl", kl)?;
         }
         Ok(())
-    }
-
-    fn settings(&self) -> OnPolicySettings {
-        OnPolicySettings {
-            seed: self.seed,
-            n_envs: self.n_envs,
-            n_steps: self.n_steps,
-            gamma: self.gamma,
-            gae_lambda: self.gae_lambda,
-            policy_arch: self.policy_arch.clone(),
-            value_arch: self.value_arch.clone(),
-            activation: self.activation,
-            log_std_init: self.log_std_init,
-            ortho_init: self.ortho_init,
-            normalize_observations: self.normalize_observations,
-            normalize_rewards: self.normalize_rewards,
-            normalize_clips: (self.clip_observations, self.clip_rewards),
-            use_action_masks: self.use_action_masks,
-        }
     }
 }
 

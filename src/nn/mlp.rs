@@ -124,12 +124,20 @@ impl MlpConfig {
 
     /// Builds the network with weights drawn from `rng`.
     pub fn init(&self, rng: &mut impl InitRng, device: &Device) -> Mlp {
+        self.build(device, |d_in, d_out, _| linear(d_in, d_out, rng, device))
+    }
+
+    /// The network with its linear layers from `layer(d_in, d_out, is_output)`, input first,
+    /// and the layer norms the config asks for.
+    fn build(&self, device: &Device, mut layer: impl FnMut(usize, usize, bool) -> Linear) -> Mlp {
         let mut widths = vec![self.input];
         widths.extend(&self.hidden);
         widths.push(self.output);
+        let last = widths.len() - 2;
         let layers = widths
             .windows(2)
-            .map(|w| linear(w[0], w[1], rng, device))
+            .enumerate()
+            .map(|(i, w)| layer(w[0], w[1], i == last))
             .collect();
         let norms = match self.layer_norm {
             true => self
@@ -277,30 +285,9 @@ impl MlpConfig {
         rng: &mut impl Rng,
         device: &Device,
     ) -> Mlp {
-        let mut widths = vec![self.input];
-        widths.extend(&self.hidden);
-        widths.push(self.output);
-        let last = widths.len() - 2;
-        let layers = widths
-            .windows(2)
-            .enumerate()
-            .map(|(i, w)| {
-                let gain = if i == last { output_gain } else { hidden_gain };
-                orthogonal_linear(w[0], w[1], gain, rng, device)
-            })
-            .collect();
-        let norms = match self.layer_norm {
-            true => self
-                .hidden
-                .iter()
-                .map(|&w| LayerNormConfig::new(w).init(device))
-                .collect(),
-            false => Vec::new(),
-        };
-        Mlp {
-            layers,
-            norms,
-            activation: self.activation,
-        }
+        self.build(device, |d_in, d_out, is_output| {
+            let gain = if is_output { output_gain } else { hidden_gain };
+            orthogonal_linear(d_in, d_out, gain, rng, device)
+        })
     }
 }
