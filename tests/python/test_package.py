@@ -186,3 +186,91 @@ class Agents(unittest.TestCase):
                 f.write(b"not a checkpoint")
             with self.assertRaises(ValueError):
                 cinder.load(f"{tmp}/corrupt.safetensors")
+
+
+def _tensors(path):
+    """A safetensors file's tensor entries and data, without its metadata."""
+    import json
+    import struct
+    with open(path, "rb") as f:
+        data = f.read()
+    n = struct.unpack("<Q", data[:8])[0]
+    header = json.loads(data[8:8 + n])
+    header.pop("__metadata__", None)
+    return header, data[8 + n:]
+
+
+@unittest.skipIf(MISSING, MISSING or "")
+class Training(unittest.TestCase):
+    def setUp(self):
+        import tempfile
+        self.tmp = tempfile.TemporaryDirectory()
+        self.addCleanup(self.tmp.cleanup)
+
+    def run_dqn(self, name, steps=3000, **options):
+        return cinder.train("dqn", "CartPole-v1", steps=steps, seed=0, eval_freq=1000,
+                            checkpoint_freq=1000, out=f"{self.tmp.name}/{name}", **options)
+
+    def test_the_callback_sees_every_event_and_false_ends_the_run(self):
+        events = []
+
+        def watch(event):
+            events.append(event)
+            return not (event["event"] == "evaluation" and event["step"] >= 2000)
+
+        run = self.run_dqn("stopped", steps=5000, callback=watch)
+        kinds = [(e["event"], e["step"]) for e in events if e["event"] != "episode"]
+        self.assertEqual(kinds, [("evaluation", 1000), ("checkpoint", 1000),
+                                 ("evaluation", 2000), ("checkpoint", 2000)])
+        self.assertEqual(run.steps, 2000)
+        self.assertIn("callback returned False", run.report["stopped_by"])
+        episodes = [e for e in events if e["event"] == "episode"]
+        train_rows = [r for r in run.metrics() if r["kind"] == "train"]
+        self.assertEqual([e["return"] for e in episodes],
+                         [r["return"] for r in train_rows])
+        evals = [r["return"] for r in run.metrics() if r["kind"] == "eval"]
+        self.assertEqual([e["mean"] for e in events if e["event"] == "evaluation"], evals)
+        # A callback that never stops the run leaves its numbers as they are.
+        quiet = self.run_dqn("quiet", callback=lambda e: None)
+        plain = self.run_dqn("plain")
+        self.assertEqual(_tensors(quiet.checkpoint), _tensors(plain.checkpoint))
+
+    def test_an_exception_interrupts_and_resume_ends_bit_identical(self):
+        def fail(event):
+            if event["event"] == "checkpoint" and event["step"] == 2000:
+                raise RuntimeError("stop here")
+
+        with self.assertRaisesRegex(RuntimeError, "stop here"):
+            self.run_dqn("interrupted", steps=5000, callback=fail, save_replay=True)
+        resumed = cinder.resume(f"{self.tmp.name}/interrupted")
+        whole = self.run_dqn("whole", steps=5000)
+        self.assertEqual(resumed.steps, 5000)
+        self.assertEqual(resumed.eval_mean, whole.eval_mean)
+        self.assertEqual(_tensors(resumed.checkpoint), _tensors(whole.checkpoint))
+        with self.assertRaises(ValueError):
+            cinder.resume(f"{self.tmp.name}/no-such-run")
+
+    def test_ctrl_c_raises_keyboard_interrupt_and_leaves_a_resumable_run(self):
+        import os
+        import signal
+        import subprocess
+        import sys
+        import time
+        out = f"{self.tmp.name}/ctrl-c"
+        script = ("import cinder, sys\n"
+                  "try:\n"
+                  f"    cinder.train('dqn', 'CartPole-v1', steps=10_000_000, out={out!r})\n"
+                  "except KeyboardInterrupt:\n"
+                  "    sys.exit(42)\n")
+        child = subprocess.Popen([sys.executable, "-c", script])
+        # Interrupt once the run is under way (its metrics file exists).
+        deadline = time.time() + 60
+        while not os.path.exists(f"{out}/metrics.csv") and time.time() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.0)
+        child.send_signal(signal.SIGINT)
+        self.assertEqual(child.wait(timeout=60), 42)
+        self.assertTrue(os.path.exists(f"{out}/resume.json"))
+        self.assertTrue(os.path.exists(f"{out}/model.safetensors"))
+        agent = cinder.load(f"{out}/model.safetensors")
+        self.assertGreater(agent.metadata["cinder.step"], 0)

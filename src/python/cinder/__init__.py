@@ -26,8 +26,8 @@ from gymnasium.vector.utils import batch_space
 from . import _cinder
 
 __version__ = _cinder.__version__
-__all__ = ["CinderEnv", "CinderVecEnv", "make", "make_vec", "env_ids", "train", "load", "Run",
-           "Agent"]
+__all__ = ["CinderEnv", "CinderVecEnv", "make", "make_vec", "env_ids", "train", "resume", "load",
+           "Run", "Agent"]
 
 
 def _space(text):
@@ -194,20 +194,54 @@ class Run:
         return f"Run(steps={self.steps}, eval_mean={self.eval_mean}, checkpoint={self.checkpoint!r})"
 
 
+# Keyword arguments of `train` that are options of the run (`cinder train`'s flags), not
+# `[agent]` settings.
+_RUN_OPTIONS = frozenset({"backend", "save_replay", "tensorboard", "stop_at_return",
+                          "stop_after_no_improvement", "on_nan", "mask", "window",
+                          "env_kwargs", "demos"})
+
+
 def train(algo, env="CartPole-v1", steps=None, seed=None, preset=None, out=None,
-          overwrite=False, eval_freq=None, **agent):
+          overwrite=False, eval_freq=None, checkpoint_freq=None, callback=None, **agent):
     """Trains with cinder's loop, as `cinder train` does: `algo` on the cinder env id `env`
     from the embedded preset for them (or the file `preset`, or the defaults), `steps` env
-    steps, `agent` keyword arguments overriding the preset's `[agent]` table. Writes the run
+    steps, `agent` keyword arguments overriding the preset's `[agent]` table (except the run
+    options of `cinder train`'s flags: `save_replay`, `stop_at_return`,
+    `stop_after_no_improvement`, `tensorboard`, `on_nan`, `backend`, `env_kwargs`, `mask`,
+    `window`, `demos`). Writes the run
     directory `out` (default `runs/<algo>-<env>-s<seed>`; an earlier run there is an error
-    unless `overwrite`). Returns a `Run`. The GIL is released while it trains."""
+    unless `overwrite`), with a resumable checkpoint every `checkpoint_freq` steps (default
+    10,000). Returns a `Run`. The GIL is released while it trains.
+
+    `callback(event)` is called with a dict at every episode end (`{"event": "episode",
+    "step", "episode", "return", "length"}`), evaluation (`"evaluation"`: `"step"`, `"mean"`,
+    `"std"`, `"previous_best"`) and resumable checkpoint (`"checkpoint"`: `"step"`, `"dir"`).
+    Returning `False` ends the run as finished; an exception interrupts it after the current
+    step with a resumable checkpoint and is raised again here. Ctrl-C does the same with
+    `KeyboardInterrupt`; `cinder.resume(out)` continues the run, to the same numbers as an
+    uninterrupted one."""
     request = {"algo": algo, "env": env, "steps": steps, "seed": seed,
-               "preset": None if preset is None else str(preset), "eval_freq": eval_freq}
+               "preset": None if preset is None else str(preset), "eval_freq": eval_freq,
+               "checkpoint_freq": checkpoint_freq}
+    for key in _RUN_OPTIONS.intersection(agent):
+        request[key] = agent.pop(key)
+    if isinstance(request.get("env_kwargs"), dict):
+        request["env_kwargs"] = json.dumps(request["env_kwargs"])
+    for key in ("tensorboard", "demos"):
+        if request.get(key) is not None:
+            request[key] = str(request[key])
     request = {k: v for k, v in request.items() if v is not None}
     if out is None:
         out = f"runs/{algo}-{env.replace(':', '-').replace('/', '-')}-s{seed or 0}"
-    report = _cinder.train(json.dumps(request), str(out), bool(overwrite), json.dumps(agent))
+    report = _cinder.train(json.dumps(request), str(out), bool(overwrite), json.dumps(agent),
+                           callback)
     return Run(json.loads(report))
+
+
+def resume(run_dir, callback=None):
+    """Continues the run in `run_dir` from its last resumable checkpoint (`cinder train
+    --resume`), with the same `callback` events as `train`. Returns a `Run`."""
+    return Run(json.loads(_cinder.resume(str(run_dir), callback)))
 
 
 class Agent:

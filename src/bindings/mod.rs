@@ -5,14 +5,20 @@
 
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
-use pyo3::types::PyBytes;
+use pyo3::types::{PyBytes, PyDict};
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 
 use crate::agent::Agent;
 use crate::config::Backend;
 use crate::env::{self, Action, Env, Kwargs, Space, VecEnv};
+use crate::error::Error;
+use crate::train::callback::{Callback, Control, EvaluationView};
+use crate::train::resume::RunSettings;
 use crate::train::run::{self, RunRequest};
+use crate::train::{FINAL_CHECKPOINT, MetricsRow};
 
 fn value_error(e: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(e.to_string())
@@ -225,35 +231,164 @@ fn space_json(text: &str) -> PyResult<String> {
     Ok(json(&space))
 }
 
+/// The training loop's events as calls of a Python function with one dict: `{"event":
+/// "episode" | "evaluation" | "checkpoint", "step": …, …}`. The function returning `False`
+/// ends the run as finished (as a built-in stopping rule does); an exception it raises
+/// interrupts the run (a resumable checkpoint is written) and is raised again by `train`.
+struct PyCallback {
+    function: Py<PyAny>,
+    error: Arc<Mutex<Option<PyErr>>>,
+    stop: Arc<AtomicBool>,
+}
+
+impl PyCallback {
+    fn call(&self, fill: impl FnOnce(&Bound<'_, PyDict>) -> PyResult<()>) -> Control {
+        Python::attach(|py| {
+            let event = PyDict::new(py);
+            let outcome = fill(&event).and_then(|()| self.function.bind(py).call1((event,)));
+            match outcome {
+                Ok(value)
+                    if value.is_instance_of::<pyo3::types::PyBool>()
+                        && !value.is_truthy().unwrap_or(true) =>
+                {
+                    Control::Stop("the Python callback returned False".into())
+                }
+                Ok(_) => Control::Continue,
+                Err(e) => {
+                    self.error.lock().expect("not poisoned").get_or_insert(e);
+                    self.stop.store(true, Ordering::SeqCst);
+                    Control::Continue
+                }
+            }
+        })
+    }
+}
+
+impl Callback for PyCallback {
+    fn on_episode_end(&mut self, row: &MetricsRow) -> Control {
+        self.call(|e| {
+            e.set_item("event", "episode")?;
+            e.set_item("step", row.step)?;
+            e.set_item("episode", row.episode)?;
+            e.set_item("return", row.episode_return)?;
+            e.set_item("length", row.length)
+        })
+    }
+
+    fn on_evaluation(&mut self, evaluation: &EvaluationView<'_>) -> Control {
+        self.call(|e| {
+            e.set_item("event", "evaluation")?;
+            e.set_item("step", evaluation.step)?;
+            e.set_item("mean", evaluation.result.mean)?;
+            e.set_item("std", evaluation.result.std)?;
+            e.set_item("previous_best", evaluation.previous_best)
+        })
+    }
+
+    fn on_checkpoint(&mut self, step: u64, dir: &Path) -> Control {
+        self.call(|e| {
+            e.set_item("event", "checkpoint")?;
+            e.set_item("step", step)?;
+            e.set_item("dir", dir)
+        })
+    }
+}
+
+/// Trains a new run (`settings`, claiming `out`) or resumes the run in `out`, with the GIL
+/// released, the Python `callback` called at the loop's events, and SIGINT (Ctrl-C) stopping
+/// the run after the current step with a resumable checkpoint, as `cinder train` does: the
+/// current policy is then saved as the final checkpoint and `KeyboardInterrupt` raised.
+fn train_with(
+    py: Python<'_>,
+    settings: RunSettings,
+    out: PathBuf,
+    resume: bool,
+    overwrite: bool,
+    callback: Option<Py<PyAny>>,
+) -> PyResult<String> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let error = Arc::new(Mutex::new(None));
+    let callback = callback.map(|function| PyCallback {
+        function,
+        error: Arc::clone(&error),
+        stop: Arc::clone(&stop),
+    });
+    // Python's own SIGINT handler still runs after this one (signal-hook chains it), so the
+    // interpreter sees the Ctrl-C too once the loop has stopped.
+    let sigint = signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&stop)).ok();
+    let flag = Arc::clone(&stop);
+    let outcome = py.detach(|| {
+        let (agent, outcome) = run::execute(&settings, &out, resume, overwrite, |t| {
+            let t = t.stop_flag(flag);
+            match callback {
+                Some(c) => t.callback(c),
+                None => t,
+            }
+        })?;
+        match outcome {
+            Ok(report) => Ok(run::report_json(&settings, &report, &out).to_string()),
+            Err(e @ Error::Interrupted { .. }) => {
+                agent.save(&out.join(FINAL_CHECKPOINT))?;
+                Err(e)
+            }
+            Err(e) => Err(e),
+        }
+    });
+    if let Some(id) = sigint {
+        signal_hook::low_level::unregister(id);
+    }
+    if let Some(e) = error.lock().expect("not poisoned").take() {
+        return Err(e);
+    }
+    match outcome {
+        Ok(report) => Ok(report),
+        Err(e @ Error::Interrupted { .. }) => {
+            // Raises the KeyboardInterrupt of a Ctrl-C (Python's handler saw it too).
+            py.check_signals()?;
+            Err(pyo3::exceptions::PyKeyboardInterrupt::new_err(
+                e.to_string(),
+            ))
+        }
+        Err(e) => Err(value_error(e)),
+    }
+}
+
 /// Trains a run: `request_json` holds the options of `cinder train` (algo, env, steps, seed,
-/// preset, eval_freq, ...) as JSON; the run directory `out` is claimed as the CLI claims it.
-/// Returns the CLI's report as JSON. The GIL is released while training.
+/// preset, eval_freq, ...) as JSON, `agent_json` overrides of the `[agent]` settings; the run
+/// directory `out` is claimed as the CLI claims it. Returns the CLI's report as JSON.
 #[pyfunction]
-#[pyo3(signature = (request_json, out, overwrite = false, agent_json = "{}"))]
+#[pyo3(signature = (request_json, out, overwrite = false, agent_json = "{}", callback = None))]
 fn train(
     py: Python<'_>,
     request_json: &str,
     out: PathBuf,
     overwrite: bool,
     agent_json: &str,
+    callback: Option<Py<PyAny>>,
 ) -> PyResult<String> {
     let request: RunRequest = serde_json::from_str(request_json).map_err(value_error)?;
     let overrides: serde_json::Map<String, serde_json::Value> =
         serde_json::from_str(agent_json).map_err(value_error)?;
-    py.detach(|| {
-        let mut settings = run::resolve(request)?;
-        for (key, value) in overrides {
-            let value: toml::Value =
-                serde_json::from_value(value).map_err(|e| crate::config::ConfigError::Invalid {
-                    field: key.clone(),
-                    message: e.to_string(),
-                })?;
-            settings.agent.insert(key, value);
-        }
-        let (_, outcome) = run::execute(&settings, &out, false, overwrite, |t| t)?;
-        Ok::<_, crate::Error>(run::report_json(&settings, &outcome?, &out).to_string())
-    })
-    .map_err(value_error)
+    let mut settings = run::resolve(request).map_err(value_error)?;
+    for (key, value) in overrides {
+        let value: toml::Value = serde_json::from_value(value).map_err(|e| {
+            value_error(crate::config::ConfigError::Invalid {
+                field: key.clone(),
+                message: e.to_string(),
+            })
+        })?;
+        settings.agent.insert(key, value);
+    }
+    train_with(py, settings, out, false, overwrite, callback)
+}
+
+/// Resumes the run in `run_dir` from its last resumable checkpoint (`cinder train --resume`);
+/// returns the report as JSON.
+#[pyfunction]
+#[pyo3(signature = (run_dir, callback = None))]
+fn resume(py: Python<'_>, run_dir: PathBuf, callback: Option<Py<PyAny>>) -> PyResult<String> {
+    let settings = RunSettings::read(&run_dir).map_err(value_error)?;
+    train_with(py, settings, run_dir, true, false, callback)
 }
 
 /// A trained agent rebuilt from its checkpoint.
@@ -337,6 +472,7 @@ fn _cinder(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add_class::<PyVecEnv>()?;
     module.add_class::<PyAgent>()?;
     module.add_function(wrap_pyfunction!(train, module)?)?;
+    module.add_function(wrap_pyfunction!(resume, module)?)?;
     module.add_function(wrap_pyfunction!(checkpoint_metadata, module)?)?;
     module.add_function(wrap_pyfunction!(registered_envs, module)?)?;
     module.add_function(wrap_pyfunction!(space_json, module)?)?;
