@@ -424,9 +424,18 @@ impl Reinforce {
         self.update(episodes)
     }
 
-    /// V-trace targets and advantages of one episode for the current policy, from the
-    /// log-probabilities its actor recorded (on-policy steps count as ratio 1).
-    fn vtrace(&self, ep: &Episode, values: &[f64], bootstrap: f64) -> Result<VTrace> {
+    /// `log π(u|x) − log μ(u|x)` of each step of `episodes` under the policy that acts now,
+    /// from the log-probabilities the actors recorded (0 for steps without one): how stale
+    /// the data is, before V-trace truncates the ratios.
+    pub fn log_importance_ratios(&self, episodes: &[Episode]) -> Result<Vec<f64>> {
+        let mut all = Vec::new();
+        for ep in episodes {
+            all.extend(self.log_ratios(ep)?);
+        }
+        Ok(all)
+    }
+
+    fn log_ratios(&self, ep: &Episode) -> Result<Vec<f64>> {
         let t = ep.steps.len();
         let d = self.encoder.dim();
         let mut obs = Vec::with_capacity(t * d);
@@ -440,11 +449,18 @@ impl Reinforce {
         let (log_pi, _) = self
             .acting
             .log_prob_and_entropy(x, &actions, clamp, &self.devices.plain);
-        let log_ratios: Vec<f64> = to_vec(log_pi)
+        Ok(to_vec(log_pi)
             .iter()
             .zip(&ep.steps)
             .map(|(&lp, s)| s.behaviour_log_prob.map_or(0.0, |mu| lp as f64 - mu))
-            .collect();
+            .collect())
+    }
+
+    /// V-trace targets and advantages of one episode for the current policy, from the
+    /// log-probabilities its actor recorded (on-policy steps count as ratio 1).
+    fn vtrace(&self, ep: &Episode, values: &[f64], bootstrap: f64) -> Result<VTrace> {
+        let t = ep.steps.len();
+        let log_ratios = self.log_ratios(ep)?;
         let gamma = self.config.gamma;
         let mut discounts = vec![gamma; t];
         if ep.terminated {

@@ -2,6 +2,9 @@
 //! builds it with maturin). It exposes cinder's envs and vector envs at the level of flat
 //! little-endian byte buffers; the Python package in `src/python/cinder/` turns them into
 //! NumPy arrays and Gymnasium's `Env` and `VectorEnv` (one copy per batch, not per env).
+//! [`rollout`] holds IMPALA's rollout worker and learner for actors in other processes.
+
+mod rollout;
 
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -471,6 +474,8 @@ fn _cinder(module: &Bound<'_, PyModule>) -> PyResult<()> {
     module.add_class::<PyEnv>()?;
     module.add_class::<PyVecEnv>()?;
     module.add_class::<PyAgent>()?;
+    module.add_class::<rollout::PyRolloutWorker>()?;
+    module.add_class::<rollout::PyImpalaLearner>()?;
     module.add_function(wrap_pyfunction!(train, module)?)?;
     module.add_function(wrap_pyfunction!(resume, module)?)?;
     module.add_function(wrap_pyfunction!(checkpoint_metadata, module)?)?;
