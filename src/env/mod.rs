@@ -25,7 +25,9 @@ pub(crate) use spaces_in_fields;
 pub mod burn_adapter;
 pub mod classic;
 pub mod golden;
-#[cfg(feature = "gymnasium")]
+// The bridge runs in CPython: embedded (`gymnasium`) or the one that loaded the extension
+// module (`python`).
+#[cfg(any(feature = "gymnasium", feature = "python"))]
 pub mod gymnasium;
 pub mod memory;
 mod registry;

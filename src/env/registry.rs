@@ -432,7 +432,7 @@ pub const GYM_PREFIX: &str = "gym:";
 
 /// `gymnasium.make(gym_id, **kwargs)` through the bridge, or the error saying which feature a
 /// build without it needs.
-#[cfg(feature = "gymnasium")]
+#[cfg(any(feature = "gymnasium", feature = "python"))]
 fn make_gymnasium(
     _id: &str,
     gym_id: &str,
@@ -446,7 +446,7 @@ fn make_gymnasium(
     )?))
 }
 
-#[cfg(not(feature = "gymnasium"))]
+#[cfg(not(any(feature = "gymnasium", feature = "python")))]
 fn make_gymnasium(
     id: &str,
     _gym_id: &str,

@@ -274,3 +274,67 @@ class Training(unittest.TestCase):
         self.assertTrue(os.path.exists(f"{out}/model.safetensors"))
         agent = cinder.load(f"{out}/model.safetensors")
         self.assertGreater(agent.metadata["cinder.step"], 0)
+
+
+class _Corridor(gym.Env if MISSING is None else object):
+    """A user's own env: walk right along 5 cells to the goal (reward 1), −0.01 a step."""
+
+    def __init__(self):
+        self.observation_space = gym.spaces.Box(0.0, 4.0, (1,), np.float32)
+        self.action_space = gym.spaces.Discrete(2)
+        self.position = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.position = 0
+        return np.array([self.position], dtype=np.float32), {}
+
+    def step(self, action):
+        self.position = int(np.clip(self.position + (1 if action == 1 else -1), 0, 4))
+        done = self.position == 4
+        obs = np.array([self.position], dtype=np.float32)
+        return obs, 1.0 if done else -0.01, done, False, {}
+
+
+@unittest.skipIf(MISSING, MISSING or "")
+class UsersEnvs(unittest.TestCase):
+    def setUp(self):
+        import tempfile
+        self.tmp = tempfile.TemporaryDirectory()
+        self.addCleanup(self.tmp.cleanup)
+
+    def test_trains_on_gym_ids_gymnasium_envs_and_factories(self):
+        out = self.tmp.name
+        by_id = cinder.train("dqn", "gym:CartPole-v1", steps=1500, seed=0, eval_freq=500,
+                             out=f"{out}/by-id")
+        # A gymnasium.Env made from a registered id trains as that id: the same run.
+        by_env = cinder.train("dqn", gym.make("CartPole-v1"), steps=1500, seed=0,
+                              eval_freq=500, out=f"{out}/by-env")
+        self.assertEqual(_tensors(by_id.checkpoint), _tensors(by_env.checkpoint))
+        self.assertEqual(by_id.eval_mean, by_env.eval_mean)
+        # The user's own class, through a factory: trained, evaluated and checkpointed.
+        run = cinder.train("dqn", _Corridor, steps=3000, seed=0, eval_freq=1000,
+                           max_episode_steps=50, out=f"{out}/corridor",
+                           learning_starts=500)
+        self.assertEqual(run.steps, 3000)
+        self.assertEqual(len([r for r in run.metrics() if r["kind"] == "eval"]), 3)
+        agent = cinder.load(run.checkpoint)
+        self.assertEqual(agent.metadata["cinder.env"]["id"], "gym:cinder-user/_Corridor-v0")
+        # An instance with no id to make copies by is refused with what to do instead.
+        with self.assertRaisesRegex(ValueError, "pass a factory"):
+            cinder.train("dqn", _Corridor(), steps=100, out=f"{out}/instance")
+        with self.assertRaisesRegex(ValueError, "time limit"):
+            cinder.train("dqn", _Corridor, steps=100, out=f"{out}/no-limit")
+
+
+@unittest.skipIf(MISSING, MISSING or "")
+class Stubs(unittest.TestCase):
+    def test_the_type_stubs_match_the_extension_module(self):
+        import importlib.util
+        import subprocess
+        import sys
+        if importlib.util.find_spec("mypy") is None:
+            self.skipTest("mypy is not installed (pip install mypy); CI installs it")
+        result = subprocess.run([sys.executable, "-m", "mypy.stubtest", "cinder._cinder"],
+                                capture_output=True, text=True)
+        self.assertEqual(result.returncode, 0, result.stdout + result.stderr)

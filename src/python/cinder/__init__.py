@@ -16,6 +16,7 @@ Python floats, and `step` returns `(obs, reward, terminated, truncated, info)`.
 """
 
 import json
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -201,10 +202,50 @@ _RUN_OPTIONS = frozenset({"backend", "save_replay", "tensorboard", "stop_at_retu
                           "env_kwargs", "demos"})
 
 
+def _training_env(env, max_episode_steps):
+    """The id cinder's loop makes `env` by (with the env's keyword arguments, if any): a
+    cinder id or `gym:` id as given; a Gymnasium env made from a registered id as that id
+    with its spec's arguments; a factory (a callable returning a fresh `gymnasium.Env`)
+    registered with Gymnasium under `cinder-user/<name>-v0`, so the loop can make the training
+    and evaluation envs it needs."""
+    if isinstance(env, str):
+        return env, None
+    if isinstance(env, gym.Env):
+        spec = env.spec
+        if spec is None or spec.id not in gym.registry:
+            raise ValueError(
+                f"{env} has no registered Gymnasium id to make more copies by (training and "
+                "evaluation each need their own); pass a factory instead: "
+                "cinder.train(algo, lambda: MyEnv(...), max_episode_steps=N)")
+        kwargs = dict(spec.kwargs)
+        if spec.max_episode_steps is not None:
+            kwargs["max_episode_steps"] = spec.max_episode_steps
+        return GYM_PREFIX + spec.id, kwargs
+    if callable(env):
+        import re
+        name = re.sub(r"[^A-Za-z0-9_]", "_", getattr(env, "__name__", type(env).__name__))
+        if name == "_lambda_":
+            name = "lambda"
+        env_id = f"cinder-user/{name}-v0"
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "Overriding environment ...": meant
+            gym.register(env_id, entry_point=env, max_episode_steps=max_episode_steps)
+        return GYM_PREFIX + env_id, None
+    raise ValueError(f"env must be an id, a gymnasium.Env or a factory of them, not {env!r}")
+
+
+GYM_PREFIX = "gym:"
+
+
 def train(algo, env="CartPole-v1", steps=None, seed=None, preset=None, out=None,
-          overwrite=False, eval_freq=None, checkpoint_freq=None, callback=None, **agent):
-    """Trains with cinder's loop, as `cinder train` does: `algo` on the cinder env id `env`
-    from the embedded preset for them (or the file `preset`, or the defaults), `steps` env
+          overwrite=False, eval_freq=None, checkpoint_freq=None, callback=None,
+          max_episode_steps=None, **agent):
+    """Trains with cinder's loop, as `cinder train` does: `algo` on `env` — a cinder env id,
+    a Gymnasium id as `gym:<id>`, a `gymnasium.Env` made from a registered id, or a factory
+    returning a fresh `gymnasium.Env` (registered with Gymnasium under `cinder-user/<name>-v0`
+    with `max_episode_steps`; cinder's loop makes its training and evaluation envs from it, in
+    this process: to resume such a run, register it again first) — from the embedded preset
+    for them (or the file `preset`, or the defaults), `steps` env
     steps, `agent` keyword arguments overriding the preset's `[agent]` table (except the run
     options of `cinder train`'s flags: `save_replay`, `stop_at_return`,
     `stop_after_no_improvement`, `tensorboard`, `on_nan`, `backend`, `env_kwargs`, `mask`,
@@ -220,6 +261,9 @@ def train(algo, env="CartPole-v1", steps=None, seed=None, preset=None, out=None,
     step with a resumable checkpoint and is raised again here. Ctrl-C does the same with
     `KeyboardInterrupt`; `cinder.resume(out)` continues the run, to the same numbers as an
     uninterrupted one."""
+    env, env_kwargs = _training_env(env, max_episode_steps)
+    if env_kwargs and "env_kwargs" not in agent:
+        agent["env_kwargs"] = env_kwargs
     request = {"algo": algo, "env": env, "steps": steps, "seed": seed,
                "preset": None if preset is None else str(preset), "eval_freq": eval_freq,
                "checkpoint_freq": checkpoint_freq}
