@@ -99,6 +99,10 @@ pub enum Error {
     /// A plot could not be drawn.
     #[error("plot: {0}")]
     Plot(String),
+    /// A video could not be written (an env that does not render, a format without an
+    /// encoder here).
+    #[error("video: {0}")]
+    Video(String),
     /// A report could not be made (a run without evaluations, a bad option).
     #[error("report: {0}")]
     Report(String),

@@ -58,6 +58,7 @@ pub mod report;
 pub mod repr;
 pub mod state;
 pub mod train;
+pub mod video;
 
 pub use error::{Error, Result, check_observation};
 

@@ -577,3 +577,38 @@ fn the_representation_agents_train_on_a_gym_env() {
         assert_eq!(result["algo"], algo);
     }
 }
+
+/// `gym:` envs made with `render_mode="rgb_array"` render Gymnasium's own frames (pygame, from
+/// `gymnasium[classic-control]`, where it is installed), and those made without draw nothing.
+#[test]
+fn gym_envs_render_gymnasiums_own_frames_when_made_to() {
+    let mut plain = cinder::env::make("gym:CartPole-v1").expect("gym:CartPole-v1");
+    plain.reset(Some(0));
+    assert!(plain.render().is_none());
+    let mut kwargs = Kwargs::new();
+    kwargs.insert("render_mode".into(), "rgb_array".into());
+    let mut drawn = gymnasium::make("CartPole-v1", &kwargs, None).expect("made");
+    drawn.reset(Some(0));
+    match drawn.render() {
+        Some(frame) => {
+            assert_eq!((frame.width, frame.height), (600, 400));
+            // Gymnasium's frame of a state is cinder's own of it, but for anti-aliasing.
+            let state = drawn.unwrapped_attribute("state").expect("state");
+            let mut native = make("CartPole-v1").expect("native");
+            native.reset(Some(0));
+            native.set_state(&state).expect("set_state");
+            let ours = native.render().expect("cinder draws CartPole");
+            let differing = frame
+                .pixels
+                .chunks_exact(3)
+                .zip(ours.pixels.chunks_exact(3))
+                .filter(|(a, b)| a.iter().zip(*b).any(|(x, y)| x.abs_diff(*y) > 48))
+                .count();
+            assert!(
+                (differing as f64) < 0.01 * 600.0 * 400.0,
+                "{differing} pixels differ"
+            );
+        }
+        None => eprintln!("skipped: pygame is not installed (gymnasium[classic-control])"),
+    }
+}

@@ -112,6 +112,29 @@ impl PyEnv {
     fn action_mask(&self) -> Option<Vec<bool>> {
         self.env.action_mask()
     }
+
+    /// Overwrites the physical state (Gymnasium's `env.unwrapped.state`, for the envs that
+    /// have one); the matching observation as float32 bytes.
+    fn set_state<'py>(
+        &mut self,
+        py: Python<'py>,
+        state: Vec<f64>,
+    ) -> PyResult<Bound<'py, PyBytes>> {
+        let obs = self.env.set_state(&state).map_err(value_error)?;
+        Ok(f32_bytes(py, &obs))
+    }
+
+    /// The current state as an RGB frame `(width, height, bytes)` (height × width × 3), or
+    /// None if the env does not draw itself (or has not been reset).
+    fn render<'py>(&self, py: Python<'py>) -> Option<(usize, usize, Bound<'py, PyBytes>)> {
+        let frame = self.env.render()?;
+        Some((frame.width, frame.height, PyBytes::new(py, &frame.pixels)))
+    }
+
+    /// Gymnasium's `metadata["render_fps"]` for this env.
+    fn render_fps(&self) -> u32 {
+        crate::video::frames_per_second(&self.env.spec().id)
+    }
 }
 
 /// N copies stepped as a batch in Rust, with same-step autoreset.

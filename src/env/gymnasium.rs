@@ -83,6 +83,15 @@ def step_box(env, action, dtype, shape):
     return observation(obs), float(reward), bool(terminated), bool(truncated)
 
 
+def render(env):
+    if env.render_mode != "rgb_array":
+        return None
+    frame = np.ascontiguousarray(env.render(), dtype=np.uint8)
+    if frame.ndim != 3 or frame.shape[2] != 3:
+        return None
+    return frame.shape[1], frame.shape[0], frame.tobytes()
+
+
 def unwrapped_attribute(env, name):
     return np.asarray(getattr(env.unwrapped, name), dtype=np.float64).ravel().tolist()
 
@@ -499,6 +508,22 @@ impl Env for GymEnv {
             Err(_) => self.needs_reset = true,
         }
         result
+    }
+
+    fn render(&self) -> Option<super::Frame> {
+        // Gymnasium's own frame, when the env was made with `render_mode="rgb_array"`.
+        Python::attach(|py| {
+            let drawn = bridge(py)
+                .and_then(|m| m.getattr("render"))
+                .and_then(|f| f.call1((self.env.bind(py),)))
+                .ok()?;
+            let (width, height, pixels): (usize, usize, Vec<u8>) = drawn.extract().ok()?;
+            (pixels.len() == width * height * 3).then_some(super::Frame {
+                width,
+                height,
+                pixels,
+            })
+        })
     }
 }
 

@@ -31,6 +31,7 @@ pub mod golden;
 pub mod gymnasium;
 pub mod memory;
 mod registry;
+pub mod render;
 mod space;
 pub mod toy;
 pub mod vector;
@@ -48,6 +49,7 @@ pub use registry::{
 /// Keyword arguments of an env (Gymnasium's `kwargs`), as JSON values.
 pub type Kwargs = BTreeMap<String, serde_json::Value>;
 
+pub use render::Frame;
 pub use space::{Action, MAX_SPACE_SIZE, Space, standard_normal, standard_normals};
 pub use vector::{VecEnv, VecStep};
 
@@ -269,6 +271,12 @@ pub trait Env: Send {
     fn action_mask(&self) -> Option<Vec<bool>> {
         None
     }
+    /// An RGB picture of the current state, as Gymnasium's `render_mode="rgb_array"` draws it
+    /// (same size and layout; [`render`](mod@render)); `None` for envs that do not draw
+    /// themselves or before the first `reset`.
+    fn render(&self) -> Option<Frame> {
+        None
+    }
 }
 
 impl<E: Env + ?Sized> Env for Box<E> {
@@ -292,6 +300,9 @@ impl<E: Env + ?Sized> Env for Box<E> {
     }
     fn action_mask(&self) -> Option<Vec<bool>> {
         (**self).action_mask()
+    }
+    fn render(&self) -> Option<Frame> {
+        (**self).render()
     }
 }
 

@@ -30,6 +30,7 @@ mod nn;
 mod powr;
 mod ppo;
 mod reinforce;
+mod render;
 mod resume;
 mod sac;
 mod source_rules;

@@ -8,6 +8,8 @@ use crate::env::{Action, Env, EnvError, EnvRng, EnvSpec, Space, Step, f32r};
 
 const DT: f64 = 0.2;
 const LINK_LENGTH_1: f64 = 1.0;
+/// The second link's length (only drawn: the dynamics, as Gymnasium's, use the first's).
+const LINK_LENGTH_2: f64 = 1.0;
 const LINK_MASS_1: f64 = 1.0;
 const LINK_MASS_2: f64 = 1.0;
 const LINK_COM_POS_1: f64 = 0.5;
@@ -180,5 +182,14 @@ impl Env for Acrobot {
         self.state = Some(s);
         self.terminated = false;
         Ok(Self::observation(&s))
+    }
+    fn render(&self) -> Option<crate::env::Frame> {
+        let s = self.state?;
+        Some(super::render::acrobot(
+            s[0],
+            s[1],
+            LINK_LENGTH_1,
+            LINK_LENGTH_2,
+        ))
     }
 }

@@ -187,4 +187,8 @@ impl Env for CartPole {
         self.terminated = false;
         Ok(Self::observation(&s))
     }
+    fn render(&self) -> Option<crate::env::Frame> {
+        let s = self.state?;
+        Some(super::render::cartpole(s[0], s[2], X_THRESHOLD, LENGTH))
+    }
 }

@@ -214,6 +214,16 @@ impl Env for MountainCarContinuous {
         check_state_len("MountainCarContinuous-v0", state, 2)?;
         Ok(self.start(state[0], state[1]))
     }
+    fn render(&self) -> Option<crate::env::Frame> {
+        self.started.then(|| {
+            super::render::mountain_car(
+                self.position.value,
+                MIN_POSITION,
+                MAX_POSITION,
+                GOAL_POSITION,
+            )
+        })
+    }
 }
 
 /// MountainCar-v0: the car with three actions (0 push left, 1 no push, 2 push right) and a
@@ -314,5 +324,15 @@ impl Env for MountainCar {
     fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError> {
         check_state_len("MountainCar-v0", state, 2)?;
         Ok(self.start(state[0], state[1]))
+    }
+    fn render(&self) -> Option<crate::env::Frame> {
+        self.started.then(|| {
+            super::render::mountain_car(
+                self.position,
+                MIN_POSITION,
+                MAX_POSITION,
+                DISCRETE_GOAL_POSITION,
+            )
+        })
     }
 }

@@ -128,4 +128,7 @@ impl Env for Pendulum {
         self.state = Some(s);
         Ok(Self::observation(&s))
     }
+    fn render(&self) -> Option<crate::env::Frame> {
+        Some(super::render::pendulum(self.state?[0]))
+    }
 }

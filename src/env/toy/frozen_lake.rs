@@ -1,7 +1,8 @@
 //! FrozenLake-v1 (Gymnasium 1.4 `FrozenLakeEnv`): cross a frozen lake from S to G without
 //! falling into a hole H. Actions: 0 left, 1 down, 2 right, 3 up. Reward 1 on reaching G.
 
-use super::{TabularEnv, Transition};
+use super::{Drawing, TabularEnv, Transition};
+use crate::env::render::{GridDrawing, palette};
 use crate::env::{EnvError, EnvSpec};
 
 const MAP_4X4: [&str; 4] = ["SFFF", "FHFH", "FFFH", "HFFG"];
@@ -129,5 +130,24 @@ pub fn frozen_lake(spec: EnvSpec, config: &FrozenLakeConfig) -> Result<TabularEn
         .flat_map(|r| r.iter())
         .map(|&c| if c == b'S' { 1.0 / starts as f64 } else { 0.0 })
         .collect();
-    TabularEnv::new(spec, table, initial)
+    // Gymnasium's board: min(64·cols, 512) × min(64·rows, 512) pixels.
+    let (rows, cols) = (grid.len(), grid[0].len());
+    let cell = ((64 * cols).min(512) / cols, (64 * rows).min(512) / rows);
+    let drawing = GridDrawing {
+        rows,
+        cols,
+        cell,
+        colors: grid
+            .iter()
+            .flat_map(|r| r.iter())
+            .map(|&c| match c {
+                b'S' => palette::START,
+                b'H' => palette::HOLE,
+                b'G' => palette::GOAL,
+                _ => palette::FLOOR,
+            })
+            .collect(),
+        cell_of_state: (0..rows * cols).map(Some).collect(),
+    };
+    Ok(TabularEnv::new(spec, table, initial)?.with_drawing(Drawing::Grid(drawing)))
 }

@@ -8,8 +8,9 @@
 //! the cell the action is taken in: −1 in a, b and d; in c any action gives +10 and ends the
 //! episode, in e any action gives −10 and ends it. The episode starts in a.
 
-use super::{TabularEnv, Transition};
+use super::{Drawing, TabularEnv, Transition};
 use crate::env::EnvSpec;
+use crate::env::render::{GridDrawing, palette};
 
 /// The cells, in state-index order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -55,6 +56,22 @@ pub fn lecture_grid() -> TabularEnv {
     ];
     let mut initial = vec![0.0; 5];
     initial[A as usize] = 1.0;
+    // Two rows of three 64-pixel cells: a b c over (off the grid) d e.
+    let drawing = GridDrawing {
+        rows: 2,
+        cols: 3,
+        cell: (64, 64),
+        colors: vec![
+            palette::START,
+            palette::FLOOR,
+            palette::GOAL,
+            palette::HOLE,
+            palette::FLOOR,
+            palette::PENALTY,
+        ],
+        cell_of_state: vec![Some(0), Some(1), Some(2), Some(4), Some(5)],
+    };
     TabularEnv::new(EnvSpec::new("LectureGrid-v0"), table, initial)
         .expect("the lecture grid's fixed table is a valid MDP")
+        .with_drawing(Drawing::Grid(drawing))
 }

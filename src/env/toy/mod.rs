@@ -10,6 +10,7 @@ pub use frozen_lake::{FrozenLakeConfig, frozen_lake};
 pub use lecture_grid::{LectureCell, lecture_grid};
 pub use taxi::{TaxiConfig, decode as taxi_decode, taxi};
 
+use super::render::GridDrawing;
 use super::{Action, Env, EnvError, EnvRng, EnvSpec, Space, Step};
 
 /// One possible outcome of taking an action in a state (an entry of Gymnasium's `env.P`).
@@ -66,6 +67,7 @@ fn check_probability(spec: &EnvSpec, field: &str, value: f64) -> Result<(), EnvE
 #[derive(Clone, Debug)]
 pub struct TabularEnv {
     spec: EnvSpec,
+    drawing: Option<Drawing>,
     table: Vec<Vec<Vec<Transition>>>,
     initial: Vec<f64>,
     state: Option<usize>,
@@ -127,6 +129,7 @@ impl TabularEnv {
             }
         }
         Ok(Self {
+            drawing: None,
             spec,
             table,
             initial,
@@ -193,6 +196,12 @@ impl TabularEnv {
         }
     }
 
+    /// The env drawn as `drawing` by [`Env::render`].
+    pub(crate) fn with_drawing(mut self, drawing: Drawing) -> Self {
+        self.drawing = Some(drawing);
+        self
+    }
+
     /// The current state, if an episode is running.
     pub fn state(&self) -> Option<usize> {
         self.state
@@ -210,7 +219,24 @@ impl TabularEnv {
     }
 }
 
+/// How a tabular env draws itself.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) enum Drawing {
+    /// A board of cells with the agent on one (FrozenLake, the lecture grid).
+    Grid(GridDrawing),
+    /// Taxi's map ([`taxi::draw`]).
+    Taxi,
+}
+
 impl Env for TabularEnv {
+    fn render(&self) -> Option<super::Frame> {
+        let state = self.state?;
+        Some(match self.drawing.as_ref()? {
+            Drawing::Grid(grid) => grid.draw(state),
+            Drawing::Taxi => taxi::draw(state),
+        })
+    }
+
     fn spec(&self) -> EnvSpec {
         self.spec.clone()
     }

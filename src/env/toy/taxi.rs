@@ -5,7 +5,9 @@
 //! 3 west, 4 pickup, 5 dropoff. Reward −1 per step, +20 for a correct dropoff, −10 for an
 //! illegal pickup or dropoff. With `is_rainy`, moves go sideways with probability 0.2.
 
-use super::{TabularEnv, Transition};
+use super::{Drawing, TabularEnv, Transition};
+use crate::env::Frame;
+use crate::env::render::{BLACK, Canvas, palette};
 use crate::env::{EnvError, EnvSpec};
 
 const MAP: [&[u8]; 7] = [
@@ -185,5 +187,61 @@ pub fn taxi(spec: EnvSpec, config: &TaxiConfig) -> Result<TabularEnv, EnvError> 
     }
     let total: f64 = initial.iter().sum();
     initial.iter_mut().for_each(|p| *p /= total);
-    TabularEnv::new(spec, table, initial)
+    Ok(TabularEnv::new(spec, table, initial)?.with_drawing(Drawing::Taxi))
+}
+
+/// Taxi's picture of `state` on Gymnasium 1.4's board: a 536 × 456 canvas with the 5 × 5
+/// grid of 88 × 56-pixel cells from (48, 128), its walls and four coloured pads, the
+/// destination outlined, the passenger where they wait, and the taxi (green with the
+/// passenger aboard). Gymnasium blits pixel-art sprites here; these are flat colours.
+pub(super) fn draw(state: usize) -> Frame {
+    const ORIGIN: (f64, f64) = (48.0, 128.0);
+    const CELL: (f64, f64) = (88.0, 56.0);
+    let (row, col, passenger, destination) = decode(state);
+    let mut c = Canvas::new(536, 456, [250, 250, 246]);
+    let at = |(r, k): (usize, usize)| (ORIGIN.0 + k as f64 * CELL.0, ORIGIN.1 + r as f64 * CELL.1);
+    let (w, h) = (5.0 * CELL.0, 5.0 * CELL.1);
+    c.rect(
+        ORIGIN.0 - 8.0,
+        ORIGIN.1 - 8.0,
+        w + 16.0,
+        h + 16.0,
+        palette::HOLE,
+    );
+    c.rect(ORIGIN.0, ORIGIN.1, w, h, palette::FLOOR);
+    let pads = [[220, 80, 80], [80, 170, 80], [230, 200, 50], [80, 120, 220]];
+    for (loc, color) in LOCS.iter().zip(pads) {
+        let (x, y) = at(*loc);
+        c.rect(x, y, CELL.0, CELL.1, color);
+    }
+    // A wall east of (r, k) where the map has `|` between the two cells.
+    for r in 0..=MAX_ROW {
+        for k in 0..MAX_COL {
+            if MAP[1 + r][2 * k + 2] == b'|' {
+                let (x, y) = at((r, k + 1));
+                c.rect(x - 4.0, y, 8.0, CELL.1, palette::HOLE);
+            }
+        }
+    }
+    let (dx, dy) = at(LOCS[destination]);
+    for (x, y, rw, rh) in [
+        (dx, dy, CELL.0, 4.0),
+        (dx, dy + CELL.1 - 4.0, CELL.0, 4.0),
+        (dx, dy, 4.0, CELL.1),
+        (dx + CELL.0 - 4.0, dy, 4.0, CELL.1),
+    ] {
+        c.rect(x, y, rw, rh, BLACK);
+    }
+    if passenger < 4 {
+        let (px, py) = at(LOCS[passenger]);
+        c.circle(px + CELL.0 / 2.0, py + CELL.1 / 2.0, 12.0, [40, 40, 160]);
+    }
+    let (tx, ty) = at((row, col));
+    let taxi = if passenger == 4 {
+        [60, 180, 60]
+    } else {
+        [250, 180, 0]
+    };
+    c.rect(tx + 16.0, ty + 12.0, CELL.0 - 32.0, CELL.1 - 24.0, taxi);
+    c.frame()
 }

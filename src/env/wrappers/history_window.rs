@@ -196,6 +196,9 @@ impl<E: Env> Env for HistoryWindow<E> {
     fn action_mask(&self) -> Option<Vec<bool>> {
         self.inner.action_mask()
     }
+    fn render(&self) -> Option<crate::env::render::Frame> {
+        self.inner.render()
+    }
 
     fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
         let obs = self.inner.reset(seed);

@@ -87,6 +87,9 @@ impl<E: Env> Env for ObservationMask<E> {
     fn action_mask(&self) -> Option<Vec<bool>> {
         self.inner.action_mask()
     }
+    fn render(&self) -> Option<crate::env::render::Frame> {
+        self.inner.render()
+    }
 
     fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
         let obs = self.inner.reset(seed);

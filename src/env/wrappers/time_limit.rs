@@ -51,6 +51,9 @@ impl<E: Env> Env for TimeLimit<E> {
     fn action_mask(&self) -> Option<Vec<bool>> {
         self.inner.action_mask()
     }
+    fn render(&self) -> Option<crate::env::render::Frame> {
+        self.inner.render()
+    }
 
     fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
         self.elapsed = 0;

@@ -60,14 +60,30 @@ def _action_bytes(space, action, n=None):
 class CinderEnv(gym.Env):
     """One cinder env behind Gymnasium's `Env` interface."""
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"]}
 
-    def __init__(self, id, **kwargs):
+    def __init__(self, id, render_mode=None, **kwargs):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode {render_mode!r}: cinder envs draw rgb_array frames")
         self._env = _cinder.Env(id, _kwargs_json(kwargs))
         self.observation_space = _space(self._env.observation_space())
         self.action_space = _space(self._env.action_space())
         self._discrete_obs = isinstance(self.observation_space, spaces.Discrete)
         self.cinder_id = id
+        self.render_mode = render_mode
+        self.metadata = {"render_modes": ["rgb_array"], "render_fps": self._env.render_fps()}
+
+    def render(self):
+        """With `render_mode="rgb_array"`: the current state as a `(height, width, 3)` uint8
+        array drawn as Gymnasium draws it (None for envs that do not draw themselves, and
+        before the first reset)."""
+        if self.render_mode != "rgb_array":
+            return None
+        frame = self._env.render()
+        if frame is None:
+            return None
+        width, height, data = frame
+        return np.frombuffer(data, dtype=np.uint8).reshape(height, width, 3).copy()
 
     def _obs(self, data):
         obs = np.frombuffer(data, dtype=np.float32)
