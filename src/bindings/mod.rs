@@ -23,8 +23,16 @@ use crate::train::resume::RunSettings;
 use crate::train::run::{self, RunRequest};
 use crate::train::{FINAL_CHECKPOINT, MetricsRow};
 
+pyo3::create_exception!(
+    _cinder,
+    CinderError,
+    PyValueError,
+    "An error of cinder's (a bad config, id, input, checkpoint or run directory) with the \
+     message the CLI prints; a ValueError."
+);
+
 fn value_error(e: impl std::fmt::Display) -> PyErr {
-    PyValueError::new_err(e.to_string())
+    CinderError::new_err(e.to_string())
 }
 
 fn kwargs(json: &str) -> PyResult<Kwargs> {
@@ -343,22 +351,25 @@ fn train_with(
     // interpreter sees the Ctrl-C too once the loop has stopped.
     let sigint = signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&stop)).ok();
     let flag = Arc::clone(&stop);
+    // A panic (a bug of cinder's) becomes a CinderError, not an abort of the interpreter.
     let outcome = py.detach(|| {
-        let (agent, outcome) = run::execute(&settings, &out, resume, overwrite, |t| {
-            let t = t.stop_flag(flag);
-            match callback {
-                Some(c) => t.callback(c),
-                None => t,
+        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            let (agent, outcome) = run::execute(&settings, &out, resume, overwrite, |t| {
+                let t = t.stop_flag(flag);
+                match callback {
+                    Some(c) => t.callback(c),
+                    None => t,
+                }
+            })?;
+            match outcome {
+                Ok(report) => Ok(run::report_json(&settings, &report, &out).to_string()),
+                Err(e @ Error::Interrupted { .. }) => {
+                    agent.save(&out.join(FINAL_CHECKPOINT))?;
+                    Err(e)
+                }
+                Err(e) => Err(e),
             }
-        })?;
-        match outcome {
-            Ok(report) => Ok(run::report_json(&settings, &report, &out).to_string()),
-            Err(e @ Error::Interrupted { .. }) => {
-                agent.save(&out.join(FINAL_CHECKPOINT))?;
-                Err(e)
-            }
-            Err(e) => Err(e),
-        }
+        }))
     });
     if let Some(id) = sigint {
         signal_hook::low_level::unregister(id);
@@ -366,6 +377,16 @@ fn train_with(
     if let Some(e) = error.lock().expect("not poisoned").take() {
         return Err(e);
     }
+    let outcome = outcome.map_err(|panic| {
+        let what = panic
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| panic.downcast_ref::<&str>().copied())
+            .unwrap_or("a panic");
+        value_error(format!(
+            "internal error (a bug of cinder's, please report it): {what}"
+        ))
+    })?;
     match outcome {
         Ok(report) => Ok(report),
         Err(e @ Error::Interrupted { .. }) => {
@@ -494,6 +515,7 @@ impl PyAgent {
 /// The extension module.
 #[pymodule]
 fn _cinder(module: &Bound<'_, PyModule>) -> PyResult<()> {
+    module.add("CinderError", module.py().get_type::<CinderError>())?;
     module.add_class::<PyEnv>()?;
     module.add_class::<PyVecEnv>()?;
     module.add_class::<PyAgent>()?;

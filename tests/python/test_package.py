@@ -320,9 +320,14 @@ class UsersEnvs(unittest.TestCase):
         self.assertEqual(len([r for r in run.metrics() if r["kind"] == "eval"]), 3)
         agent = cinder.load(run.checkpoint)
         self.assertEqual(agent.metadata["cinder.env"]["id"], "gym:cinder-user/_Corridor-v0")
-        # An instance with no id to make copies by is refused with what to do instead.
-        with self.assertRaisesRegex(ValueError, "pass a factory"):
-            cinder.train("dqn", _Corridor(), steps=100, out=f"{out}/instance")
+        # An instance that cannot be copied (for training and evaluation) is refused with what
+        # to do instead.
+        import threading
+        locked = _Corridor()
+        locked.lock = threading.Lock()
+        with self.assertRaisesRegex(cinder.CinderError, "pass a factory"):
+            cinder.train("dqn", locked, steps=100, max_episode_steps=50,
+                         out=f"{out}/instance")
         with self.assertRaisesRegex(ValueError, "time limit"):
             cinder.train("dqn", _Corridor, steps=100, out=f"{out}/no-limit")
 
@@ -338,3 +343,67 @@ class Stubs(unittest.TestCase):
         result = subprocess.run([sys.executable, "-m", "mypy.stubtest", "cinder._cinder"],
                                 capture_output=True, text=True)
         self.assertEqual(result.returncode, 0, result.stdout + result.stderr)
+
+
+class _Reach(gym.Env if MISSING is None else object):
+    """A user's continuous env: move a point on a line to 0.5 (reward −distance)."""
+
+    def __init__(self):
+        self.observation_space = gym.spaces.Box(-2.0, 2.0, (1,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.x = 0.0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x = float(self.np_random.uniform(-1.0, 1.0))
+        return np.array([self.x], dtype=np.float32), {}
+
+    def step(self, action):
+        self.x = float(np.clip(self.x + 0.2 * float(np.asarray(action)[0]), -2.0, 2.0))
+        return np.array([self.x], dtype=np.float32), -abs(self.x - 0.5), False, False, {}
+
+
+class _Broken(_Reach):
+    def step(self, action):
+        raise RuntimeError("the user's step failed")
+
+
+@unittest.skipIf(MISSING, MISSING or "")
+class UsersInstances(unittest.TestCase):
+    def setUp(self):
+        import tempfile
+        self.tmp = tempfile.TemporaryDirectory()
+        self.addCleanup(self.tmp.cleanup)
+
+    def test_sac_learns_an_instance_of_the_users_own_env(self):
+        instance = _Reach()
+        run = cinder.train("sac", instance, steps=3000, seed=0, eval_freq=3000,
+                           max_episode_steps=20, out=f"{self.tmp.name}/reach",
+                           learning_starts=500)
+        # Random actions score about −16 over 20 steps; reaching 0.5 and staying, about −2.
+        self.assertGreater(run.eval_mean, -6.0, run)
+        self.assertEqual(instance.x, 0.0)  # the instance itself was copied, never stepped
+
+    def test_a_python_env_that_raises_is_a_cinder_error_with_its_message(self):
+        with self.assertRaisesRegex(cinder.CinderError, "the user's step failed"):
+            cinder.train("sac", _Broken(), steps=200, max_episode_steps=20,
+                         out=f"{self.tmp.name}/broken")
+        self.assertTrue(issubclass(cinder.CinderError, ValueError))
+        with self.assertRaises(cinder.CinderError):
+            cinder.make("NoSuchEnv-v0")
+
+    def test_a_shipped_models_predict_equals_cinder_act(self):
+        import json
+        import os
+        import subprocess
+        root = os.path.join(os.path.dirname(__file__), "..", "..")
+        binary = os.path.join(root, "target", "release", "cinder")
+        if not os.path.exists(binary):
+            self.skipTest("target/release/cinder is not built (cargo build --release)")
+        model = os.path.join(root, "models", "ppo-Pendulum-v1.safetensors")
+        obs = np.array([0.6, -0.8, 1.5], dtype=np.float32)
+        line = subprocess.run([binary, "act", model, "--obs", "0.6,-0.8,1.5"],
+                              capture_output=True, text=True, check=True).stdout
+        action = json.loads(line.strip().splitlines()[-1])["action"]
+        np.testing.assert_array_equal(cinder.load(model).predict(obs),
+                                      np.array(action, dtype=np.float32))

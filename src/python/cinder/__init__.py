@@ -25,9 +25,10 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import _cinder
+from ._cinder import CinderError
 
 __version__ = _cinder.__version__
-__all__ = ["CinderEnv", "CinderVecEnv", "make", "make_vec", "env_ids", "train", "resume", "load",
+__all__ = ["CinderError", "CinderEnv", "CinderVecEnv", "make", "make_vec", "env_ids", "train", "resume", "load",
            "Run", "Agent"]
 
 
@@ -228,15 +229,28 @@ def _training_env(env, max_episode_steps):
         return env, None
     if isinstance(env, gym.Env):
         spec = env.spec
-        if spec is None or spec.id not in gym.registry:
-            raise ValueError(
-                f"{env} has no registered Gymnasium id to make more copies by (training and "
-                "evaluation each need their own); pass a factory instead: "
-                "cinder.train(algo, lambda: MyEnv(...), max_episode_steps=N)")
-        kwargs = dict(spec.kwargs)
-        if spec.max_episode_steps is not None:
-            kwargs["max_episode_steps"] = spec.max_episode_steps
-        return GYM_PREFIX + spec.id, kwargs
+        if spec is not None and spec.id in gym.registry:
+            kwargs = dict(spec.kwargs)
+            if spec.max_episode_steps is not None:
+                kwargs["max_episode_steps"] = spec.max_episode_steps
+            return GYM_PREFIX + spec.id, kwargs
+        # An instance of the user's own: training and evaluation each step a deep copy of it
+        # (the instance itself is left as it is).
+        import copy
+        try:
+            copy.deepcopy(env)
+        except Exception as e:
+            raise CinderError(
+                f"{env} cannot be copied ({type(e).__name__}: {e}), and training and evaluation "
+                "each need their own env; pass a factory instead: "
+                "cinder.train(algo, lambda: MyEnv(...), max_episode_steps=N)") from e
+        template = env
+
+        def copies():
+            return copy.deepcopy(template)
+
+        copies.__name__ = type(env).__name__
+        env = copies
     if callable(env):
         import re
         name = re.sub(r"[^A-Za-z0-9_]", "_", getattr(env, "__name__", type(env).__name__))
@@ -247,7 +261,7 @@ def _training_env(env, max_episode_steps):
             warnings.simplefilter("ignore")  # "Overriding environment ...": meant
             gym.register(env_id, entry_point=env, max_episode_steps=max_episode_steps)
         return GYM_PREFIX + env_id, None
-    raise ValueError(f"env must be an id, a gymnasium.Env or a factory of them, not {env!r}")
+    raise CinderError(f"env must be an id, a gymnasium.Env or a factory of them, not {env!r}")
 
 
 GYM_PREFIX = "gym:"

@@ -8,9 +8,11 @@ from typing import Any, Optional, final
 
 from typing_extensions import Self
 
-__all__ = ["Env", "VecEnv", "Agent", "RolloutWorker", "ImpalaLearner", "train", "resume",
+__all__ = ["CinderError", "Env", "VecEnv", "Agent", "RolloutWorker", "ImpalaLearner", "train", "resume",
            "checkpoint_metadata", "registered_envs", "space_json", "__version__"]
 __version__: str
+
+class CinderError(ValueError): ...
 
 @final
 class Env:
