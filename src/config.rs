@@ -478,6 +478,15 @@ pub struct TrainConfig {
     /// `StopTrainingOnNoModelImprovement`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub stop_after_no_improvement: Option<usize>,
+    /// Film one deterministic evaluation episode whenever the env steps pass a multiple of
+    /// this, as `RUN_DIR/videos/step-<N>.gif` (0: never; envs that do not draw are skipped
+    /// with a warning).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub video_every: u64,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 /// What a non-finite loss does to a run.
@@ -505,6 +514,7 @@ impl Default for TrainConfig {
             tensorboard: None,
             stop_at_return: None,
             stop_after_no_improvement: None,
+            video_every: 0,
         }
     }
 }

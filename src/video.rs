@@ -27,8 +27,8 @@ pub const MAX_FRAMES: usize = 100_000;
 /// Plays `episodes` episodes of `agent` (its deterministic action) on `env` from seeds
 /// `seed, seed + 1, …` and returns every frame: the start of each episode and the state after
 /// each step. An env that does not render is an error.
-pub fn record_episodes(
-    agent: &mut dyn Agent,
+pub fn record_episodes<A: Agent + ?Sized>(
+    agent: &mut A,
     env: &mut dyn Env,
     episodes: usize,
     seed: u64,

@@ -131,12 +131,16 @@ pub struct TrainArgs {
     /// or skip that update and count it.
     #[arg(long, value_enum)]
     pub on_nan: Option<NanChoice>,
+    /// Film one deterministic evaluation episode every N env steps, as
+    /// RUN_DIR/videos/step-<N>.gif (envs that draw themselves).
+    #[arg(long)]
+    pub video_every: Option<u64>,
     /// Continue the run in this directory from its last checkpoint; its settings are in the
     /// directory, so no other option is needed.
     #[arg(long, conflicts_with_all = [
         "algo", "env", "env_kwargs", "mask", "preset", "steps", "seed", "out", "backend",
         "eval_freq", "window", "demos", "checkpoint_freq", "save_replay", "overwrite",
-        "on_nan", "tensorboard", "stop_at_return", "stop_after_no_improvement",
+        "on_nan", "tensorboard", "stop_at_return", "stop_after_no_improvement", "video_every",
     ])]
     pub resume: Option<PathBuf>,
 }
@@ -161,6 +165,7 @@ impl TrainArgs {
             tensorboard: self.tensorboard,
             stop_at_return: self.stop_at_return,
             stop_after_no_improvement: self.stop_after_no_improvement,
+            video_every: self.video_every,
             on_nan: self.on_nan.map(|choice| match choice {
                 NanChoice::Stop => OnNan::Stop,
                 NanChoice::Continue => OnNan::Continue,

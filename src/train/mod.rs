@@ -685,6 +685,12 @@ impl<'a> Trainer<'a> {
             {
                 run.evaluate(agent, eval_env, step)?;
             }
+            if config.video_every > 0
+                && (crossed(before, step, config.video_every) || finished)
+                && let Some(eval_env) = eval_env.as_deref_mut()
+            {
+                run.film(agent, eval_env, step)?;
+            }
             if let Some(bar) = &run.progress
                 && (crossed(before, step, 256) || finished)
             {
@@ -729,6 +735,8 @@ struct OnlineRun<'r> {
     stopped_by: Option<String>,
     /// The last env step taken.
     steps_done: u64,
+    /// The env turned out not to draw itself: no more videos (`video_every`).
+    no_video: bool,
 }
 
 impl<'r> OnlineRun<'r> {
@@ -804,6 +812,7 @@ impl<'r> OnlineRun<'r> {
             callbacks: Vec::new(),
             stopped_by: None,
             steps_done: st_step,
+            no_video: false,
         })
     }
 
@@ -940,6 +949,35 @@ impl<'r> OnlineRun<'r> {
         self.notify(|c| c.on_evaluation(&view));
         self.st.last_eval = Some(result);
         Ok(())
+    }
+
+    /// One deterministic evaluation episode filmed as `RUN_DIR/videos/step-<step>.gif`
+    /// (`video_every`); an env that does not draw is said once and not filmed again. Like an
+    /// evaluation, it leaves the training numbers as they are.
+    fn film<A: Agent + ?Sized>(
+        &mut self,
+        agent: &mut A,
+        eval_env: &mut dyn Env,
+        step: u64,
+    ) -> Result<()> {
+        let Some(dir) = self.run_dir.filter(|_| !self.no_video) else {
+            return Ok(());
+        };
+        let seed = self.st.seed.wrapping_add(EVAL_SEED_OFFSET);
+        match crate::video::record_episodes(agent, eval_env, 1, seed) {
+            Ok(frames) => {
+                let videos = dir.join("videos");
+                std::fs::create_dir_all(&videos).map_err(resume::io_error(&videos))?;
+                let fps = crate::video::frames_per_second(&eval_env.spec().id);
+                crate::video::write(&videos.join(format!("step-{step}.gif")), &frames, fps)
+            }
+            Err(Error::Video(message)) => {
+                eprintln!("warning: no videos of this run: {message}");
+                self.no_video = true;
+                Ok(())
+            }
+            Err(e) => Err(e),
+        }
     }
 
     /// A resumable checkpoint at `step` with `obs` the current observation (nothing without a

@@ -53,6 +53,8 @@ pub struct RunRequest {
     pub stop_after_no_improvement: Option<usize>,
     /// What a NaN or infinite loss does.
     pub on_nan: Option<OnNan>,
+    /// Film an evaluation episode every N env steps (`RUN_DIR/videos/`).
+    pub video_every: Option<u64>,
 }
 
 /// Default checkpoint interval of `cinder train`, in env steps.
@@ -145,6 +147,9 @@ pub fn resolve(o: RunRequest) -> Result<RunSettings> {
     }
     if let Some(on_nan) = o.on_nan {
         train.on_nan = on_nan;
+    }
+    if let Some(every) = o.video_every {
+        train.video_every = every;
     }
     let mut preset = preset;
     if let Some(path) = o.demos {

@@ -187,3 +187,69 @@ fn record_video_films_a_shipped_model_and_refuses_envs_that_do_not_draw() {
     assert!(stderr.contains("does not render"), "{stderr}");
     assert!(!dir.join("none.gif").exists());
 }
+
+#[test]
+fn video_every_films_evaluation_episodes_and_changes_no_number() {
+    let dir = tmp("train");
+    let train = |out: &str, extra: &[&str]| {
+        let o = Command::new(env!("CARGO_BIN_EXE_cinder"))
+            .args([
+                "train",
+                "--algo",
+                "dqn",
+                "--env",
+                "CartPole-v1",
+                "--steps",
+                "1200",
+            ])
+            .args(["--eval-freq", "600", "--no-progress", "--out"])
+            .arg(dir.join(out))
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        o
+    };
+    train("filmed", &["--video-every", "600"]);
+    train("plain", &[]);
+    let videos = dir.join("filmed").join("videos");
+    for step in [600, 1200] {
+        let gif = videos.join(format!("step-{step}.gif"));
+        assert!(
+            std::fs::metadata(&gif).unwrap().len() > 1_000,
+            "{}",
+            gif.display()
+        );
+    }
+    let tensors = |run: &str| {
+        let bytes = std::fs::read(dir.join(run).join("model.safetensors")).unwrap();
+        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        let mut header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+        header.as_object_mut().unwrap().remove("__metadata__");
+        (header, bytes[8 + n..].to_vec())
+    };
+    assert_eq!(tensors("filmed"), tensors("plain"));
+    assert!(!dir.join("plain").join("videos").exists());
+    // An env that does not draw: a warning, and the run goes on.
+    let o = Command::new(env!("CARGO_BIN_EXE_cinder"))
+        .args([
+            "train",
+            "--algo",
+            "dqn",
+            "--env",
+            "RepeatPreviousEasy-v0",
+            "--steps",
+            "300",
+        ])
+        .args(["--video-every", "100", "--no-progress", "--out"])
+        .arg(dir.join("undrawn"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(
+        stderr.matches("no videos of this run").count(),
+        1,
+        "{stderr}"
+    );
+}

@@ -216,7 +216,7 @@ class Run:
 # `[agent]` settings.
 _RUN_OPTIONS = frozenset({"backend", "save_replay", "tensorboard", "stop_at_return",
                           "stop_after_no_improvement", "on_nan", "mask", "window",
-                          "env_kwargs", "demos"})
+                          "env_kwargs", "demos", "video_every"})
 
 
 def _training_env(env, max_episode_steps):
@@ -279,7 +279,7 @@ def train(algo, env="CartPole-v1", steps=None, seed=None, preset=None, out=None,
     steps, `agent` keyword arguments overriding the preset's `[agent]` table (except the run
     options of `cinder train`'s flags: `save_replay`, `stop_at_return`,
     `stop_after_no_improvement`, `tensorboard`, `on_nan`, `backend`, `env_kwargs`, `mask`,
-    `window`, `demos`). Writes the run
+    `window`, `demos`, `video_every`). Writes the run
     directory `out` (default `runs/<algo>-<env>-s<seed>`; an earlier run there is an error
     unless `overwrite`), with a resumable checkpoint every `checkpoint_freq` steps (default
     10,000). Returns a `Run`. The GIL is released while it trains.
