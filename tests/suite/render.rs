@@ -44,6 +44,8 @@ fn every_drawn_env_has_gymnasiums_frame_size() {
         ("FrozenLake-v1", (256, 256)),
         ("Taxi-v4", (536, 456)),
         ("LectureGrid-v0", (192, 128)),
+        ("RepeatPreviousEasy-v0", (512, 48)),
+        ("TMazePassive-v0", (1020, 60)),
     ] {
         let f = frame_after_reset(id);
         assert_eq!((f.width, f.height), size, "{id}");

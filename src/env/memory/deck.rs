@@ -173,6 +173,34 @@ impl Env for RepeatPrevious {
         self.deck.set(self.id, state)?;
         Ok(self.first_card())
     }
+    /// The last 16 cards shown as a row of suit-coloured cells, the newest on the right, the
+    /// one whose suit the agent must name (`k − 1` cards back) marked by the agent's disc.
+    /// POPGym draws nothing; this is cinder's picture.
+    fn render(&self) -> Option<crate::env::Frame> {
+        use crate::env::render::GridDrawing;
+        if !self.started || self.shown.is_empty() {
+            return None;
+        }
+        const SUITS: [[u8; 3]; 4] = [[220, 80, 80], [80, 170, 80], [230, 200, 50], [80, 120, 220]];
+        const SHOWN: usize = 16;
+        let recent = &self.shown[self.shown.len().saturating_sub(SHOWN)..];
+        let mut colors = vec![[235, 235, 235]; SHOWN];
+        let first = SHOWN - recent.len();
+        for (i, &card) in recent.iter().enumerate() {
+            colors[first + i] = SUITS[suit(card)];
+        }
+        let target = (self.k <= recent.len()).then(|| SHOWN - self.k);
+        Some(
+            GridDrawing {
+                rows: 1,
+                cols: SHOWN,
+                cell: (32, 48),
+                colors,
+                cell_of_state: vec![target],
+            }
+            .draw(0),
+        )
+    }
 }
 
 /// CountRecall (colours, one deck): each step deals a value card and a query card from two

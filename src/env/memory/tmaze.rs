@@ -159,4 +159,33 @@ impl Env for TMazePassive {
             }),
         }
     }
+    /// The maze as a board: the corridor, the junction's two goal cells (the rewarded one in
+    /// the goal colour) and the agent. Memory-RL draws nothing; this is cinder's picture.
+    fn render(&self) -> Option<crate::env::Frame> {
+        use crate::env::render::{GridDrawing, palette};
+        if !self.started {
+            return None;
+        }
+        let cols = self.corridor_len + 1;
+        let side = (1024 / cols).clamp(8, 32);
+        let cell = |x: i64, y: i64| (1 - y) as usize * cols + x as usize;
+        let mut colors = vec![palette::HOLE; 3 * cols];
+        for x in 0..=self.junction() {
+            colors[cell(x, 0)] = palette::FLOOR;
+        }
+        colors[cell(0, 0)] = palette::START;
+        colors[cell(self.junction(), self.goal)] = palette::GOAL;
+        colors[cell(self.junction(), -self.goal)] = palette::PENALTY;
+        let agent = cell(self.x, self.y);
+        Some(
+            GridDrawing {
+                rows: 3,
+                cols,
+                cell: (side, side),
+                colors,
+                cell_of_state: vec![Some(agent)],
+            }
+            .draw(0),
+        )
+    }
 }
