@@ -177,9 +177,26 @@ fn record_video_films_a_shipped_model_and_refuses_envs_that_do_not_draw() {
     assert_eq!(line["frames"], 501);
     assert_eq!(line["fps"], 50);
     assert!(std::fs::metadata(&gif).unwrap().len() > 10_000);
+    // CountRecall does not draw itself: a model of it, trained for a few steps here.
+    let run = dir.join("count");
+    let trained = Command::new(env!("CARGO_BIN_EXE_cinder"))
+        .args([
+            "train",
+            "--algo",
+            "dqn",
+            "--env",
+            "CountRecallEasy-v0",
+            "--steps",
+            "200",
+        ])
+        .args(["--no-progress", "--out"])
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(trained.status.success());
     let out = Command::new(env!("CARGO_BIN_EXE_cinder"))
         .args(["record"])
-        .arg(models.join("mulvrep-RepeatPreviousMedium-v0.safetensors"))
+        .arg(run.join("model.safetensors"))
         .arg("--video")
         .arg(dir.join("none.gif"))
         .output()
@@ -239,7 +256,7 @@ fn video_every_films_evaluation_episodes_and_changes_no_number() {
             "--algo",
             "dqn",
             "--env",
-            "RepeatPreviousEasy-v0",
+            "CountRecallEasy-v0",
             "--steps",
             "300",
         ])
