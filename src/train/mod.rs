@@ -679,17 +679,9 @@ impl<'a> Trainer<'a> {
             {
                 check_parameters(agent, step, run.run_dir)?;
             }
-            if eval_due
-                && config.eval_episodes > 0
-                && let Some(eval_env) = eval_env.as_deref_mut()
-            {
-                run.evaluate(agent, eval_env, step)?;
-            }
-            if config.video_every > 0
-                && (crossed(before, step, config.video_every) || finished)
-                && let Some(eval_env) = eval_env.as_deref_mut()
-            {
-                run.film(agent, eval_env, step)?;
+            if let Some(eval_env) = eval_env.as_deref_mut() {
+                let film_due = crossed(before, step, config.video_every) || finished;
+                run.watch(agent, eval_env, step, eval_due, film_due)?;
             }
             if let Some(bar) = &run.progress
                 && (crossed(before, step, 256) || finished)
@@ -948,6 +940,25 @@ impl<'r> OnlineRun<'r> {
         };
         self.notify(|c| c.on_evaluation(&view));
         self.st.last_eval = Some(result);
+        Ok(())
+    }
+
+    /// The evaluation (when due and evaluations are on) and the video (when due and
+    /// `video_every` is set) of this step, both on the evaluation env.
+    fn watch<A: Agent + ?Sized>(
+        &mut self,
+        agent: &mut A,
+        eval_env: &mut dyn Env,
+        step: u64,
+        eval_due: bool,
+        film_due: bool,
+    ) -> Result<()> {
+        if eval_due && self.config.eval_episodes > 0 {
+            self.evaluate(agent, eval_env, step)?;
+        }
+        if film_due && self.config.video_every > 0 {
+            self.film(agent, eval_env, step)?;
+        }
         Ok(())
     }
 

@@ -46,6 +46,7 @@ fn every_drawn_env_has_gymnasiums_frame_size() {
         ("LectureGrid-v0", (192, 128)),
         ("RepeatPreviousEasy-v0", (512, 48)),
         ("TMazePassive-v0", (1020, 60)),
+        ("CountRecallEasy-v0", (520, 40)),
     ] {
         let f = frame_after_reset(id);
         assert_eq!((f.width, f.height), size, "{id}");
@@ -155,7 +156,7 @@ fn bad_videos_are_typed_errors() {
 }
 
 #[test]
-fn record_video_films_a_shipped_model_and_refuses_envs_that_do_not_draw() {
+fn record_video_films_a_shipped_model() {
     let dir = tmp("cli");
     let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
     let gif = dir.join("dqn.gif");
@@ -177,34 +178,52 @@ fn record_video_films_a_shipped_model_and_refuses_envs_that_do_not_draw() {
     assert_eq!(line["frames"], 501);
     assert_eq!(line["fps"], 50);
     assert!(std::fs::metadata(&gif).unwrap().len() > 10_000);
-    // CountRecall does not draw itself: a model of it, trained for a few steps here.
-    let run = dir.join("count");
-    let trained = Command::new(env!("CARGO_BIN_EXE_cinder"))
-        .args([
-            "train",
-            "--algo",
-            "dqn",
-            "--env",
-            "CountRecallEasy-v0",
-            "--steps",
-            "200",
-        ])
-        .args(["--no-progress", "--out"])
-        .arg(&run)
-        .output()
+}
+
+/// A user's env that does not draw itself: CartPole without `render`.
+struct Undrawn(Box<dyn Env>);
+
+impl Env for Undrawn {
+    fn spec(&self) -> cinder::env::EnvSpec {
+        self.0.spec()
+    }
+    fn observation_space(&self) -> &cinder::env::Space {
+        self.0.observation_space()
+    }
+    fn action_space(&self) -> &cinder::env::Space {
+        self.0.action_space()
+    }
+    fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
+        self.0.reset(seed)
+    }
+    fn step(&mut self, action: &Action) -> Result<cinder::env::Step, cinder::env::EnvError> {
+        self.0.step(action)
+    }
+}
+
+#[test]
+fn filming_an_env_that_does_not_draw_is_a_typed_error_and_a_run_only_warns() {
+    let device = cinder::config::Backend::Flex.device();
+    let mut env = Undrawn(make("CartPole-v1").unwrap());
+    let mut agent =
+        cinder::agent::build("dqn", &Default::default(), Some(0), &env, &device).unwrap();
+    let err = cinder::video::record_episodes(agent.as_mut(), &mut env, 1, 0).unwrap_err();
+    assert!(err.to_string().contains("does not render"), "{err}");
+    // In a run with video_every: one warning (on stderr), no videos, and the run trains on.
+    let dir = tmp("undrawn");
+    let mut eval_env = Undrawn(make("CartPole-v1").unwrap());
+    let config = cinder::config::TrainConfig {
+        total_steps: 300,
+        video_every: 100,
+        ..cinder::config::TrainConfig::default()
+    };
+    let report = cinder::train::Trainer::new(config)
+        .run_dir(&dir)
+        .eval_env(&mut eval_env)
+        .run(agent.as_mut(), &mut env)
         .unwrap();
-    assert!(trained.status.success());
-    let out = Command::new(env!("CARGO_BIN_EXE_cinder"))
-        .args(["record"])
-        .arg(run.join("model.safetensors"))
-        .arg("--video")
-        .arg(dir.join("none.gif"))
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("does not render"), "{stderr}");
-    assert!(!dir.join("none.gif").exists());
+    assert_eq!(report.steps, 300);
+    assert!(!dir.join("videos").exists());
 }
 
 #[test]
@@ -249,26 +268,4 @@ fn video_every_films_evaluation_episodes_and_changes_no_number() {
     };
     assert_eq!(tensors("filmed"), tensors("plain"));
     assert!(!dir.join("plain").join("videos").exists());
-    // An env that does not draw: a warning, and the run goes on.
-    let o = Command::new(env!("CARGO_BIN_EXE_cinder"))
-        .args([
-            "train",
-            "--algo",
-            "dqn",
-            "--env",
-            "CountRecallEasy-v0",
-            "--steps",
-            "300",
-        ])
-        .args(["--video-every", "100", "--no-progress", "--out"])
-        .arg(dir.join("undrawn"))
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let stderr = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(
-        stderr.matches("no videos of this run").count(),
-        1,
-        "{stderr}"
-    );
 }

@@ -301,4 +301,33 @@ impl Env for CountRecall {
         self.queries.set("CountRecallEasy-v0", &state[n..])?;
         Ok(self.first_deal())
     }
+    /// The two colours' counts of value cards dealt so far as two bars of 26 cells, the
+    /// queried colour's bar marked at its end (the answer). POPGym draws nothing; this is
+    /// cinder's picture.
+    fn render(&self) -> Option<crate::env::Frame> {
+        use crate::env::render::GridDrawing;
+        if !self.started {
+            return None;
+        }
+        let cols = self.values.len() / 2;
+        let mut colors = vec![[235, 235, 235]; 2 * cols];
+        let bars = [[200, 60, 60], [60, 60, 60]];
+        for (row, (&count, color)) in self.counts.iter().zip(bars).enumerate() {
+            for cell in &mut colors[row * cols..row * cols + count.min(cols)] {
+                *cell = color;
+            }
+        }
+        let answer = self.counts[self.query].min(cols);
+        let marker = (answer > 0).then(|| self.query * cols + answer - 1);
+        Some(
+            GridDrawing {
+                rows: 2,
+                cols,
+                cell: (20, 20),
+                colors,
+                cell_of_state: vec![marker],
+            }
+            .draw(0),
+        )
+    }
 }
