@@ -105,6 +105,8 @@ def _trial(config):
                 open(marker, "w").close()
                 os.kill(os.getpid(), signal.SIGKILL)
         elif kind == "checkpoint":
+            if pending and pending["metrics"]["step"] != event["step"]:
+                report()  # an evaluation of an earlier step goes on its own
             if "metrics" not in pending:
                 pending["metrics"] = {"step": event["step"]}
             report({"checkpoint_step": event["step"]}, checkpoint_dir=event["dir"])
