@@ -61,6 +61,37 @@ fn f32_values(bytes: &[u8]) -> PyResult<Vec<f32>> {
         .collect())
 }
 
+/// The f64 values of a little-endian byte buffer (NumPy's `float64.tobytes()`); `what` names
+/// them in the error.
+fn f64_values(bytes: &[u8], what: &str) -> PyResult<Vec<f64>> {
+    if !bytes.len().is_multiple_of(8) {
+        return Err(value_error(format!(
+            "{what}: {} bytes are not a whole number of float64 values",
+            bytes.len()
+        )));
+    }
+    Ok(bytes
+        .chunks_exact(8)
+        .map(|b| f64::from_le_bytes(b.try_into().expect("chunks of 8 bytes")))
+        .collect())
+}
+
+/// Overrides of `[agent]` settings, a JSON object, written into `table`.
+fn apply_overrides(table: &mut toml::Table, agent_json: &str) -> PyResult<()> {
+    let overrides: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_str(agent_json).map_err(value_error)?;
+    for (key, value) in overrides {
+        let value: toml::Value = serde_json::from_value(value).map_err(|e| {
+            value_error(crate::config::ConfigError::Invalid {
+                field: key.clone(),
+                message: e.to_string(),
+            })
+        })?;
+        table.insert(key, value);
+    }
+    Ok(())
+}
+
 /// One env (no autoreset: `reset` after an episode ends, as Gymnasium's `Env`).
 #[pyclass(name = "Env", module = "cinder._cinder", unsendable)]
 struct PyEnv {
@@ -414,18 +445,8 @@ fn train(
     callback: Option<Py<PyAny>>,
 ) -> PyResult<String> {
     let request: RunRequest = serde_json::from_str(request_json).map_err(value_error)?;
-    let overrides: serde_json::Map<String, serde_json::Value> =
-        serde_json::from_str(agent_json).map_err(value_error)?;
     let mut settings = run::resolve(request).map_err(value_error)?;
-    for (key, value) in overrides {
-        let value: toml::Value = serde_json::from_value(value).map_err(|e| {
-            value_error(crate::config::ConfigError::Invalid {
-                field: key.clone(),
-                message: e.to_string(),
-            })
-        })?;
-        settings.agent.insert(key, value);
-    }
+    apply_overrides(&mut settings.agent, agent_json)?;
     train_with(py, settings, out, false, overwrite, callback)
 }
 

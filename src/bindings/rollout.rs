@@ -14,7 +14,7 @@ use pyo3::types::PyBytes;
 use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 
-use super::{f32_bytes, f32_values, json, kwargs, value_error};
+use super::{apply_overrides, f32_bytes, f32_values, f64_values, json, kwargs, value_error};
 use crate::agent::reinforce::{ActorPolicy, OffPolicyCorrection, ReinforceConfig};
 use crate::agent::{Agent, Reinforce};
 use crate::buffer::{Episode, EpisodeStep};
@@ -262,12 +262,7 @@ impl PyImpalaLearner {
             Err(ConfigError::NoPreset { .. }) => toml::Table::new(),
             Err(e) => return Err(value_error(e)),
         };
-        let overrides: serde_json::Map<String, serde_json::Value> =
-            serde_json::from_str(agent_json).map_err(value_error)?;
-        for (key, value) in overrides {
-            let value: toml::Value = serde_json::from_value(value).map_err(value_error)?;
-            table.insert(key, value);
-        }
+        apply_overrides(&mut table, agent_json)?;
         let mut config: ReinforceConfig =
             parse_table(&table, "the learner's agent settings").map_err(value_error)?;
         config.seed = seed;
@@ -321,15 +316,6 @@ impl PyImpalaLearner {
     ) -> PyResult<String> {
         let d = self.agent.observation_space().flat_dim();
         let a = self.agent.action_space().flat_dim();
-        let f64_values = |bytes: &[u8], what: &str| -> PyResult<Vec<f64>> {
-            if !bytes.len().is_multiple_of(8) {
-                return Err(value_error(format!("{what} are not float64 values")));
-            }
-            Ok(bytes
-                .chunks_exact(8)
-                .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")))
-                .collect())
-        };
         let (observations, actions) = (f32_values(observations)?, f32_values(actions)?);
         let (finals, next) = (
             f32_values(final_observations)?,

@@ -119,3 +119,17 @@ macro_rules! small_mulvrep {
          repr_hidden = [8]\nnum_noise = 2\nbatch_size = 8\nactor_arch = [16]\ncritic_arch = [16]\n"
     };
 }
+
+/// A checkpoint file's tensors as `(name, bytes)`, sorted by name, without its metadata (which
+/// holds wall-clock times): what two runs that should agree are compared by.
+pub fn checkpoint_tensors(path: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+    let bytes = std::fs::read(path).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut out: Vec<(String, Vec<u8>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(name, view)| (name, view.data().to_vec()))
+        .collect();
+    out.sort();
+    out
+}

@@ -6,6 +6,8 @@ package is not installed."""
 import unittest
 import warnings
 
+from _helpers import tensors
+
 try:
     import gymnasium as gym
     import numpy as np
@@ -188,18 +190,6 @@ class Agents(unittest.TestCase):
                 cinder.load(f"{tmp}/corrupt.safetensors")
 
 
-def _tensors(path):
-    """A safetensors file's tensor entries and data, without its metadata."""
-    import json
-    import struct
-    with open(path, "rb") as f:
-        data = f.read()
-    n = struct.unpack("<Q", data[:8])[0]
-    header = json.loads(data[8:8 + n])
-    header.pop("__metadata__", None)
-    return header, data[8 + n:]
-
-
 @unittest.skipIf(MISSING, MISSING or "")
 class Training(unittest.TestCase):
     def setUp(self):
@@ -233,7 +223,7 @@ class Training(unittest.TestCase):
         # A callback that never stops the run leaves its numbers as they are.
         quiet = self.run_dqn("quiet", callback=lambda e: None)
         plain = self.run_dqn("plain")
-        self.assertEqual(_tensors(quiet.checkpoint), _tensors(plain.checkpoint))
+        self.assertEqual(tensors(quiet.checkpoint), tensors(plain.checkpoint))
 
     def test_an_exception_interrupts_and_resume_ends_bit_identical(self):
         def fail(event):
@@ -246,7 +236,7 @@ class Training(unittest.TestCase):
         whole = self.run_dqn("whole", steps=5000)
         self.assertEqual(resumed.steps, 5000)
         self.assertEqual(resumed.eval_mean, whole.eval_mean)
-        self.assertEqual(_tensors(resumed.checkpoint), _tensors(whole.checkpoint))
+        self.assertEqual(tensors(resumed.checkpoint), tensors(whole.checkpoint))
         with self.assertRaises(ValueError):
             cinder.resume(f"{self.tmp.name}/no-such-run")
 
@@ -310,7 +300,7 @@ class UsersEnvs(unittest.TestCase):
         # A gymnasium.Env made from a registered id trains as that id: the same run.
         by_env = cinder.train("dqn", gym.make("CartPole-v1"), steps=1500, seed=0,
                               eval_freq=500, out=f"{out}/by-env")
-        self.assertEqual(_tensors(by_id.checkpoint), _tensors(by_env.checkpoint))
+        self.assertEqual(tensors(by_id.checkpoint), tensors(by_env.checkpoint))
         self.assertEqual(by_id.eval_mean, by_env.eval_mean)
         # The user's own class, through a factory: trained, evaluated and checkpointed.
         run = cinder.train("dqn", _Corridor, steps=3000, seed=0, eval_freq=1000,

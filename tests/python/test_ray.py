@@ -3,11 +3,11 @@ Tune trials equal to `cinder.train`, a killed trial restarting from its checkpoi
 weights, and IMPALA's rollout actors (versions, V-trace ratios, a dead actor replaced).
 Skipped, with a message, where Ray is not installed (`pip install ".[ray]"`; CI installs it)."""
 
-import json
 import os
-import struct
 import tempfile
 import unittest
+
+from _helpers import tensors
 
 try:
     import ray
@@ -19,16 +19,6 @@ else:
     SKIP = None
 
 import cinder
-
-
-def tensors(path):
-    """A safetensors file's tensor entries and data, without its metadata."""
-    with open(path, "rb") as f:
-        data = f.read()
-    n = struct.unpack("<Q", data[:8])[0]
-    header = json.loads(data[8:8 + n])
-    header.pop("__metadata__", None)
-    return header, data[8 + n:]
 
 
 @unittest.skipIf(SKIP is not None, SKIP)

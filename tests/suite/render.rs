@@ -259,13 +259,8 @@ fn video_every_films_evaluation_episodes_and_changes_no_number() {
             gif.display()
         );
     }
-    let tensors = |run: &str| {
-        let bytes = std::fs::read(dir.join(run).join("model.safetensors")).unwrap();
-        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-        let mut header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
-        header.as_object_mut().unwrap().remove("__metadata__");
-        (header, bytes[8 + n..].to_vec())
-    };
+    let tensors =
+        |run: &str| crate::common::checkpoint_tensors(&dir.join(run).join("model.safetensors"));
     assert_eq!(tensors("filmed"), tensors("plain"));
     assert!(!dir.join("plain").join("videos").exists());
 }

@@ -11,7 +11,6 @@ use cinder::agent::{self, Agent};
 use cinder::config::Backend;
 use cinder::env::{self, Action, Env, EnvError, EnvSpec, Space, Step};
 use cinder::train::{TrainConfig, Trainer};
-use safetensors::SafeTensors;
 
 fn tmp(name: &str) -> PathBuf {
     // A number per call: cases of one algorithm and env run in parallel threads.
@@ -127,18 +126,6 @@ fn learning_metrics(dir: &Path) -> Vec<String> {
         .collect()
 }
 
-fn tensors(path: &Path) -> Vec<(String, Vec<u8>)> {
-    let bytes = std::fs::read(path).unwrap();
-    let st = SafeTensors::deserialize(&bytes).unwrap();
-    let mut out: Vec<(String, Vec<u8>)> = st
-        .tensors()
-        .into_iter()
-        .map(|(name, view)| (name, view.data().to_vec()))
-        .collect();
-    out.sort();
-    out
-}
-
 fn check_resume_is_exact(case: &Case, steps: u64) {
     let whole = tmp(&format!("{}-whole", case.algo));
     let (mut agent, mut environment) = build(case);
@@ -147,7 +134,7 @@ fn check_resume_is_exact(case: &Case, steps: u64) {
         .run(agent.as_mut(), environment.as_mut())
         .unwrap();
     let reference = learning_metrics(&whole);
-    let reference_weights = tensors(&whole.join("model.safetensors"));
+    let reference_weights = crate::common::checkpoint_tensors(&whole.join("model.safetensors"));
     #[cfg(unix)]
     {
         // The streamed checkpoint files get the permissions of every other file of the run.
@@ -206,7 +193,7 @@ fn check_resume_is_exact(case: &Case, steps: u64) {
             case.algo
         );
         assert!(
-            tensors(&dir.join("model.safetensors")) == reference_weights,
+            crate::common::checkpoint_tensors(&dir.join("model.safetensors")) == reference_weights,
             "{} ({label}): final weights differ after resuming",
             case.algo
         );

@@ -3,6 +3,15 @@
 
 use crate::env::render::{BLACK, Canvas, Frame, WHITE, rotate};
 
+/// The box `l..r × b..t` rotated by `angle` about the origin, then moved to `at`: the corners
+/// `[(l, b), (l, t), (r, t), (r, b)]` that every classic-control `render` builds this way.
+fn placed_box((l, r, t, b): (f64, f64, f64, f64), angle: f64, at: (f64, f64)) -> [(f64, f64); 4] {
+    [(l, b), (l, t), (r, t), (r, b)].map(|p| {
+        let (x, y) = rotate(p, angle);
+        (x + at.0, y + at.1)
+    })
+}
+
 /// `CartPoleEnv.render`: 600 × 400, the cart at `x`, the pole at angle `theta`.
 pub(crate) fn cartpole(x: f64, theta: f64, x_threshold: f64, half_length: f64) -> Frame {
     let width = 600.0;
@@ -21,24 +30,14 @@ pub(crate) fn cartpole(x: f64, theta: f64, x_threshold: f64, half_length: f64) -
     let axle_offset = cart_height / 4.0;
     let cart_x = x * scale + width / 2.0;
     let cart_y = 100.0;
-    let cart: Vec<(f64, f64)> = [(l, b), (l, t), (r, t), (r, b)]
-        .iter()
-        .map(|&(px, py)| (px + cart_x, py + cart_y))
-        .collect();
-    c.polygon(&cart, BLACK);
+    c.polygon(&placed_box((l, r, t, b), 0.0, (cart_x, cart_y)), BLACK);
     let (l, r, t, b) = (
         -pole_width / 2.0,
         pole_width / 2.0,
         pole_len - pole_width / 2.0,
         -pole_width / 2.0,
     );
-    let pole: Vec<(f64, f64)> = [(l, b), (l, t), (r, t), (r, b)]
-        .iter()
-        .map(|&p| {
-            let (px, py) = rotate(p, -theta);
-            (px + cart_x, py + cart_y + axle_offset)
-        })
-        .collect();
+    let pole = placed_box((l, r, t, b), -theta, (cart_x, cart_y + axle_offset));
     c.polygon(&pole, [202, 152, 101]);
     c.circle(
         cart_x,
@@ -62,13 +61,7 @@ pub(crate) fn pendulum(theta: f64) -> Frame {
     let rod_width = 0.2 * scale;
     let (l, r, t, b) = (0.0, rod_length, rod_width / 2.0, -rod_width / 2.0);
     let angle = theta + std::f64::consts::FRAC_PI_2;
-    let rod: Vec<(f64, f64)> = [(l, b), (l, t), (r, t), (r, b)]
-        .iter()
-        .map(|&p| {
-            let (px, py) = rotate(p, angle);
-            (px + offset, py + offset)
-        })
-        .collect();
+    let rod = placed_box((l, r, t, b), angle, (offset, offset));
     let red = [204, 77, 77];
     c.polygon(&rod, red);
     c.circle(offset, offset, rod_width / 2.0, red);
@@ -111,14 +104,7 @@ pub(crate) fn mountain_car(
         (position - min_position) * scale,
         clearance + mountain_height(position) * scale,
     );
-    let car: Vec<(f64, f64)> = [(l, b), (l, t), (r, t), (r, b)]
-        .iter()
-        .map(|&p| {
-            let (px, py) = rotate(p, angle);
-            (px + base.0, py + base.1)
-        })
-        .collect();
-    c.polygon(&car, BLACK);
+    c.polygon(&placed_box((l, r, t, b), angle, base), BLACK);
     for wheel in [(car_width / 4.0, 0.0), (-car_width / 4.0, 0.0)] {
         let (wx, wy) = rotate(wheel, angle);
         c.circle(wx + base.0, wy + base.1, car_height / 2.5, [128, 128, 128]);
@@ -163,14 +149,7 @@ pub(crate) fn acrobot(theta1: f64, theta2: f64, l1: f64, l2: f64) -> Frame {
     for ((&(x, y), &th), &length) in joints.iter().zip(&thetas).zip(&lengths) {
         let (x, y) = (x + offset, y + offset);
         let (l, r, t, b) = (0.0, length, 0.1 * scale, -0.1 * scale);
-        let link: Vec<(f64, f64)> = [(l, b), (l, t), (r, t), (r, b)]
-            .iter()
-            .map(|&p| {
-                let (px, py) = rotate(p, th);
-                (px + x, py + y)
-            })
-            .collect();
-        c.polygon(&link, [0, 204, 204]);
+        c.polygon(&placed_box((l, r, t, b), th, (x, y)), [0, 204, 204]);
         c.circle(x, y, 0.1 * scale, [204, 204, 0]);
     }
     c.flipped()
